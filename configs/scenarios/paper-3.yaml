@@ -1,0 +1,14 @@
+# Paper Sec. 4.1, third obstacle set: like the second, but 1,000 m tall and not
+# overlapping: a gap between the cross wall and a side wall lets the UAV through
+# (paper Figs. 17-18).
+name: paper-3
+description: corridor with a gap, 1,000 m walls (paper Figs. 17-18)
+home: {lat_deg: 39.0917, lon_deg: -8.9606, alt_m: 40.0}
+start: {position_m: [0.0, 0.0, 180.0], heading_deg: 180.0, airspeed_mps: 22.0}
+goals:
+  - [0.0, -2000.0, 150.0]
+obstacles:
+  - {center: [-160.0, -900.0], size: [700.0, 60.0], height: 1000.0, yaw_deg: 92.0}
+  - {center: [160.0, -900.0], size: [700.0, 60.0], height: 1000.0, yaw_deg: 88.0}
+  - {center: [-60.0, -1300.0], size: [150.0, 60.0], height: 1000.0, yaw_deg: 0.0}
+planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.5, wingspan: 2.415, subdivide: [1, 1]}

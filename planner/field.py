@@ -1,0 +1,256 @@
+"""The harmonic potential field of paper Sec. 2, with consistent signs.
+
+    phi = phi_u + phi_g + Σ_j λ_j phi'_j,     u = -grad phi
+    phi_u = -U (a · x)                         uniform flow along a = (x_g - x_s)/|x_g - x_s|  (Eq. 2-3)
+    phi_g = -λ_g / |x - x_g|                   goal sink, λ_g > 0                            (Eq. 1)
+    phi'_j = ∫_{S_j} dS / R                    unit source panel                             (Eq. 4, 11)
+
+Strengths (Eq. 8-19, signs made consistent as in DESIGN.md): the outward
+normal velocity at panel centre c_i is V = W - P Λ with
+
+    P_ij = n_i · grad phi'_j(c_i)              (Eq. 14; P_ii = -2π)
+    W_i  = U n_i · a - λ_g n_i · (c_i - x_g) / |c_i - x_g|³   (Eq. 13, keeping U)
+
+Choosing V = a A (Eq. 16) gives Λ = P⁻¹(W - a A). The total source strength
+λ_0 = Aᵀ Λ falls as a falls; it must stay below λ_g (Eq. 7), so
+a_max = (Aᵀ P⁻¹ W - λ_g) / (Aᵀ P⁻¹ A) and a = r_a a_max (Eq. 17-19). A field
+with a_max <= 0 cannot push the flow out of every panel and is refused.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from planner.errors import (
+    DegenerateGeometryError,
+    GoalInsideObstacleError,
+    InfeasibleFieldError,
+    SingularPanelMatrixError,
+)
+from planner.obstacles import Box
+from planner.panel_integrals import (
+    PanelGeometry,
+    normal_derivative_matrix,
+    weighted_gradient,
+    weighted_potential,
+)
+from planner.panels import Panels, panels_from_boxes
+
+FloatArray = NDArray[np.float64]
+PointLike = Sequence[float] | FloatArray
+
+
+@dataclass(frozen=True)
+class FieldParams:
+    """Tuning of the potential field (paper Sec. 3.3), with the paper's defaults.
+
+    Attributes:
+        U: uniform-flow strength (paper: 900).
+        alpha: sink-strength factor, λ_g = alpha · Σ A_i (Eq. 24; paper: 100).
+        safety_ratio: r_a = a / a_max in (0, 1); near 1 keeps farther away (Eq. 18).
+        wingspan: obstacle expansion b in metres (Eq. 23; Antex-M X02: 2.415).
+        subdivide: (k, l) panels per face; (1, 1) is the paper's one panel per face.
+        lambda_g_empty: sink strength when no obstacle is known (paper: 1000).
+        min_rcond: reciprocal condition number of P below which P counts as singular.
+    """
+
+    U: float = 900.0
+    alpha: float = 100.0
+    safety_ratio: float = 0.5
+    wingspan: float = 2.415
+    subdivide: tuple[int, int] = (1, 1)
+    lambda_g_empty: float = 1000.0
+    min_rcond: float = 1e-12
+
+    def __post_init__(self) -> None:
+        checks = {
+            "U": self.U >= 0.0,
+            "alpha": self.alpha > 0.0,
+            "safety_ratio": 0.0 < self.safety_ratio < 1.0,
+            "wingspan": self.wingspan >= 0.0,
+            "lambda_g_empty": self.lambda_g_empty > 0.0,
+            "min_rcond": 0.0 < self.min_rcond < 1.0,
+        }
+        expected = {
+            "U": ">= 0", "alpha": "> 0", "safety_ratio": "in (0, 1)", "wingspan": ">= 0",
+            "lambda_g_empty": "> 0", "min_rcond": "in (0, 1)",
+        }
+        for name, ok in checks.items():
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and ok):
+                raise ValueError(f"FieldParams.{name} must be {expected[name]}, got {value!r}")
+        sub = tuple(self.subdivide)
+        if len(sub) != 2 or not all(isinstance(v, int) and v >= 1 for v in sub):
+            raise ValueError(f"FieldParams.subdivide must be two integers >= 1, got {self.subdivide!r}")
+        object.__setattr__(self, "subdivide", (int(sub[0]), int(sub[1])))
+
+
+def _point3(value: PointLike, name: str) -> FloatArray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise DegenerateGeometryError(f"{name} must be three finite numbers (east, north, up), got {value!r}")
+    return arr
+
+
+def _points(points: object) -> FloatArray:
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim == 1 and pts.shape[0] == 3:
+        pts = pts.reshape(1, 3)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {np.shape(points)}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points must be finite")
+    return pts
+
+
+def _inside_expanded(box: Box, point: FloatArray, wingspan: float) -> bool:
+    local = box.to_local(point)[0]
+    return bool(
+        abs(local[0]) < box.size[0] / 2 + wingspan
+        and abs(local[1]) < box.size[1] / 2 + wingspan
+        and abs(local[2]) < box.height + wingspan
+    )
+
+
+@dataclass(frozen=True)
+class PotentialField:
+    """A solved field: geometry, strengths and the means to evaluate u and phi.
+
+    Build it with :meth:`solve`. All evaluation methods take (N, 3) points
+    (lists of tuples or arrays) in local ENU metres.
+    """
+
+    boxes: tuple[Box, ...]
+    start: FloatArray
+    goal: FloatArray
+    params: FieldParams
+    panels: Panels
+    strengths: FloatArray
+    lambda_g: float
+    a_max: float
+    a: float
+    flow_direction: FloatArray
+    geometry: PanelGeometry = field(repr=False)
+
+    @classmethod
+    def solve(
+        cls,
+        boxes: Sequence[Box],
+        start: PointLike,
+        goal: PointLike,
+        params: FieldParams | None = None,
+    ) -> PotentialField:
+        """Solve the panel strengths for ``boxes`` on the leg ``start`` → ``goal``.
+
+        Raises:
+            DegenerateGeometryError: start == goal or non-finite input.
+            GoalInsideObstacleError: the goal is inside an expanded obstacle.
+            SingularPanelMatrixError: P is (numerically) singular.
+            InfeasibleFieldError: no a > 0 satisfies the convergence condition.
+        """
+        params = params or FieldParams()
+        boxes = tuple(boxes)
+        for box in boxes:
+            if not isinstance(box, Box):
+                raise TypeError(f"obstacles must be planner.Box, got {type(box).__name__}")
+        x_s, x_g = _point3(start, "start"), _point3(goal, "goal")
+        leg = x_g - x_s
+        length = float(np.linalg.norm(leg))
+        if length == 0.0:
+            raise DegenerateGeometryError("start and goal coincide: the uniform flow has no direction")
+        direction = leg / length
+        for index, box in enumerate(boxes):
+            if _inside_expanded(box, x_g, params.wingspan):
+                raise GoalInsideObstacleError(
+                    f"goal {x_g.tolist()} lies inside expanded obstacle {index} ({box})",
+                    box_index=index,
+                )
+        panels = panels_from_boxes(boxes, params.wingspan, params.subdivide)
+        geometry = PanelGeometry.from_panels(panels.vertices, panels.normals)
+        if len(panels) == 0:
+            return cls(boxes, x_s, x_g, params, panels, np.zeros(0), params.lambda_g_empty,
+                       0.0, 0.0, direction, geometry)
+
+        lambda_g = params.alpha * float(panels.areas.sum())
+        P = normal_derivative_matrix(geometry, panels.centres)
+        W = sink_uniform_normal_velocity(panels, direction, x_g, params.U, lambda_g)
+        A = panels.areas
+        lu, piv = scipy.linalg.lu_factor(P)
+        rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(P, 1), norm="1")[0])
+        if not rcond >= params.min_rcond:
+            raise SingularPanelMatrixError(
+                f"influence matrix P is singular (rcond {rcond:.3g} < {params.min_rcond:g});"
+                " obstacles overlap or panels coincide",
+                rcond=rcond,
+            )
+        y_w, y_a = scipy.linalg.lu_solve((lu, piv), np.column_stack((W, A))).T
+        a_max = (float(A @ y_w) - lambda_g) / float(A @ y_a)
+        if not (math.isfinite(a_max) and a_max > 0.0):
+            raise InfeasibleFieldError(
+                f"no outflow speed a > 0 keeps the total source strength below the sink"
+                f" (a_max = {a_max:.6g}, lambda_g = {lambda_g:.6g})",
+                a_max=a_max,
+                lambda_g=lambda_g,
+            )
+        a = params.safety_ratio * a_max
+        strengths = y_w - a * y_a
+        return cls(boxes, x_s, x_g, params, panels, strengths, lambda_g, a_max, a, direction,
+                   geometry)
+
+    def velocity(self, points: object) -> FloatArray:
+        """u = -grad phi at each point, shape (N, 3). Infinite at the goal itself."""
+        pts = _points(points)
+        u = self.params.U * self.flow_direction + sink_velocity(pts, self.goal, self.lambda_g)
+        if len(self.panels):
+            u -= weighted_gradient(pts, self.geometry, self.strengths)
+        return u
+
+    def potential(self, points: object) -> FloatArray:
+        """phi at each point, shape (N,). -inf at the goal itself."""
+        pts = _points(points)
+        with np.errstate(divide="ignore"):
+            phi = -self.params.U * (pts @ self.flow_direction) - self.lambda_g / np.linalg.norm(
+                pts - self.goal, axis=1
+            )
+        if len(self.panels):
+            phi += weighted_potential(pts, self.geometry, self.strengths)
+        return phi
+
+    def normal_outflow(self) -> FloatArray:
+        """n_i · u(c_i) at every panel centre, one-sided from outside, shape (m,).
+
+        Equals a · A_i after a solve (the constraint Eq. 16 imposes)."""
+        if len(self.panels) == 0:
+            return np.zeros(0)
+        P = normal_derivative_matrix(self.geometry, self.panels.centres)
+        W = sink_uniform_normal_velocity(
+            self.panels, self.flow_direction, self.goal, self.params.U, self.lambda_g
+        )
+        return W - P @ self.strengths
+
+    @property
+    def total_source_strength(self) -> float:
+        """λ_0 = Aᵀ Λ (Eq. 6)."""
+        return float(self.panels.areas @ self.strengths)
+
+
+def sink_velocity(points: FloatArray, goal: FloatArray, lambda_g: float) -> FloatArray:
+    """-grad(-λ_g / R_g) = -λ_g (x - x_g) / R_g³: towards the goal."""
+    rel = points - goal
+    r = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return rel * (-lambda_g / (r * r * r))[:, None]
+
+
+def sink_uniform_normal_velocity(
+    panels: Panels, direction: FloatArray, goal: FloatArray, U: float, lambda_g: float
+) -> FloatArray:
+    """W_i = n_i · (U a - λ_g (c_i - x_g)/|c_i - x_g|³) (Eq. 13, keeping U)."""
+    u = U * direction + sink_velocity(panels.centres, goal, lambda_g)
+    return np.einsum("ij,ij->i", panels.normals, u)

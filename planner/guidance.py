@@ -1,0 +1,42 @@
+"""Autopilot references from the flow (paper Sec. 3.4, Eq. 25–26).
+
+The direction of u is the velocity-vector reference; the autopilot holds the
+indicated airspeed, so only heading and vertical rate are commanded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def reference(
+    u: Sequence[float] | NDArray[np.float64],
+    airspeed_mps: float = 22.0,
+    vrate_limit_mps: float = 3.3,
+) -> tuple[float, float]:
+    """Heading and vertical-rate command for the flow velocity ``u`` (ENU).
+
+    heading_rad = atan2(u1, u2), clockwise from North, in [0, 2π)      (Eq. 25)
+    vrate_mps   = airspeed · u3 / |u|, saturated to ±vrate_limit       (Eq. 26)
+
+    Raises:
+        ValueError: u is not three finite numbers, or is zero (a stagnation
+            point has no direction to follow).
+    """
+    vec = np.asarray(u, dtype=float).reshape(-1)
+    if vec.shape != (3,) or not np.all(np.isfinite(vec)):
+        raise ValueError(f"u must be three finite numbers, got {u!r}")
+    norm = math.sqrt(float(vec @ vec))
+    if norm == 0.0:
+        raise ValueError("u is zero (stagnation point): no direction to follow")
+    if not (math.isfinite(airspeed_mps) and airspeed_mps > 0.0):
+        raise ValueError(f"airspeed_mps must be positive, got {airspeed_mps!r}")
+    if not (math.isfinite(vrate_limit_mps) and vrate_limit_mps >= 0.0):
+        raise ValueError(f"vrate_limit_mps must be >= 0, got {vrate_limit_mps!r}")
+    heading = math.atan2(vec[0], vec[1]) % (2.0 * math.pi)
+    vrate = airspeed_mps * vec[2] / norm
+    return heading, max(-vrate_limit_mps, min(vrate_limit_mps, vrate))

@@ -1,0 +1,179 @@
+"""Box obstacles, their expansion by the wingspan (paper Sec. 3.1, Eq. 23) and
+their extension through the ground plane (Sec. 3.2).
+
+A detected obstacle is a rectangular prism standing on the ground. Before it
+enters the potential field it is
+
+1. expanded: every vertex A moves to A' = A + b (v/|v| + w/|w| + z/|z|), with
+   v, w, z the vectors from A's three neighbours to A (Eq. 23). For a box the
+   three unit vectors are orthonormal, so every face moves out by exactly b;
+2. mirrored below ground: the prism is extended downward so that it spans
+   -(h + b) ... h + b, which keeps the flow from leading the aircraft
+   "under" an obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.errors import DegenerateGeometryError
+
+FloatArray = NDArray[np.float64]
+
+# Vertex order of a box: bottom ring 0..3 then top ring 4..7, both
+# counter-clockwise seen from above, starting at the (-length/2, -width/2)
+# corner of the box frame.
+_BOX_NEIGHBOURS: tuple[tuple[int, int, int], ...] = tuple(
+    ((i + 1) % 4, (i + 3) % 4, i + 4) for i in range(4)
+) + tuple((4 + (i + 1) % 4, 4 + (i + 3) % 4, i) for i in range(4))
+
+# Faces as vertex rings, counter-clockwise seen from outside (right-hand rule
+# gives the outward normal). The first edge of each ring is horizontal, so the
+# first subdivision count runs along it and the second runs up the face (or
+# across the width for top and bottom).
+_BOX_FACES: tuple[tuple[int, int, int, int], ...] = (
+    (4, 5, 6, 7),  # top      (+Up)
+    (0, 3, 2, 1),  # bottom   (-Up)
+    (0, 1, 5, 4),  # side     (-width axis)
+    (1, 2, 6, 5),  # side     (+length axis)
+    (2, 3, 7, 6),  # side     (+width axis)
+    (3, 0, 4, 7),  # side     (-length axis)
+)
+
+
+def _pair(value: Sequence[float] | FloatArray, name: str) -> tuple[float, float]:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise DegenerateGeometryError(f"Box.{name} must be two finite numbers, got {value!r}")
+    return float(arr[0]), float(arr[1])
+
+
+@dataclass(frozen=True)
+class Box:
+    """A rectangular obstacle standing on the ground (local ENU, metres).
+
+    Args:
+        center: footprint centre (east, north).
+        size: (length, width); length runs along the yaw axis.
+        height: top of the box above ground.
+        yaw_deg: angle of the length axis, degrees counter-clockwise from
+            East (right-handed about Up).
+    """
+
+    center: tuple[float, float]
+    size: tuple[float, float]
+    height: float
+    yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _pair(self.center, "center"))
+        size = _pair(self.size, "size")
+        if min(size) <= 0.0:
+            raise DegenerateGeometryError(f"Box.size must be positive, got {size}")
+        object.__setattr__(self, "size", size)
+        height = float(self.height)
+        if not math.isfinite(height) or height <= 0.0:
+            raise DegenerateGeometryError(f"Box.height must be positive, got {self.height!r}")
+        object.__setattr__(self, "height", height)
+        yaw = float(self.yaw_deg)
+        if not math.isfinite(yaw):
+            raise DegenerateGeometryError(f"Box.yaw_deg must be finite, got {self.yaw_deg!r}")
+        object.__setattr__(self, "yaw_deg", yaw)
+
+    def vertices(self) -> FloatArray:
+        """The 8 corners, shape (8, 3): bottom ring at 0 then top ring at height."""
+        return _prism_vertices(self.center, self.size, self.yaw_deg, 0.0, self.height)
+
+    def contains(self, points: Sequence[Sequence[float]] | FloatArray, margin: float = 0.0) -> NDArray[np.bool_]:
+        """True for points inside the box grown by ``margin`` on every face
+        (the ground face included, so points below ground are outside)."""
+        local = self.to_local(points)
+        half_l, half_w = self.size[0] / 2 + margin, self.size[1] / 2 + margin
+        return (
+            (np.abs(local[:, 0]) < half_l)
+            & (np.abs(local[:, 1]) < half_w)
+            & (local[:, 2] > -margin)
+            & (local[:, 2] < self.height + margin)
+        )
+
+    def to_local(self, points: Sequence[Sequence[float]] | FloatArray) -> FloatArray:
+        """ENU points (N, 3) in the box frame: x along length, y along width,
+        z up, origin at the footprint centre on the ground."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        c, s = _cos_sin(self.yaw_deg)
+        de = pts[:, 0] - self.center[0]
+        dn = pts[:, 1] - self.center[1]
+        return np.column_stack((c * de + s * dn, -s * de + c * dn, pts[:, 2]))
+
+    def distance(self, points: Sequence[Sequence[float]] | FloatArray) -> FloatArray:
+        """Euclidean distance from each point to the box (0 inside), shape (N,)."""
+        local = self.to_local(points)
+        half = np.array([self.size[0] / 2, self.size[1] / 2, self.height / 2])
+        q = np.abs(local - np.array([0.0, 0.0, self.height / 2])) - half
+        return np.linalg.norm(np.maximum(q, 0.0), axis=1)
+
+
+def _cos_sin(yaw_deg: float) -> tuple[float, float]:
+    yaw = math.radians(yaw_deg)
+    return math.cos(yaw), math.sin(yaw)
+
+
+def _prism_vertices(
+    center: tuple[float, float], size: tuple[float, float], yaw_deg: float, z0: float, z1: float
+) -> FloatArray:
+    c, s = _cos_sin(yaw_deg)
+    half_l, half_w = size[0] / 2, size[1] / 2
+    ring = np.array([[-half_l, -half_w], [half_l, -half_w], [half_l, half_w], [-half_l, half_w]])
+    east = center[0] + c * ring[:, 0] - s * ring[:, 1]
+    north = center[1] + s * ring[:, 0] + c * ring[:, 1]
+    bottom = np.column_stack((east, north, np.full(4, z0)))
+    top = np.column_stack((east, north, np.full(4, z1)))
+    return np.vstack((bottom, top))
+
+
+def expand_vertices(
+    vertices: FloatArray, neighbours: Sequence[Sequence[int]], wingspan: float
+) -> FloatArray:
+    """Paper Eq. 23: A' = A + b (v/|v| + w/|w| + z/|z|) for every vertex A.
+
+    ``neighbours[i]`` lists the three vertices joined to vertex i by an edge;
+    v, w, z point from those neighbours to A.
+    """
+    verts = np.asarray(vertices, dtype=float)
+    out = verts.copy()
+    for i, adjacent in enumerate(neighbours):
+        towards = verts[i] - verts[list(adjacent)]
+        out[i] += wingspan * np.sum(towards / np.linalg.norm(towards, axis=1, keepdims=True), axis=0)
+    return out
+
+
+def expanded_mirrored_vertices(box: Box, wingspan: float) -> FloatArray:
+    """The box expanded by ``wingspan`` (Eq. 23) and extended below ground to a
+    prism from -(h + b) to h + b (Sec. 3.2). Shape (8, 3)."""
+    expanded = expand_vertices(box.vertices(), _BOX_NEIGHBOURS, wingspan)
+    expanded[:4, 2] = -expanded[4:, 2]
+    return expanded
+
+
+def box_faces(vertices: FloatArray) -> FloatArray:
+    """The six faces of a box-shaped prism as vertex rings, shape (6, 4, 3),
+    each counter-clockwise seen from outside."""
+    return np.asarray(vertices, dtype=float)[np.array(_BOX_FACES)]
+
+
+def subdivide_quad(quad: FloatArray, k: int, l: int) -> FloatArray:
+    """Split a planar parallelogram (4, 3) into k x l parallelograms, shape
+    (k*l, 4, 3), keeping the vertex orientation. k runs along the first edge
+    (v0 -> v1), l along the last (v0 -> v3)."""
+    if k < 1 or l < 1:
+        raise ValueError(f"subdivision counts must be >= 1, got {(k, l)}")
+    v0, v1, v3 = quad[0], quad[1], quad[3]
+    du, dv = (v1 - v0) / k, (v3 - v0) / l
+    i, j = np.meshgrid(np.arange(k), np.arange(l), indexing="ij")
+    corner = v0 + i.reshape(-1, 1) * du + j.reshape(-1, 1) * dv
+    return np.stack((corner, corner + du, corner + du + dv, corner + dv), axis=1)

@@ -1,0 +1,182 @@
+"""Closed-form potential and gradient of a uniform source panel.
+
+For a planar convex polygon S with unit source density,
+
+    phi'(x)      = ∫_S dS / R,            R = |x - y|
+    grad phi'(x) = -∫_S (x - y) / R³ dS
+
+In the panel frame (e1, e2 in the plane, n the outward normal, z = (x - o)·n)
+Gauss's theorem in the plane turns the area integral into edge integrals
+(Hess & Smith 1967; Newman 1986):
+
+    phi'      = Σ_k d_k L_k - z Ω_n
+    grad phi' = -Σ_k L_k m_k - Ω_n n
+
+with, for edge k from vertex a to vertex b (length s_k, outward in-plane
+normal m_k):
+
+    d_k = (a - p)·m_k           signed distance of the projection p to the
+                                 edge line, positive on the inner side,
+    L_k = ln((r_a + r_b + s_k) / (r_a + r_b - s_k)) = ∫_edge dl / R,
+    Ω_n = the solid angle of S seen from x, signed like z (→ ±2π on the panel).
+
+So just outside the panel on its normal side n·grad phi' → -2π (the self term).
+
+Numerics. ``r_a + r_b - s_k`` is computed as the sum of
+``r_a - t = h² / (r_a + t)`` and ``r_b - (s - t)`` (h the distance to the edge
+line, t the position along it), which has no cancellation near the edge and its
+extensions; L_k uses log1p, so far points lose nothing either. Ω_n comes from
+the Van Oosterom–Strackee triangle formula over a fan. A point exactly in the
+panel plane gets Ω_n = 0: the right value outside the polygon, and the
+principal value (mean of the two one-sided limits) on the panel itself. On an
+edge, where the integral is genuinely singular, the logarithm is capped
+instead of returning inf.
+
+Two interchangeable kernels evaluate these formulas: a compiled one (numba,
+`planner._kernels_numba`) and a pure numpy one (`planner._kernels_numpy`) that
+the tests compare against it and that runs wherever numba is missing.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner import _kernels_numpy
+
+FloatArray = NDArray[np.float64]
+Backend = Literal["numba", "numpy"]
+
+try:  # numba is a declared dependency; the numpy path keeps everything working without it.
+    from planner import _kernels_numba
+except ImportError:  # pragma: no cover - exercised only on machines without numba
+    _kernels_numba = None  # type: ignore[assignment]
+
+
+def default_backend() -> Backend:
+    """The kernel used when none is asked for: numba unless unavailable or
+    ``PANELNAV_KERNELS=numpy`` is set."""
+    if _kernels_numba is None or os.environ.get("PANELNAV_KERNELS", "").lower() == "numpy":
+        return "numpy"
+    return "numba"
+
+
+@dataclass(frozen=True)
+class PanelGeometry:
+    """Per-panel frames and edge data, computed once per panel set.
+
+    All arrays are C-contiguous float64; K is the number of vertices per panel.
+    ``vx, vy`` are the vertices in the panel frame, ordered counter-clockwise
+    about ``normal``; ``tx, ty`` the unit edge tangents and ``mx, my`` the
+    outward in-plane edge normals in that frame; ``s`` the edge lengths.
+    """
+
+    origin: FloatArray  # (m, 3)
+    e1: FloatArray  # (m, 3)
+    e2: FloatArray  # (m, 3)
+    normal: FloatArray  # (m, 3)
+    vx: FloatArray  # (m, K)
+    vy: FloatArray
+    tx: FloatArray
+    ty: FloatArray
+    mx: FloatArray
+    my: FloatArray
+    s: FloatArray
+
+    @property
+    def size(self) -> int:
+        return int(self.origin.shape[0])
+
+    @classmethod
+    def from_panels(cls, vertices: FloatArray, normals: FloatArray) -> PanelGeometry:
+        verts = np.asarray(vertices, dtype=float)
+        n = np.asarray(normals, dtype=float)
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        origin = verts[:, 0, :]
+        first_edge = verts[:, 1, :] - origin
+        e1 = first_edge - np.sum(first_edge * n, axis=1, keepdims=True) * n
+        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+        e2 = np.cross(n, e1)
+        rel = verts - origin[:, None, :]
+        vx = np.einsum("mkc,mc->mk", rel, e1)
+        vy = np.einsum("mkc,mc->mk", rel, e2)
+        # Shoelace: make every ring counter-clockwise about its normal.
+        signed_area = 0.5 * np.sum(vx * np.roll(vy, -1, axis=1) - np.roll(vx, -1, axis=1) * vy, axis=1)
+        flip = signed_area < 0
+        vx[flip] = vx[flip, ::-1]
+        vy[flip] = vy[flip, ::-1]
+        ex = np.roll(vx, -1, axis=1) - vx
+        ey = np.roll(vy, -1, axis=1) - vy
+        s = np.hypot(ex, ey)
+        tx, ty = ex / s, ey / s
+        mx, my = ty, -tx  # right of the tangent = outside of a counter-clockwise ring
+        arrays = (origin, e1, e2, n, vx, vy, tx, ty, mx, my, s)
+        return cls(*(np.ascontiguousarray(a, dtype=np.float64) for a in arrays))
+
+    def as_tuple(self) -> tuple[FloatArray, ...]:
+        return (self.origin, self.e1, self.e2, self.normal, self.vx, self.vy,
+                self.tx, self.ty, self.mx, self.my, self.s)
+
+
+def _as_points(points: object) -> FloatArray:
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim == 1:
+        pts = pts.reshape(1, -1)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {np.shape(points)}")
+    return pts
+
+
+def _kernels(backend: Backend | None):  # noqa: ANN202 - module object
+    chosen = backend or default_backend()
+    if chosen == "numba":
+        if _kernels_numba is None:
+            raise RuntimeError("the numba backend was asked for but numba is not installed")
+        return _kernels_numba
+    if chosen == "numpy":
+        return _kernels_numpy
+    raise ValueError(f"unknown kernel backend {backend!r}; expected 'numba' or 'numpy'")
+
+
+def influence(
+    points: object, geometry: PanelGeometry, backend: Backend | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """phi'_j(x_i) and grad phi'_j(x_i) for every point and panel.
+
+    Returns (phi, grad) with shapes (N, m) and (N, m, 3).
+    """
+    pts = _as_points(points)
+    return _kernels(backend).influence(pts, *geometry.as_tuple())
+
+
+def weighted_potential(
+    points: object, geometry: PanelGeometry, weights: FloatArray, backend: Backend | None = None
+) -> FloatArray:
+    """Σ_j w_j phi'_j(x_i), shape (N,), without storing the (N, m) matrix."""
+    pts = _as_points(points)
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    return _kernels(backend).weighted_potential(pts, w, *geometry.as_tuple())
+
+
+def weighted_gradient(
+    points: object, geometry: PanelGeometry, weights: FloatArray, backend: Backend | None = None
+) -> FloatArray:
+    """Σ_j w_j grad phi'_j(x_i), shape (N, 3), without storing (N, m, 3)."""
+    pts = _as_points(points)
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    return _kernels(backend).weighted_gradient(pts, w, *geometry.as_tuple())
+
+
+def normal_derivative_matrix(
+    geometry: PanelGeometry, centres: FloatArray, backend: Backend | None = None
+) -> FloatArray:
+    """P_ij = n_i · grad phi'_j(c_i), shape (m, m) (paper Eq. 14).
+
+    The diagonal is the one-sided limit from outside, exactly -2π.
+    """
+    c = np.ascontiguousarray(centres, dtype=np.float64)
+    return _kernels(backend).normal_derivative_matrix(c, *geometry.as_tuple())
