@@ -1,60 +1,95 @@
 """Compiled evaluation of the panel closed forms (see `planner.panel_integrals`).
 
-The same formulas as `planner._kernels_numpy`, written as scalar loops so no
-(N, m, K) temporaries exist: each point-panel pair is evaluated in registers
-and, for the weighted sums, accumulated at once. Large batches run the point
-loop in parallel; a single point stays serial (thread start-up would cost more
-than the work).
+The same formulas as `planner._kernels_numpy`, written as scalar loops over
+the packed geometry table, so no (N, m, K) temporaries exist: each
+point-panel pair is evaluated in registers and, for the weighted sums,
+accumulated at once. Large batches run the point loop in parallel; a single
+point stays serial (thread start-up would cost more than the work).
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from planner.panel_integrals import PanelGeometry
+
+FloatArray = NDArray[np.float64]
 
 _D_FLOOR = 1e-300
 _PARALLEL_MIN_POINTS = 64
 _MAX_K = 8  # vertices per panel supported by the fixed-size scratch arrays
+_FRAME = 17  # origin, e1, e2, normal, centroid, far2, K
+_EDGE = 7  # vx, vy, tx, ty, mx, my, s
 
 
 @nb.njit(cache=True, inline="always")
-def _pair(x0, x1, x2, j, origin, e1, e2, normal, vx, vy, tx, ty, mx, my, s, qx, qy, r):  # noqa: ANN001, ANN202
-    """phi'_j(x) and its gradient in the panel frame (gl, gm along e1, e2; gn along n)."""
-    d0 = x0 - origin[j, 0]
-    d1 = x1 - origin[j, 1]
-    d2 = x2 - origin[j, 2]
-    px = d0 * e1[j, 0] + d1 * e1[j, 1] + d2 * e1[j, 2]
-    py = d0 * e2[j, 0] + d1 * e2[j, 1] + d2 * e2[j, 2]
-    z = d0 * normal[j, 0] + d1 * normal[j, 1] + d2 * normal[j, 2]
-    k = vx.shape[1]
+def _angle_arg(tau, d, r, c):
+    den = (r + c) * (d * d * r + c * tau * tau)
+    if den > 0.0:
+        return tau * d * (tau * tau + d * d) / den
+    return 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _pair(x0, x1, x2, row, qx, qy, r):
+    """phi'(x) of one panel and its gradient in the panel frame (along e1, e2, n)."""
+    d0 = x0 - row[0]
+    d1 = x1 - row[1]
+    d2 = x2 - row[2]
+    px = d0 * row[3] + d1 * row[4] + d2 * row[5]
+    py = d0 * row[6] + d1 * row[7] + d2 * row[8]
+    z = d0 * row[9] + d1 * row[10] + d2 * row[11]
+    k = int(row[16])
     zz = z * z
+    c = abs(z)
+    g0 = x0 - row[12]
+    g1 = x1 - row[13]
+    g2 = x2 - row[14]
+    far = g0 * g0 + g1 * g1 + g2 * g2 > row[15]
     for i in range(k):
-        qx[i] = vx[j, i] - px
-        qy[i] = vy[j, i] - py
+        b = _FRAME + _EDGE * i
+        qx[i] = row[b] - px
+        qy[i] = row[b + 1] - py
         r[i] = math.sqrt(qx[i] * qx[i] + qy[i] * qy[i] + zz)
     phi = 0.0
     gl = 0.0
     gm = 0.0
+    omega = 0.0
     for i in range(k):
+        b = _FRAME + _EDGE * i
         i2 = i + 1 if i + 1 < k else 0
-        d = qx[i] * mx[j, i] + qy[i] * my[j, i]
-        t = -(qx[i] * tx[j, i] + qy[i] * ty[j, i])
+        mx = row[b + 4]
+        my = row[b + 5]
+        sk = row[b + 6]
+        d = qx[i] * mx + qy[i] * my
+        t = -(qx[i] * row[b + 2] + qy[i] * row[b + 3])
         h2 = d * d + zz
-        sk = s[j, i]
         tb = sk - t
-        da = h2 / (r[i] + t) if t > 0.0 else r[i] - t
-        db = h2 / (r[i2] + tb) if tb > 0.0 else r[i2] - tb
+        ra = r[i]
+        rb = r[i2]
+        da = h2 / (ra + t) if t > 0.0 else ra - t
+        db = h2 / (rb + tb) if tb > 0.0 else rb - tb
         dd = da + db
         if dd < _D_FLOOR:
             dd = _D_FLOOR
         big_l = math.log1p(2.0 * sk / dd)
         phi += d * big_l
-        gl -= big_l * mx[j, i]
-        gm -= big_l * my[j, i]
-    omega = 0.0
-    if z != 0.0:
+        gl -= big_l * mx
+        gm -= big_l * my
+        if not far:
+            xb = _angle_arg(tb, d, rb, c)
+            xa = _angle_arg(-t, d, ra, c)
+            omega += math.atan2(xb - xa, 1.0 + xb * xa)
+    if z == 0.0:
+        omega = 0.0
+    elif far:  # Van Oosterom–Strackee over the fan (v0, v_i, v_i+1), signed like z
+        tri = _FRAME + _EDGE * k
         ax = qx[0]
         ay = qy[0]
         ra = r[0]
@@ -65,22 +100,19 @@ def _pair(x0, x1, x2, j, origin, e1, e2, normal, vx, vy, tx, ty, mx, my, s, qx, 
             cx = qx[i + 1]
             cy = qy[i + 1]
             rc = r[i + 1]
-            triple = -z * ((ax * by - ay * bx) + (bx * cy - by * cx) + (cx * ay - cy * ax))
-            den = (
-                ra * rb * rc
-                + (ax * bx + ay * by + zz) * rc
-                + (ax * cx + ay * cy + zz) * rb
-                + (bx * cx + by * cy + zz) * ra
-            )
-            omega -= 2.0 * math.atan2(triple, den)
+            den = (ra * rb * rc + (ax * bx + ay * by + zz) * rc + (ax * cx + ay * cy + zz) * rb
+                   + (bx * cx + by * cy + zz) * ra)
+            omega -= 2.0 * math.atan2(-z * row[tri + i - 1], den)
+    elif z < 0.0:
+        omega = -omega
     phi -= z * omega
     return phi, gl, gm, -omega
 
 
 @nb.njit(cache=True)
-def _influence(pts, origin, e1, e2, normal, vx, vy, tx, ty, mx, my, s):  # noqa: ANN001, ANN202
+def _influence(pts, table):
     n = pts.shape[0]
-    m = origin.shape[0]
+    m = table.shape[0]
     phi = np.empty((n, m))
     grad = np.empty((n, m, 3))
     qx = np.empty(_MAX_K)
@@ -88,21 +120,21 @@ def _influence(pts, origin, e1, e2, normal, vx, vy, tx, ty, mx, my, s):  # noqa:
     r = np.empty(_MAX_K)
     for p in range(n):
         for j in range(m):
-            f, gl, gm, gn = _pair(pts[p, 0], pts[p, 1], pts[p, 2], j, origin, e1, e2, normal,
-                                  vx, vy, tx, ty, mx, my, s, qx, qy, r)
+            row = table[j]
+            f, gl, gm, gn = _pair(pts[p, 0], pts[p, 1], pts[p, 2], row, qx, qy, r)
             phi[p, j] = f
             for c in range(3):
-                grad[p, j, c] = gl * e1[j, c] + gm * e2[j, c] + gn * normal[j, c]
+                grad[p, j, c] = gl * row[3 + c] + gm * row[6 + c] + gn * row[9 + c]
     return phi, grad
 
 
-def _make_weighted(parallel: bool):  # noqa: ANN202
+def _make_weighted(parallel: bool):
     loop = nb.prange if parallel else range
 
     @nb.njit(cache=True, parallel=parallel)
-    def weighted(pts, w, origin, e1, e2, normal, vx, vy, tx, ty, mx, my, s, want_grad):  # noqa: ANN001, ANN202
+    def weighted(pts, w, table, want_grad):
         n = pts.shape[0]
-        m = origin.shape[0]
+        m = table.shape[0]
         out = np.zeros((n, 4))
         for p in loop(n):
             qx = np.empty(_MAX_K)
@@ -113,14 +145,14 @@ def _make_weighted(parallel: bool):  # noqa: ANN202
             acc1 = 0.0
             acc2 = 0.0
             for j in range(m):
-                f, gl, gm, gn = _pair(pts[p, 0], pts[p, 1], pts[p, 2], j, origin, e1, e2, normal,
-                                      vx, vy, tx, ty, mx, my, s, qx, qy, r)
+                row = table[j]
+                f, gl, gm, gn = _pair(pts[p, 0], pts[p, 1], pts[p, 2], row, qx, qy, r)
                 wj = w[j]
                 acc_f += wj * f
                 if want_grad:
-                    acc0 += wj * (gl * e1[j, 0] + gm * e2[j, 0] + gn * normal[j, 0])
-                    acc1 += wj * (gl * e1[j, 1] + gm * e2[j, 1] + gn * normal[j, 1])
-                    acc2 += wj * (gl * e1[j, 2] + gm * e2[j, 2] + gn * normal[j, 2])
+                    acc0 += wj * (gl * row[3] + gm * row[6] + gn * row[9])
+                    acc1 += wj * (gl * row[4] + gm * row[7] + gn * row[10])
+                    acc2 += wj * (gl * row[5] + gm * row[8] + gn * row[11])
             out[p, 0] = acc_f
             out[p, 1] = acc0
             out[p, 2] = acc1
@@ -135,54 +167,52 @@ _weighted_parallel = _make_weighted(True)
 
 
 @nb.njit(cache=True, parallel=True)
-def _normal_matrix(centres, origin, e1, e2, normal, vx, vy, tx, ty, mx, my, s):  # noqa: ANN001, ANN202
-    m = origin.shape[0]
+def _normal_matrix(centres, table):
+    m = table.shape[0]
     out = np.empty((m, m))
     for i in nb.prange(m):
         qx = np.empty(_MAX_K)
         qy = np.empty(_MAX_K)
         r = np.empty(_MAX_K)
-        n0 = normal[i, 0]
-        n1 = normal[i, 1]
-        n2 = normal[i, 2]
+        n0 = table[i, 9]
+        n1 = table[i, 10]
+        n2 = table[i, 11]
         for j in range(m):
             if i == j:
                 out[i, j] = -2.0 * math.pi
                 continue
-            _, gl, gm, gn = _pair(centres[i, 0], centres[i, 1], centres[i, 2], j, origin, e1, e2,
-                                  normal, vx, vy, tx, ty, mx, my, s, qx, qy, r)
+            row = table[j]
+            _, gl, gm, gn = _pair(centres[i, 0], centres[i, 1], centres[i, 2], row, qx, qy, r)
             out[i, j] = (
-                gl * (n0 * e1[j, 0] + n1 * e1[j, 1] + n2 * e1[j, 2])
-                + gm * (n0 * e2[j, 0] + n1 * e2[j, 1] + n2 * e2[j, 2])
-                + gn * (n0 * normal[j, 0] + n1 * normal[j, 1] + n2 * normal[j, 2])
+                gl * (n0 * row[3] + n1 * row[4] + n2 * row[5])
+                + gm * (n0 * row[6] + n1 * row[7] + n2 * row[8])
+                + gn * (n0 * row[9] + n1 * row[10] + n2 * row[11])
             )
     return out
 
 
-def _check_k(vx: np.ndarray) -> None:
-    if vx.shape[1] > _MAX_K:
+def _table(g: PanelGeometry) -> FloatArray:
+    if g.vx.shape[1] > _MAX_K:
         raise ValueError(f"the compiled kernel supports up to {_MAX_K} vertices per panel")
+    return g.table
 
 
-def _weighted(pts, w, geometry, want_grad):  # noqa: ANN001, ANN202
-    _check_k(geometry[4])
+def influence(pts: FloatArray, g: PanelGeometry) -> tuple[FloatArray, FloatArray]:
+    return _influence(pts, _table(g))
+
+
+def _weighted(pts: FloatArray, w: FloatArray, g: PanelGeometry, want_grad: bool) -> FloatArray:
     kernel = _weighted_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _weighted_serial
-    return kernel(pts, w, *geometry, want_grad)
+    return kernel(pts, w, _table(g), want_grad)
 
 
-def influence(pts, *geometry):  # noqa: ANN001, ANN201
-    _check_k(geometry[4])
-    return _influence(pts, *geometry)
+def weighted_potential(pts: FloatArray, w: FloatArray, g: PanelGeometry) -> FloatArray:
+    return _weighted(pts, w, g, False)[:, 0].copy()
 
 
-def weighted_potential(pts, w, *geometry):  # noqa: ANN001, ANN201
-    return _weighted(pts, w, geometry, False)[:, 0].copy()
+def weighted_gradient(pts: FloatArray, w: FloatArray, g: PanelGeometry) -> FloatArray:
+    return _weighted(pts, w, g, True)[:, 1:].copy()
 
 
-def weighted_gradient(pts, w, *geometry):  # noqa: ANN001, ANN201
-    return _weighted(pts, w, geometry, True)[:, 1:].copy()
-
-
-def normal_derivative_matrix(centres, *geometry):  # noqa: ANN001, ANN201
-    _check_k(geometry[4])
-    return _normal_matrix(centres, *geometry)
+def normal_derivative_matrix(centres: FloatArray, g: PanelGeometry) -> FloatArray:
+    return _normal_matrix(centres, _table(g))

@@ -20,6 +20,22 @@ normal m_k):
     L_k = ln((r_a + r_b + s_k) / (r_a + r_b - s_k)) = ∫_edge dl / R,
     Ω_n = the solid angle of S seen from x, signed like z (→ ±2π on the panel).
 
+The solid angle is also a sum over edges: with c = |z|, τ the position along
+the edge line measured from the foot of the perpendicular from p, and R the
+distance to the point at τ,
+
+    Ω = Σ_k [F_k(τ_b) - F_k(τ_a)],   F_k(τ) = atan(τ d_k (τ² + d_k²) / ((R + c)(d_k² R + c τ²)))
+
+(the in-plane angle the edge subtends minus its out-of-plane correction,
+folded into one arctangent whose denominator never changes sign), and each
+difference is taken as one atan2. It is exact to rounding near the panel,
+where the Van Oosterom–Strackee triangle formula cancels (just above the
+panel its denominator vanishes); far away the roles swap (the edge terms are
+O(1) and cancel to Ω ~ A z / r³, while every term of the triangle formula is
+positive). So points within `FAR_FACTOR` panel diameters of the centroid use
+the edge form, farther ones the triangle fan, whose triple products
+-z · (twice the triangle area) are exact because the areas are precomputed.
+
 So just outside the panel on its normal side n·grad phi' → -2π (the self term).
 
 Numerics. ``r_a + r_b - s_k`` is computed as the sum of
@@ -29,8 +45,8 @@ extensions; L_k uses log1p, so far points lose nothing either. Ω_n comes from
 the Van Oosterom–Strackee triangle formula over a fan. A point exactly in the
 panel plane gets Ω_n = 0: the right value outside the polygon, and the
 principal value (mean of the two one-sided limits) on the panel itself. On an
-edge, where the integral is genuinely singular, the logarithm is capped
-instead of returning inf.
+edge, where the gradient is genuinely (logarithmically) singular, the
+logarithm is capped instead of returning inf.
 
 Two interchangeable kernels evaluate these formulas: a compiled one (numba,
 `planner._kernels_numba`) and a pure numpy one (`planner._kernels_numpy`) that
@@ -50,6 +66,8 @@ from planner import _kernels_numpy
 
 FloatArray = NDArray[np.float64]
 Backend = Literal["numba", "numpy"]
+
+FAR_FACTOR = 4.0  # beyond this many panel diameters the solid angle uses the triangle fan
 
 try:  # numba is a declared dependency; the numpy path keeps everything working without it.
     from planner import _kernels_numba
@@ -86,6 +104,10 @@ class PanelGeometry:
     mx: FloatArray
     my: FloatArray
     s: FloatArray
+    centroid: FloatArray  # (m, 3)
+    far2: FloatArray  # (m,) squared distance beyond which the triangle fan is used
+    tri2: FloatArray  # (m, K-2) twice the signed area of fan triangle (v0, v_i, v_i+1)
+    table: FloatArray  # (m, 17 + 8K - 2) all of the above packed per panel, for the compiled kernel
 
     @property
     def size(self) -> int:
@@ -114,12 +136,22 @@ class PanelGeometry:
         s = np.hypot(ex, ey)
         tx, ty = ex / s, ey / s
         mx, my = ty, -tx  # right of the tangent = outside of a counter-clockwise ring
-        arrays = (origin, e1, e2, n, vx, vy, tx, ty, mx, my, s)
-        return cls(*(np.ascontiguousarray(a, dtype=np.float64) for a in arrays))
-
-    def as_tuple(self) -> tuple[FloatArray, ...]:
-        return (self.origin, self.e1, self.e2, self.normal, self.vx, self.vy,
-                self.tx, self.ty, self.mx, self.my, self.s)
+        centroid = verts.mean(axis=1)
+        diameter = np.max(np.linalg.norm(verts - centroid[:, None, :], axis=2), axis=1) * 2.0
+        far2 = (FAR_FACTOR * diameter) ** 2
+        ux, uy = vx[:, 1:-1] - vx[:, :1], vy[:, 1:-1] - vy[:, :1]
+        wx, wy = vx[:, 2:] - vx[:, :1], vy[:, 2:] - vy[:, :1]
+        tri2 = ux * wy - uy * wx
+        arrays = [np.ascontiguousarray(a, dtype=np.float64)
+                  for a in (origin, e1, e2, n, vx, vy, tx, ty, mx, my, s, centroid, far2, tri2)]
+        # One row per panel: frame (origin, e1, e2, n, centroid, far2, K: 17
+        # numbers), then per vertex/edge (vx, vy, tx, ty, mx, my, s), then the
+        # fan's doubled areas. One argument and one streamed row per panel
+        # for the compiled kernel instead of fourteen arrays.
+        per_edge = np.stack(arrays[4:11], axis=2).reshape(len(origin), -1)
+        k_col = np.full((len(origin), 1), float(verts.shape[1]))
+        table = np.hstack((*arrays[:4], centroid, far2[:, None], k_col, per_edge, tri2))
+        return cls(*arrays, np.ascontiguousarray(table))
 
 
 def _as_points(points: object) -> FloatArray:
@@ -131,7 +163,7 @@ def _as_points(points: object) -> FloatArray:
     return pts
 
 
-def _kernels(backend: Backend | None):  # noqa: ANN202 - module object
+def _kernels(backend: Backend | None):
     chosen = backend or default_backend()
     if chosen == "numba":
         if _kernels_numba is None:
@@ -150,7 +182,7 @@ def influence(
     Returns (phi, grad) with shapes (N, m) and (N, m, 3).
     """
     pts = _as_points(points)
-    return _kernels(backend).influence(pts, *geometry.as_tuple())
+    return _kernels(backend).influence(pts, geometry)
 
 
 def weighted_potential(
@@ -159,7 +191,7 @@ def weighted_potential(
     """Σ_j w_j phi'_j(x_i), shape (N,), without storing the (N, m) matrix."""
     pts = _as_points(points)
     w = np.ascontiguousarray(weights, dtype=np.float64)
-    return _kernels(backend).weighted_potential(pts, w, *geometry.as_tuple())
+    return _kernels(backend).weighted_potential(pts, w, geometry)
 
 
 def weighted_gradient(
@@ -168,7 +200,7 @@ def weighted_gradient(
     """Σ_j w_j grad phi'_j(x_i), shape (N, 3), without storing (N, m, 3)."""
     pts = _as_points(points)
     w = np.ascontiguousarray(weights, dtype=np.float64)
-    return _kernels(backend).weighted_gradient(pts, w, *geometry.as_tuple())
+    return _kernels(backend).weighted_gradient(pts, w, geometry)
 
 
 def normal_derivative_matrix(
@@ -179,4 +211,4 @@ def normal_derivative_matrix(
     The diagonal is the one-sided limit from outside, exactly -2π.
     """
     c = np.ascontiguousarray(centres, dtype=np.float64)
-    return _kernels(backend).normal_derivative_matrix(c, *geometry.as_tuple())
+    return _kernels(backend).normal_derivative_matrix(c, geometry)
