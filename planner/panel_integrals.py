@@ -148,7 +148,7 @@ class PanelGeometry:
         # numbers), then per vertex/edge (vx, vy, tx, ty, mx, my, s), then the
         # fan's doubled areas. One argument and one streamed row per panel
         # for the compiled kernel instead of fourteen arrays.
-        per_edge = np.stack(arrays[4:11], axis=2).reshape(len(origin), -1)
+        per_edge = np.stack(arrays[4:11], axis=2).reshape(len(origin), 7 * verts.shape[1])
         k_col = np.full((len(origin), 1), float(verts.shape[1]))
         table = np.hstack((*arrays[:4], centroid, far2[:, None], k_col, per_edge, tri2))
         return cls(*arrays, np.ascontiguousarray(table))
