@@ -61,6 +61,11 @@ def _pair(x0, x1, x2, row, qx, qy, r):
     gl = 0.0
     gm = 0.0
     omega = 0.0
+    # Near the panel Ω = Σ_k atan2(xb - xa, 1 + xa xb) = arg Π_k (1 + i xb)(1 - i xa):
+    # one atan2 per pair instead of one per edge; the product is unwrapped below.
+    pr = 1.0
+    pi = 0.0
+    inside = True
     for i in range(k):
         b = _FRAME + _EDGE * i
         i2 = i + 1 if i + 1 < k else 0
@@ -85,7 +90,22 @@ def _pair(x0, x1, x2, row, qx, qy, r):
         if not far:
             xb = _angle_arg(tb, d, rb, c)
             xa = _angle_arg(-t, d, ra, c)
-            omega += math.atan2(xb - xa, 1.0 + xb * xa)
+            re = 1.0 + xa * xb
+            im = xb - xa
+            pr, pi = pr * re - pi * im, pr * im + pi * re
+            scale = max(abs(pr), abs(pi))
+            if scale > 1e150:
+                pr /= scale
+                pi /= scale
+            if d < 0.0:
+                inside = False
+    if not far:
+        # arg is Ω modulo 2π in (-π, π]. Ω is in (0, 2π) when the projection
+        # is inside the polygon and in [0, π] outside it, so a negative arg
+        # is Ω - 2π inside, and outside either a wrap just past π or rounding below 0.
+        omega = math.atan2(pi, pr)
+        if omega < 0.0:
+            omega = omega + 2.0 * math.pi if (inside or omega < -0.5 * math.pi) else 0.0
     if z == 0.0:
         omega = 0.0
     elif far:  # Van Oosterom–Strackee over the fan (v0, v_i, v_i+1), signed like z
@@ -166,6 +186,49 @@ _weighted_serial = _make_weighted(False)
 _weighted_parallel = _make_weighted(True)
 
 
+def _make_velocity(parallel: bool):
+    loop = nb.prange if parallel else range
+
+    @nb.njit(cache=True, parallel=parallel)
+    def velocity(pts, w, table, uniform, goal, lambda_g):
+        """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x), fused."""
+        n = pts.shape[0]
+        m = table.shape[0]
+        out = np.empty((n, 3))
+        for p in loop(n):
+            qx = np.empty(_MAX_K)
+            qy = np.empty(_MAX_K)
+            r = np.empty(_MAX_K)
+            x0 = pts[p, 0]
+            x1 = pts[p, 1]
+            x2 = pts[p, 2]
+            g0 = x0 - goal[0]
+            g1 = x1 - goal[1]
+            g2 = x2 - goal[2]
+            rg = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            k = -lambda_g / (rg * rg * rg) if rg > 0.0 else -math.inf
+            acc0 = uniform[0] + k * g0
+            acc1 = uniform[1] + k * g1
+            acc2 = uniform[2] + k * g2
+            for j in range(m):
+                row = table[j]
+                _, gl, gm, gn = _pair(x0, x1, x2, row, qx, qy, r)
+                wj = w[j]
+                acc0 -= wj * (gl * row[3] + gm * row[6] + gn * row[9])
+                acc1 -= wj * (gl * row[4] + gm * row[7] + gn * row[10])
+                acc2 -= wj * (gl * row[5] + gm * row[8] + gn * row[11])
+            out[p, 0] = acc0
+            out[p, 1] = acc1
+            out[p, 2] = acc2
+        return out
+
+    return velocity
+
+
+_velocity_serial = _make_velocity(False)
+_velocity_parallel = _make_velocity(True)
+
+
 @nb.njit(cache=True, parallel=True)
 def _normal_matrix(centres, table):
     m = table.shape[0]
@@ -216,3 +279,9 @@ def weighted_gradient(pts: FloatArray, w: FloatArray, g: PanelGeometry) -> Float
 
 def normal_derivative_matrix(centres: FloatArray, g: PanelGeometry) -> FloatArray:
     return _normal_matrix(centres, _table(g))
+
+
+def flow_velocity(pts: FloatArray, w: FloatArray, g: PanelGeometry, uniform: FloatArray, goal: FloatArray,
+                  lambda_g: float) -> FloatArray:
+    kernel = _velocity_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _velocity_serial
+    return kernel(pts, w, _table(g), uniform, goal, lambda_g)

@@ -122,3 +122,14 @@ def normal_derivative_matrix(centres: FloatArray, g: PanelGeometry) -> FloatArra
         out[sl] = gl * (ni @ g.e1.T) + gm * (ni @ g.e2.T) + gn * (ni @ g.normal.T)
     np.fill_diagonal(out, -2.0 * np.pi)
     return out
+
+
+def flow_velocity(pts: FloatArray, w: FloatArray, g: PanelGeometry, uniform: FloatArray, goal: FloatArray,
+                  lambda_g: float) -> FloatArray:
+    rel = pts - goal
+    r = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = uniform + rel * (-lambda_g / (r * r * r))[:, None]
+    if g.size:
+        u -= weighted_gradient(pts, w, g)
+    return u

@@ -36,8 +36,8 @@ from planner.errors import (
 from planner.obstacles import Box
 from planner.panel_integrals import (
     PanelGeometry,
+    flow_velocity,
     normal_derivative_matrix,
-    weighted_gradient,
     weighted_potential,
 )
 from planner.panels import Panels, panels_from_boxes
@@ -205,11 +205,12 @@ class PotentialField:
 
     def velocity(self, points: object) -> FloatArray:
         """u = -grad phi at each point, shape (N, 3). Infinite at the goal itself."""
-        pts = _points(points)
-        u = self.params.U * self.flow_direction + sink_velocity(pts, self.goal, self.lambda_g)
-        if len(self.panels):
-            u -= weighted_gradient(pts, self.geometry, self.strengths)
-        return u
+        return flow_velocity(_points(points), self.geometry, self.strengths, self._uniform, self.goal,
+                             self.lambda_g)
+
+    @property
+    def _uniform(self) -> FloatArray:
+        return self.params.U * self.flow_direction
 
     def potential(self, points: object) -> FloatArray:
         """phi at each point, shape (N,). -inf at the goal itself."""

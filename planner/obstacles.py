@@ -141,39 +141,61 @@ def expand_vertices(
 ) -> FloatArray:
     """Paper Eq. 23: A' = A + b (v/|v| + w/|w| + z/|z|) for every vertex A.
 
-    ``neighbours[i]`` lists the three vertices joined to vertex i by an edge;
-    v, w, z point from those neighbours to A.
+    ``vertices`` is (..., V, 3), any number of prisms at once; ``neighbours[i]``
+    lists the three vertices joined to vertex i by an edge; v, w, z point from
+    those neighbours to A.
     """
     verts = np.asarray(vertices, dtype=float)
-    out = verts.copy()
-    for i, adjacent in enumerate(neighbours):
-        towards = verts[i] - verts[list(adjacent)]
-        out[i] += wingspan * np.sum(towards / np.linalg.norm(towards, axis=1, keepdims=True), axis=0)
+    towards = verts[..., :, None, :] - verts[..., np.asarray(neighbours), :]  # (..., V, 3, 3)
+    unit = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
+    return verts + wingspan * unit.sum(axis=-2)
+
+
+def boxes_vertices(boxes: Sequence[Box]) -> FloatArray:
+    """Corners of many boxes at once, shape (n, 8, 3), in `Box.vertices` order."""
+    centre = np.array([b.center for b in boxes], dtype=float)
+    size = np.array([b.size for b in boxes], dtype=float)
+    yaw = np.radians([b.yaw_deg for b in boxes])
+    height = np.array([b.height for b in boxes], dtype=float)
+    ring = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    lx, ly = ring[None, :, 0] * size[:, :1], ring[None, :, 1] * size[:, 1:]  # (n, 4)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    east = centre[:, :1] + c * lx - s * ly
+    north = centre[:, 1:] + s * lx + c * ly
+    out = np.empty((len(boxes), 8, 3))
+    out[:, :4, 0] = out[:, 4:, 0] = east
+    out[:, :4, 1] = out[:, 4:, 1] = north
+    out[:, :4, 2] = 0.0
+    out[:, 4:, 2] = height[:, None]
     return out
 
 
-def expanded_mirrored_vertices(box: Box, wingspan: float) -> FloatArray:
-    """The box expanded by ``wingspan`` (Eq. 23) and extended below ground to a
-    prism from -(h + b) to h + b (Sec. 3.2). Shape (8, 3)."""
-    expanded = expand_vertices(box.vertices(), _BOX_NEIGHBOURS, wingspan)
-    expanded[:4, 2] = -expanded[4:, 2]
-    return expanded
+def expanded_mirrored_vertices(boxes: Box | Sequence[Box], wingspan: float) -> FloatArray:
+    """Boxes expanded by ``wingspan`` (Eq. 23) and extended below ground to
+    prisms from -(h + b) to h + b (Sec. 3.2). Shape (8, 3) for one box,
+    (n, 8, 3) for a sequence."""
+    single = isinstance(boxes, Box)
+    verts = boxes_vertices([boxes] if single else boxes)
+    expanded = expand_vertices(verts, _BOX_NEIGHBOURS, wingspan)
+    expanded[:, :4, 2] = -expanded[:, 4:, 2]
+    return expanded[0] if single else expanded
 
 
 def box_faces(vertices: FloatArray) -> FloatArray:
-    """The six faces of a box-shaped prism as vertex rings, shape (6, 4, 3),
-    each counter-clockwise seen from outside."""
-    return np.asarray(vertices, dtype=float)[np.array(_BOX_FACES)]
+    """The six faces of box-shaped prisms as vertex rings: (..., 8, 3) ->
+    (..., 6, 4, 3), each counter-clockwise seen from outside."""
+    return np.asarray(vertices, dtype=float)[..., np.array(_BOX_FACES), :]
 
 
 def subdivide_quad(quad: FloatArray, k: int, l: int) -> FloatArray:
-    """Split a planar parallelogram (4, 3) into k x l parallelograms, shape
-    (k*l, 4, 3), keeping the vertex orientation. k runs along the first edge
-    (v0 -> v1), l along the last (v0 -> v3)."""
+    """Split planar parallelograms (..., 4, 3) into k x l parallelograms each,
+    shape (..., k*l, 4, 3), keeping the vertex orientation. k runs along the
+    first edge (v0 -> v1), l along the last (v0 -> v3)."""
     if k < 1 or l < 1:
         raise ValueError(f"subdivision counts must be >= 1, got {(k, l)}")
-    v0, v1, v3 = quad[0], quad[1], quad[3]
+    quad = np.asarray(quad, dtype=float)
+    v0, v1, v3 = quad[..., 0:1, :], quad[..., 1:2, :], quad[..., 3:4, :]
     du, dv = (v1 - v0) / k, (v3 - v0) / l
     i, j = np.meshgrid(np.arange(k), np.arange(l), indexing="ij")
-    corner = v0 + i.reshape(-1, 1) * du + j.reshape(-1, 1) * dv
-    return np.stack((corner, corner + du, corner + du + dv, corner + dv), axis=1)
+    corner = v0 + i.reshape(-1, 1) * du + j.reshape(-1, 1) * dv  # (..., k*l, 3)
+    return np.stack((corner, corner + du, corner + du + dv, corner + dv), axis=-2)

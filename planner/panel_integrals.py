@@ -212,3 +212,23 @@ def normal_derivative_matrix(
     """
     c = np.ascontiguousarray(centres, dtype=np.float64)
     return _kernels(backend).normal_derivative_matrix(c, geometry)
+
+
+def flow_velocity(
+    points: object,
+    geometry: PanelGeometry,
+    weights: FloatArray,
+    uniform: FloatArray,
+    goal: FloatArray,
+    lambda_g: float,
+    backend: Backend | None = None,
+) -> FloatArray:
+    """The whole flow in one pass: uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x).
+
+    Shape (N, 3). Fused so a single-point query pays one call, not four.
+    """
+    pts = _as_points(points)
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    uni = np.ascontiguousarray(uniform, dtype=np.float64)
+    x_g = np.ascontiguousarray(goal, dtype=np.float64)
+    return _kernels(backend).flow_velocity(pts, w, geometry, uni, x_g, float(lambda_g))

@@ -79,12 +79,7 @@ def panels_from_boxes(
     if not boxes:
         return Panels.empty()
     k, l = subdivide
-    quads: list[FloatArray] = []
-    owner: list[int] = []
-    for index, box in enumerate(boxes):
-        faces = box_faces(expanded_mirrored_vertices(box, wingspan))
-        for face in faces:
-            parts = subdivide_quad(face, k, l)
-            quads.append(parts)
-            owner.extend([index] * len(parts))
-    return Panels.from_vertices(np.concatenate(quads), np.asarray(owner))
+    faces = box_faces(expanded_mirrored_vertices(boxes, wingspan))  # (n, 6, 4, 3)
+    parts = subdivide_quad(faces, k, l) if (k, l) != (1, 1) else faces[:, :, None]
+    owner = np.repeat(np.arange(len(boxes)), 6 * k * l)
+    return Panels.from_vertices(parts.reshape(-1, 4, 3), owner)

@@ -43,7 +43,7 @@ def test_eq23_moves_every_face_out_by_exactly_the_wingspan(rng):
             n /= np.linalg.norm(n)
             # the new face is parallel to the old one, b further out along the outward normal
             offsets = (face_new - face_old[0]) @ n
-            np.testing.assert_allclose(offsets, b, atol=1e-9 * max(box.size + (box.height,)))
+            np.testing.assert_allclose(offsets, b, atol=1e-9 * max((*box.size, box.height)))
 
 
 def test_ground_mirror_spans_minus_to_plus_height_plus_wingspan(rng):

@@ -1,0 +1,194 @@
+"""`panelnav bench planner`: speed of the field solve and of velocity queries.
+
+Every number is measured in this run, next to its baselines, so the ratios
+hold even on a noisy machine:
+
+- compiled: the numba kernels (the default path);
+- numpy: the pure-numpy broadcast kernels (same formulas);
+- python: a plain Python loop over panels and edges (the same formulas, the
+  compiled kernel's pair function run as ordinary Python);
+- quadrature: scipy adaptive cubature per matrix entry, timed on a sample of
+  entries and scaled to the whole matrix (a full run would take hours).
+
+Times are the best of ``repeats`` runs (the least disturbed), except single-
+point velocity, which is the mean over many calls.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from planner import Box, FieldParams, PotentialField
+from planner import _kernels_numba as kn
+from planner.field import _points, sink_velocity
+from planner.quadrature import rectangle_integrals
+
+
+def bench_boxes(n: int, seed: int = 0) -> tuple[list[Box], np.ndarray, np.ndarray]:
+    """n non-overlapping boxes on a 2 km x (0.4 km per 10 boxes) strip between start and goal."""
+    rng = np.random.default_rng(seed)
+    boxes: list[Box] = []
+    width = max(600.0, 40.0 * n)
+    while len(boxes) < n:
+        c = (rng.uniform(-width / 2, width / 2), rng.uniform(-1800, -200))
+        b = Box(c, tuple(rng.uniform(20, 150, 2)), rng.uniform(20, 500), rng.uniform(0, 180))
+        r = 0.5 * math.hypot(*b.size)
+        if all(math.hypot(c[0] - o.center[0], c[1] - o.center[1]) > r + 0.5 * math.hypot(*o.size) + 5
+               for o in boxes):
+            boxes.append(b)
+    return boxes, np.array([0.0, 0.0, 180.0]), np.array([0.0, -2000.0, 150.0])
+
+
+def _best(fn: Callable[[], object], repeats: int) -> float:
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _mean(fn: Callable[[], object], seconds: float = 0.3, max_calls: int = 20000) -> float:
+    fn()
+    calls, t0 = 0, time.perf_counter()
+    while calls < max_calls and time.perf_counter() - t0 < seconds:
+        fn()
+        calls += 1
+    return (time.perf_counter() - t0) / calls
+
+
+def _python_matrix(field: PotentialField) -> np.ndarray:
+    """P_ij by a plain Python loop over panels (and, inside, edges)."""
+    rows = [row.tolist() for row in field.geometry.table]
+    centres = field.panels.centres.tolist()
+    normals = field.panels.normals.tolist()
+    pair = kn._pair.py_func
+    q1, q2, q3 = [0.0] * 8, [0.0] * 8, [0.0] * 8
+    m = len(rows)
+    out = [[0.0] * m for _ in range(m)]
+    for i in range(m):
+        x, n = centres[i], normals[i]
+        for j in range(m):
+            if i == j:
+                out[i][j] = -2.0 * math.pi
+                continue
+            r = rows[j]
+            _, gl, gm, gn = pair(x[0], x[1], x[2], r, q1, q2, q3)
+            out[i][j] = sum(n[c] * (gl * r[3 + c] + gm * r[6 + c] + gn * r[9 + c]) for c in range(3))
+    return np.array(out)
+
+
+def _python_velocity(field: PotentialField, point: list[float]) -> list[float]:
+    rows = [row.tolist() for row in field.geometry.table]
+    pair = kn._pair.py_func
+    q1, q2, q3 = [0.0] * 8, [0.0] * 8, [0.0] * 8
+    acc = [0.0, 0.0, 0.0]
+    for lam, r in zip(field.strengths.tolist(), rows, strict=True):
+        _, gl, gm, gn = pair(point[0], point[1], point[2], r, q1, q2, q3)
+        for c in range(3):
+            acc[c] -= lam * (gl * r[3 + c] + gm * r[6 + c] + gn * r[9 + c])
+    base = field.params.U * field.flow_direction + sink_velocity(
+        np.array([point]), field.goal, field.lambda_g)[0]
+    return (base + np.array(acc)).tolist()
+
+
+def _quadrature_entry_time(field: PotentialField, samples: int, rng: np.random.Generator) -> float:
+    m = len(field.panels)
+    t0 = time.perf_counter()
+    for _ in range(samples):
+        i, j = rng.integers(m), rng.integers(m)
+        while j == i:
+            j = rng.integers(m)
+        rectangle_integrals(field.panels.centres[i], field.panels.vertices[j])
+    return (time.perf_counter() - t0) / samples
+
+
+def _numpy_velocity(field: PotentialField) -> Callable[[np.ndarray], np.ndarray]:
+    from planner import _kernels_numpy
+
+    def velocity(points: np.ndarray) -> np.ndarray:
+        pts = _points(points)
+        u = field.params.U * field.flow_direction + sink_velocity(pts, field.goal, field.lambda_g)
+        return u - _kernels_numpy.weighted_gradient(pts, field.strengths, field.geometry)
+
+    return velocity
+
+
+def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
+    """Measure and return every case; see the module docstring."""
+    rng = np.random.default_rng(1)
+    sizes = [1, 10, 50] if quick else [1, 10, 50, 100]
+    sub_sizes = [1, 10] if quick else [1, 10, 50]
+    many = rng.uniform([-400, -2100, 0], [400, 100, 500], size=(2000 if quick else 10000, 3))
+    one = np.array([[5.0, -150.0, 185.0]])
+    warm_boxes, s, g = bench_boxes(2)
+    PotentialField.solve(warm_boxes, s, g).velocity(many[:100])  # compile / load caches first
+    cases = []
+    for sub, counts in (((1, 1), sizes), ((3, 3), sub_sizes)):
+        for n in counts:
+            boxes, start, goal = bench_boxes(n)
+            params = FieldParams(subdivide=sub)
+            field = PotentialField.solve(boxes, start, goal, params)
+            case: dict[str, Any] = {
+                "boxes": n, "subdivide": f"{sub[0]}x{sub[1]}", "panels": len(field.panels),
+                "solve_s": _best(lambda b=boxes, st=start, go=goal, p=params: PotentialField.solve(b, st, go, p),
+                                 repeats),
+                "velocity_1pt_s": _mean(lambda f=field: f.velocity(one)),
+                "velocity_many_s": _best(lambda f=field: f.velocity(many), max(1, repeats // 2)),
+                "many_points": len(many),
+            }
+            if sub == (1, 1) and n in (10, 50):
+                vel_np = _numpy_velocity(field)
+                case["numpy_velocity_many_s"] = _best(lambda v=vel_np: v(many), 1)
+                case["numpy_velocity_1pt_s"] = _mean(lambda v=vel_np: v(one), 0.2, 2000)
+                from planner import _kernels_numpy
+
+                case["numpy_matrix_s"] = _best(
+                    lambda f=field: _kernels_numpy.normal_derivative_matrix(f.panels.centres, f.geometry), 1)
+                if not quick or n == 10:
+                    case["python_matrix_s"] = _best(lambda f=field: _python_matrix(f), 1)
+                    case["python_velocity_1pt_s"] = _best(lambda f=field: _python_velocity(f, one[0].tolist()), 3)
+                entry = _quadrature_entry_time(field, 20 if quick else 60, rng)
+                case["quadrature_entry_s"] = entry
+                case["quadrature_matrix_s_estimated"] = entry * len(field.panels) * (len(field.panels) - 1)
+            cases.append(case)
+    return {"cases": cases, "backend": "numba", "machine_note": "best of repeats; 1-point velocity is a mean"}
+
+
+def _fmt(seconds: float) -> str:
+    if seconds < 1e-3:
+        return f"{seconds * 1e6:.1f} µs"
+    if seconds < 1.0:
+        return f"{seconds * 1e3:.2f} ms"
+    return f"{seconds:.2f} s"
+
+
+def format_results(results: dict[str, Any]) -> str:
+    lines = ["boxes  sub  panels      solve   velocity(1 pt)   velocity(N pts)"]
+    for c in results["cases"]:
+        lines.append(f"{c['boxes']:>5}  {c['subdivide']}  {c['panels']:>6}  {_fmt(c['solve_s']):>9}"
+                     f"   {_fmt(c['velocity_1pt_s']):>14}   {_fmt(c['velocity_many_s']):>10} ({c['many_points']})")
+    lines.append("")
+    lines.append("baselines, same run (ratio = baseline / compiled):")
+    for c in results["cases"]:
+        if "numpy_matrix_s" not in c:
+            continue
+        m = c["panels"]
+        matrix_compiled = c["solve_s"]
+        lines.append(f"  {c['boxes']} boxes ({m} panels):")
+        lines.append(f"    numpy P matrix {_fmt(c['numpy_matrix_s'])}; numpy velocity N pts "
+                     f"{_fmt(c['numpy_velocity_many_s'])} (x{c['numpy_velocity_many_s'] / c['velocity_many_s']:.1f}),"
+                     f" 1 pt {_fmt(c['numpy_velocity_1pt_s'])} (x{c['numpy_velocity_1pt_s'] / c['velocity_1pt_s']:.1f})")
+        if "python_matrix_s" in c:
+            lines.append(f"    python loop P matrix {_fmt(c['python_matrix_s'])} "
+                         f"(x{c['python_matrix_s'] / matrix_compiled:.0f} of the whole compiled solve);"
+                         f" velocity 1 pt {_fmt(c['python_velocity_1pt_s'])}"
+                         f" (x{c['python_velocity_1pt_s'] / c['velocity_1pt_s']:.0f})")
+        lines.append(f"    quadrature {_fmt(c['quadrature_entry_s'])} per entry -> P matrix "
+                     f"~{_fmt(c['quadrature_matrix_s_estimated'])} (x{c['quadrature_matrix_s_estimated'] / matrix_compiled:.0f})")
+    return "\n".join(lines)
