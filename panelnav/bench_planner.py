@@ -26,6 +26,7 @@ import numpy as np
 from planner import Box, FieldParams, PotentialField
 from planner import _kernels_numba as kn
 from planner.field import _points, sink_velocity
+from planner.panel_integrals import normal_derivative_matrix
 from planner.quadrature import rectangle_integrals
 
 
@@ -122,9 +123,9 @@ def _numpy_velocity(field: PotentialField) -> Callable[[np.ndarray], np.ndarray]
 def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
     """Measure and return every case; see the module docstring."""
     rng = np.random.default_rng(1)
-    sizes = [1, 10, 50] if quick else [1, 10, 50, 100]
-    sub_sizes = [1, 10] if quick else [1, 10, 50]
-    many = rng.uniform([-400, -2100, 0], [400, 100, 500], size=(2000 if quick else 10000, 3))
+    sizes = [1, 10] if quick else [1, 10, 50, 100]
+    sub_sizes = [1] if quick else [1, 10, 50]
+    many = rng.uniform([-400, -2100, 0], [400, 100, 500], size=(500 if quick else 10000, 3))
     one = np.array([[5.0, -150.0, 185.0]])
     warm_boxes, s, g = bench_boxes(2)
     PotentialField.solve(warm_boxes, s, g).velocity(many[:100])  # compile / load caches first
@@ -138,11 +139,12 @@ def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
                 "boxes": n, "subdivide": f"{sub[0]}x{sub[1]}", "panels": len(field.panels),
                 "solve_s": _best(lambda b=boxes, st=start, go=goal, p=params: PotentialField.solve(b, st, go, p),
                                  repeats),
+                "matrix_s": _best(lambda f=field: normal_derivative_matrix(f.geometry, f.panels.centres), repeats),
                 "velocity_1pt_s": _mean(lambda f=field: f.velocity(one)),
                 "velocity_many_s": _best(lambda f=field: f.velocity(many), max(1, repeats // 2)),
                 "many_points": len(many),
             }
-            if sub == (1, 1) and n in (10, 50):
+            if sub == (1, 1) and n in (10, 50):  # baselines: the python loop is too slow beyond 300 panels
                 vel_np = _numpy_velocity(field)
                 case["numpy_velocity_many_s"] = _best(lambda v=vel_np: v(many), 1)
                 case["numpy_velocity_1pt_s"] = _mean(lambda v=vel_np: v(one), 0.2, 2000)
@@ -150,10 +152,9 @@ def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
 
                 case["numpy_matrix_s"] = _best(
                     lambda f=field: _kernels_numpy.normal_derivative_matrix(f.panels.centres, f.geometry), 1)
-                if not quick or n == 10:
-                    case["python_matrix_s"] = _best(lambda f=field: _python_matrix(f), 1)
-                    case["python_velocity_1pt_s"] = _best(lambda f=field: _python_velocity(f, one[0].tolist()), 3)
-                entry = _quadrature_entry_time(field, 20 if quick else 60, rng)
+                case["python_matrix_s"] = _best(lambda f=field: _python_matrix(f), 1)
+                case["python_velocity_1pt_s"] = _best(lambda f=field: _python_velocity(f, one[0].tolist()), 3)
+                entry = _quadrature_entry_time(field, 10 if quick else 60, rng)
                 case["quadrature_entry_s"] = entry
                 case["quadrature_matrix_s_estimated"] = entry * len(field.panels) * (len(field.panels) - 1)
             cases.append(case)
@@ -169,26 +170,26 @@ def _fmt(seconds: float) -> str:
 
 
 def format_results(results: dict[str, Any]) -> str:
-    lines = ["boxes  sub  panels      solve   velocity(1 pt)   velocity(N pts)"]
+    lines = ["boxes  sub  panels      solve  (P matrix)   velocity(1 pt)   velocity(N pts)"]
     for c in results["cases"]:
         lines.append(f"{c['boxes']:>5}  {c['subdivide']}  {c['panels']:>6}  {_fmt(c['solve_s']):>9}"
-                     f"   {_fmt(c['velocity_1pt_s']):>14}   {_fmt(c['velocity_many_s']):>10} ({c['many_points']})")
+                     f"  ({_fmt(c['matrix_s']):>8})   {_fmt(c['velocity_1pt_s']):>14}"
+                     f"   {_fmt(c['velocity_many_s']):>10} ({c['many_points']})")
     lines.append("")
-    lines.append("baselines, same run (ratio = baseline / compiled):")
+    lines.append("baselines, same run (xR = baseline time / compiled time):")
     for c in results["cases"]:
         if "numpy_matrix_s" not in c:
             continue
-        m = c["panels"]
-        matrix_compiled = c["solve_s"]
-        lines.append(f"  {c['boxes']} boxes ({m} panels):")
-        lines.append(f"    numpy P matrix {_fmt(c['numpy_matrix_s'])}; numpy velocity N pts "
-                     f"{_fmt(c['numpy_velocity_many_s'])} (x{c['numpy_velocity_many_s'] / c['velocity_many_s']:.1f}),"
-                     f" 1 pt {_fmt(c['numpy_velocity_1pt_s'])} (x{c['numpy_velocity_1pt_s'] / c['velocity_1pt_s']:.1f})")
-        if "python_matrix_s" in c:
-            lines.append(f"    python loop P matrix {_fmt(c['python_matrix_s'])} "
-                         f"(x{c['python_matrix_s'] / matrix_compiled:.0f} of the whole compiled solve);"
-                         f" velocity 1 pt {_fmt(c['python_velocity_1pt_s'])}"
-                         f" (x{c['python_velocity_1pt_s'] / c['velocity_1pt_s']:.0f})")
-        lines.append(f"    quadrature {_fmt(c['quadrature_entry_s'])} per entry -> P matrix "
-                     f"~{_fmt(c['quadrature_matrix_s_estimated'])} (x{c['quadrature_matrix_s_estimated'] / matrix_compiled:.0f})")
+
+        def vs(key: str, ref: str, c: dict[str, Any] = c) -> str:
+            return f"{_fmt(c[key])} (x{c[key] / c[ref]:.1f})"
+
+        lines.append(f"  {c['boxes']} boxes ({c['panels']} panels):")
+        lines.append(f"    numpy:      P matrix {vs('numpy_matrix_s', 'matrix_s')}, velocity N pts "
+                     f"{vs('numpy_velocity_many_s', 'velocity_many_s')}, "
+                     f"1 pt {vs('numpy_velocity_1pt_s', 'velocity_1pt_s')}")
+        lines.append(f"    python:     P matrix {vs('python_matrix_s', 'matrix_s')}, "
+                     f"velocity 1 pt {vs('python_velocity_1pt_s', 'velocity_1pt_s')}")
+        lines.append(f"    quadrature: {_fmt(c['quadrature_entry_s'])} per entry, P matrix "
+                     f"~{vs('quadrature_matrix_s_estimated', 'matrix_s')} (scaled from a sample)")
     return "\n".join(lines)

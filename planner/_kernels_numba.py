@@ -229,29 +229,38 @@ _velocity_serial = _make_velocity(False)
 _velocity_parallel = _make_velocity(True)
 
 
-@nb.njit(cache=True, parallel=True)
-def _normal_matrix(centres, table):
-    m = table.shape[0]
-    out = np.empty((m, m))
-    for i in nb.prange(m):
-        qx = np.empty(_MAX_K)
-        qy = np.empty(_MAX_K)
-        r = np.empty(_MAX_K)
-        n0 = table[i, 9]
-        n1 = table[i, 10]
-        n2 = table[i, 11]
-        for j in range(m):
-            if i == j:
-                out[i, j] = -2.0 * math.pi
-                continue
-            row = table[j]
-            _, gl, gm, gn = _pair(centres[i, 0], centres[i, 1], centres[i, 2], row, qx, qy, r)
-            out[i, j] = (
-                gl * (n0 * row[3] + n1 * row[4] + n2 * row[5])
-                + gm * (n0 * row[6] + n1 * row[7] + n2 * row[8])
-                + gn * (n0 * row[9] + n1 * row[10] + n2 * row[11])
-            )
-    return out
+def _make_normal_matrix(parallel: bool):
+    loop = nb.prange if parallel else range
+
+    @nb.njit(cache=True, parallel=parallel)
+    def normal_matrix(centres, table):
+        m = table.shape[0]
+        out = np.empty((m, m))
+        for i in loop(m):
+            qx = np.empty(_MAX_K)
+            qy = np.empty(_MAX_K)
+            r = np.empty(_MAX_K)
+            n0 = table[i, 9]
+            n1 = table[i, 10]
+            n2 = table[i, 11]
+            for j in range(m):
+                if i == j:
+                    out[i, j] = -2.0 * math.pi
+                    continue
+                row = table[j]
+                _, gl, gm, gn = _pair(centres[i, 0], centres[i, 1], centres[i, 2], row, qx, qy, r)
+                out[i, j] = (
+                    gl * (n0 * row[3] + n1 * row[4] + n2 * row[5])
+                    + gm * (n0 * row[6] + n1 * row[7] + n2 * row[8])
+                    + gn * (n0 * row[9] + n1 * row[10] + n2 * row[11])
+                )
+        return out
+
+    return normal_matrix
+
+
+_normal_matrix_serial = _make_normal_matrix(False)
+_normal_matrix_parallel = _make_normal_matrix(True)
 
 
 def _table(g: PanelGeometry) -> FloatArray:
@@ -278,7 +287,8 @@ def weighted_gradient(pts: FloatArray, w: FloatArray, g: PanelGeometry) -> Float
 
 
 def normal_derivative_matrix(centres: FloatArray, g: PanelGeometry) -> FloatArray:
-    return _normal_matrix(centres, _table(g))
+    kernel = _normal_matrix_parallel if centres.shape[0] >= _PARALLEL_MIN_POINTS else _normal_matrix_serial
+    return kernel(centres, _table(g))
 
 
 def flow_velocity(pts: FloatArray, w: FloatArray, g: PanelGeometry, uniform: FloatArray, goal: FloatArray,

@@ -1,0 +1,20 @@
+"""`panelnav bench planner --quick` runs and reports every case it promises
+(timings are reported, never asserted: see the README's Benchmarks)."""
+
+from __future__ import annotations
+
+from panelnav.bench_planner import format_results, run_planner_bench
+
+
+def test_quick_planner_bench_reports_all_cases_and_baselines():
+    results = run_planner_bench(quick=True, repeats=1)
+    cases = results["cases"]
+    assert [(c["boxes"], c["subdivide"]) for c in cases] == [(1, "1x1"), (10, "1x1"), (1, "3x3")]
+    assert [c["panels"] for c in cases] == [6, 60, 54]
+    for c in cases:
+        assert c["solve_s"] > 0 and c["velocity_1pt_s"] > 0 and c["velocity_many_s"] > 0
+    baseline = cases[1]
+    for key in ("numpy_matrix_s", "python_matrix_s", "python_velocity_1pt_s", "quadrature_matrix_s_estimated"):
+        assert baseline[key] > 0
+    text = format_results(results)
+    assert "baselines, same run" in text and "quadrature" in text
