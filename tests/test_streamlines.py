@@ -43,3 +43,12 @@ def test_streamline_reaches_goal_without_entering_an_obstacle_paper_set(name):
     sc = load_scenario(SCENARIOS / f"{name}.yaml")
     clearance = check_streamline(sc.boxes(), sc.start.position_m, sc.goals[0], sc.planner.field_params())
     assert clearance > 0
+
+
+def test_subdivision_frees_the_streamline_trapped_by_face_periphery_inflow():
+    """Random field 113 of tests.fields (8 boxes): with one panel per face the
+    particle stalls 4.4 m from box 6, where inflow at the face periphery meets
+    the outflow around the centre (the weakness the paper admits in Sec. 5;
+    1 of 300 such fields). Splitting faces 3 x 3 puts collocation points there."""
+    boxes, start, goal = random_field(113)
+    assert check_streamline(boxes, start, goal, FieldParams(subdivide=(3, 3))) > 0
