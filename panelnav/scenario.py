@@ -12,8 +12,13 @@ from typing import Annotated
 
 import msgspec
 
+from panelnav.config_io import decode_yaml_file
 from panelnav.errors import ConfigError
 from planner import Box, FieldParams
+from planner.local_map import MapParams
+from planner.mission import MissionParams
+from sim_vehicle.aircraft import AircraftParams, load_aircraft
+from sim_vehicle.range_finder import SensorParams
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -65,8 +70,20 @@ class PlannerSpec(msgspec.Struct, forbid_unknown_fields=True):
                            lambda_g_empty=self.lambda_g_empty)
 
 
+class WindSpec(msgspec.Struct, forbid_unknown_fields=True):
+    """Mean wind, the vector the air moves along (ENU, m/s)."""
+
+    mean_mps: Vec3 = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+class TurbulenceSpec(msgspec.Struct, forbid_unknown_fields=True):
+    """Dryden turbulence (MIL-F-8785C low altitude); w20 = wind speed at 20 ft."""
+
+    w20_mps: NonNegative = 0.0
+
+
 class Scenario(msgspec.Struct, forbid_unknown_fields=True):
-    """One mission: where, what is in the way, where to go, how to plan."""
+    """One mission: where, what is in the way, where to go, how to plan and fly."""
 
     name: str
     home: Home
@@ -75,42 +92,47 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True):
     obstacles: list[ObstacleSpec] = msgspec.field(default_factory=list)
     planner: PlannerSpec = msgspec.field(default_factory=PlannerSpec)
     description: str = ""
+    aircraft: str = "antex-x02"  # a name in configs/aircraft/, or a path relative to this file
+    wind: WindSpec = msgspec.field(default_factory=WindSpec)
+    turbulence: TurbulenceSpec = msgspec.field(default_factory=TurbulenceSpec)
+    sensor: SensorParams = msgspec.field(default_factory=SensorParams)
+    map: MapParams = msgspec.field(default_factory=MapParams)
+    mission: MissionParams = msgspec.field(default_factory=MissionParams)
+    time_limit_s: Annotated[float, msgspec.Meta(gt=0.0, le=86400.0)] = 600.0
+    seed: int = 0
+    source: str = ""  # the file it was read from (set by the loader)
+    aircraft_params: AircraftParams | None = None  # resolved by the loader
 
     def boxes(self) -> list[Box]:
         return [Box(tuple(o.center), tuple(o.size), o.height, o.yaw_deg) for o in self.obstacles]
 
 
+AIRCRAFT_DIR = Path(__file__).resolve().parents[1] / "configs" / "aircraft"
+
+
+def resolve_aircraft(value: str, base: Path) -> Path:
+    """An aircraft reference: a bare name is a file in configs/aircraft/, anything
+    else a path relative to the scenario's folder."""
+    if "/" not in value and not value.endswith((".yaml", ".yml")):
+        return AIRCRAFT_DIR / f"{value}.yaml"
+    return (base / value).resolve()
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file.
+    """Read and validate a scenario file and the aircraft file it names
+    (relative to the scenario's folder).
 
     Raises:
         ConfigError: unreadable file, invalid YAML, or a value that does not
             fit the schema (the message names file and key).
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read scenario file ({exc.strerror})") from None
-    try:
-        scenario = msgspec.yaml.decode(raw, type=Scenario)
-    except msgspec.ValidationError as exc:
-        raise ConfigError(f"{path}: {_explain(str(exc))}") from None
-    except msgspec.DecodeError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    scenario = decode_yaml_file(path, Scenario)
     try:
         scenario.boxes()
         scenario.planner.field_params()
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+    scenario.source = str(path)
+    scenario.aircraft_params = load_aircraft(resolve_aircraft(scenario.aircraft, path.parent))
     return scenario
-
-
-def _explain(message: str) -> str:
-    """msgspec says 'Expected `float`, got `str` - at `$.obstacles[0].height`';
-    put the key first, as a person reads it."""
-    if " - at `$" in message:
-        what, _, where = message.partition(" - at `$")
-        key = where.rstrip("`").lstrip(".") or "(top level)"
-        return f"key '{key}': {what}"
-    return message

@@ -13,4 +13,5 @@ obstacles:
   - {center: [20.0, -850.0], size: [500.0, 100.0], height: 220.0, yaw_deg: 0.0}
   - {center: [90.0, -1250.0], size: [200.0, 120.0], height: 300.0, yaw_deg: 20.0}
   - {center: [-80.0, -1600.0], size: [200.0, 120.0], height: 250.0, yaw_deg: -15.0}
+aircraft: antex-x02
 planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.5, wingspan: 2.415, subdivide: [1, 1]}

@@ -11,4 +11,5 @@ obstacles:
   - {center: [-160.0, -900.0], size: [700.0, 60.0], height: 1000.0, yaw_deg: 92.0}
   - {center: [160.0, -900.0], size: [700.0, 60.0], height: 1000.0, yaw_deg: 88.0}
   - {center: [-60.0, -1300.0], size: [150.0, 60.0], height: 1000.0, yaw_deg: 0.0}
+aircraft: antex-x02
 planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.5, wingspan: 2.415, subdivide: [1, 1]}

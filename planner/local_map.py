@@ -1,0 +1,209 @@
+"""The local map (paper Sec. 4.1): a square height grid centred on the UAV,
+updated from range-finder hits, and the boxes it implies.
+
+- The grid (600 m side, 20 m cells by default) is aligned with world cells and
+  scrolls with the UAV: cells that leave the window are forgotten, cells that
+  stay keep their value.
+- A cell holds the height of the obstacle column in it.
+- Clusters of occupied cells (8-connected) become boxes: the minimum-area
+  rectangle around the cluster's cells (shapely), as tall as the cluster.
+
+Heights are estimated conservatively. A beam that hits a side face proves
+only that the column is at least that tall; the top is *seen* when the next
+beam up passes over the column (misses it, or hits something farther away).
+Then the column's height is taken as the upper beam's height above the hit
+(an upper bound: the top lies between the two beams). If the top is not seen
+(the upper beam hits the same column, or the hit is in the top row of the
+fan), the column is taken to reach the top of the sensor's view at that
+distance, origin height + distance · tan(max elevation) — unless
+``unseen_top = "hit"``, which keeps the highest hit as the paper's sensor did.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+from shapely import MultiPoint
+
+from planner.obstacles import Box
+
+FloatArray = NDArray[np.float64]
+
+
+class ScanLike(Protocol):
+    """What the map needs of a scan (sim_vehicle.range_finder.Scan provides it)."""
+
+    origin: FloatArray
+    azimuth_rad: FloatArray
+    elevation_rad: FloatArray
+    range_m: FloatArray
+    points: FloatArray
+    elevation_max_rad: float
+    resolution_rad: float
+
+
+class MapParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Local map geometry and the height rule."""
+
+    size_m: float = 600.0
+    cell_m: float = 20.0
+    unseen_top: Literal["sensor_top", "hit"] = "sensor_top"
+
+    def __post_init__(self) -> None:
+        if not (self.cell_m > 0 and self.size_m >= 2 * self.cell_m):
+            raise ValueError("map: need cell_m > 0 and size_m >= 2 * cell_m")
+
+
+@dataclass(frozen=True)
+class MapBox:
+    """A box from the map and the cells it came from."""
+
+    box: Box
+    cells: int
+
+
+class LocalMap:
+    """Scrolling height grid; see the module docstring for the rules."""
+
+    def __init__(self, params: MapParams | None = None) -> None:
+        self.params = params or MapParams()
+        self.n = round(self.params.size_m / self.params.cell_m)
+        self.hit_max = np.zeros((self.n, self.n))  # highest hit per cell
+        self.seen_top = np.zeros((self.n, self.n))  # upper bound from a seen top (0: none)
+        self.sensor_top = np.zeros((self.n, self.n))  # fan-top bound from unseen tops (0: none)
+        self.anchor = (0, 0)  # world cell index of grid cell [0, 0]
+        self._centred = False
+        self._boxes: list[Box] | None = []
+
+    # -- window ---------------------------------------------------------------
+    def world_cell(self, east: FloatArray, north: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        c = self.params.cell_m
+        return np.floor(np.asarray(east) / c).astype(np.int64), np.floor(np.asarray(north) / c).astype(np.int64)
+
+    def recentre(self, position: FloatArray) -> None:
+        """Scroll so the UAV's cell is at the centre; keep what stays inside."""
+        ie, jn = self.world_cell(position[0], position[1])
+        new = (int(ie) - self.n // 2, int(jn) - self.n // 2)
+        if self._centred and new == self.anchor:
+            return
+        if self._centred:
+            di, dj = new[0] - self.anchor[0], new[1] - self.anchor[1]
+            for name in ("hit_max", "seen_top", "sensor_top"):
+                setattr(self, name, _shift(getattr(self, name), di, dj))
+            self._boxes = None
+        self.anchor, self._centred = new, True
+
+    # -- update ---------------------------------------------------------------
+    def update(self, scan: ScanLike) -> None:
+        """Add one scan's hits (the map must have been centred first)."""
+        if scan.range_m.shape[0] == 0:
+            return
+        if not self._centred:
+            self.recentre(scan.origin)
+        cell = self.params.cell_m
+        z_hit = scan.points[:, 2]
+        horizontal = scan.range_m * np.cos(scan.elevation_rad)
+        upper_range = _upper_beam_range(scan)
+        upper_el = scan.elevation_rad + scan.resolution_rad
+        in_top_row = upper_el > scan.elevation_max_rad + 1e-9
+        upper_horizontal = upper_range * np.cos(upper_el)
+        same_column = np.isfinite(upper_range) & (np.abs(upper_horizontal - horizontal) < cell * math.sqrt(2.0))
+        top_seen = ~in_top_row & ~same_column
+        z_upper = scan.origin[2] + horizontal * np.tan(np.minimum(upper_el, 0.5 * math.pi - 1e-6))
+        z_fan = scan.origin[2] + horizontal * math.tan(scan.elevation_max_rad)
+
+        ie, jn = self.world_cell(scan.points[:, 0], scan.points[:, 1])
+        i, j = ie - self.anchor[0], jn - self.anchor[1]
+        inside = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
+        if not inside.any():
+            return
+        i, j = i[inside], j[inside]
+        before = (self.hit_max.copy(), self.seen_top.copy(), self.sensor_top.copy())
+        np.maximum.at(self.hit_max, (i, j), z_hit[inside])
+        seen = top_seen[inside]
+        np.maximum.at(self.seen_top, (i[seen], j[seen]), np.maximum(z_upper[inside][seen], z_hit[inside][seen]))
+        unseen = ~seen
+        np.maximum.at(self.sensor_top, (i[unseen], j[unseen]), z_fan[inside][unseen])
+        if not all(np.array_equal(a, b) for a, b in zip(before, (self.hit_max, self.seen_top, self.sensor_top),
+                                                         strict=True)):
+            self._boxes = None
+
+    # -- read -----------------------------------------------------------------
+    def heights(self) -> FloatArray:
+        """Column height per cell (0 = free), by the rule in the module docstring."""
+        seen = self.seen_top > 0.0
+        if self.params.unseen_top == "hit":
+            assumed = self.hit_max
+        else:
+            assumed = np.where(self.sensor_top > 0.0, np.maximum(self.sensor_top, self.hit_max), self.hit_max)
+        return np.where(seen, np.maximum(self.seen_top, self.hit_max), assumed)
+
+    def cell_origin(self, i: int, j: int) -> tuple[float, float]:
+        c = self.params.cell_m
+        return (self.anchor[0] + i) * c, (self.anchor[1] + j) * c
+
+    def boxes(self) -> list[Box]:
+        """Boxes from the 8-connected clusters of occupied cells (cached until the map changes)."""
+        if self._boxes is None:
+            self._boxes = [mb.box for mb in self._cluster_boxes()]
+        return list(self._boxes)
+
+    def _cluster_boxes(self) -> list[MapBox]:
+        h = self.heights()
+        labels, _count = ndimage.label(h > 0.0, structure=np.ones((3, 3), dtype=bool))
+        out: list[MapBox] = []
+        c = self.params.cell_m
+        for index, cells in enumerate(ndimage.find_objects(labels), start=1):
+            if cells is None:
+                continue
+            sub = labels[cells] == index
+            ii, jj = np.nonzero(sub)
+            ii, jj = ii + cells[0].start, jj + cells[1].start
+            x0 = (self.anchor[0] + ii) * c
+            y0 = (self.anchor[1] + jj) * c
+            corners = np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
+            box = rectangle_box(corners, float(h[ii, jj].max()))
+            out.append(MapBox(box, len(ii)))
+        return out
+
+
+def rectangle_box(points: FloatArray, height: float) -> Box:
+    """The minimum-area rectangle around 2D points, as a `Box` of that height."""
+    rect = MultiPoint(points).minimum_rotated_rectangle
+    xy = np.asarray(rect.exterior.coords)[:4]
+    edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
+    la, lb = float(np.hypot(*edge_a)), float(np.hypot(*edge_b))
+    length_edge = edge_a if la >= lb else edge_b
+    yaw = math.degrees(math.atan2(length_edge[1], length_edge[0])) % 180.0
+    centre = xy.mean(axis=0)
+    return Box((float(centre[0]), float(centre[1])), (max(la, lb), min(la, lb)), height, yaw)
+
+
+def _shift(grid: FloatArray, di: int, dj: int) -> FloatArray:
+    """Content moved by (-di, -dj) cells; cells that come in are empty."""
+    n = grid.shape[0]
+    out = np.zeros_like(grid)
+    if abs(di) >= n or abs(dj) >= n:
+        return out
+    src_i = slice(max(di, 0), n + min(di, 0))
+    dst_i = slice(max(-di, 0), n + min(-di, 0))
+    src_j = slice(max(dj, 0), n + min(dj, 0))
+    dst_j = slice(max(-dj, 0), n + min(-dj, 0))
+    out[dst_i, dst_j] = grid[src_i, src_j]
+    return out
+
+
+def _upper_beam_range(scan: ScanLike) -> FloatArray:
+    """For each hit, the range returned by the beam one resolution step above
+    it at the same azimuth (inf when that beam returned nothing)."""
+    res = scan.resolution_rad
+    key_az = np.round(scan.azimuth_rad / res).astype(np.int64)
+    key_el = np.round(scan.elevation_rad / res).astype(np.int64)
+    lookup = {(int(a), int(e)): float(r) for a, e, r in zip(key_az, key_el, scan.range_m, strict=True)}
+    return np.array([lookup.get((int(a), int(e) + 1), math.inf) for a, e in zip(key_az, key_el, strict=True)])

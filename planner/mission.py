@@ -1,0 +1,143 @@
+"""Mission logic (paper Sec. 3–4): goals, when to re-solve, what to command.
+
+- Obstacle avoidance is active whenever the local map knows an obstacle; with
+  none, the field is the sink (λ_g = 1000) and the uniform flow alone.
+- The uniform flow's direction is from the *leg start* to the goal (as in the
+  paper). A leg starts at the mission start, when a goal is reached, and when
+  avoidance switches on (the map goes from no obstacle to some). While no
+  obstacle is known the leg start follows the aircraft, so the flow points at
+  the goal from wherever the last avoidance manoeuvre left it
+  (``flow_anchor = "current"`` re-anchors at every re-solve instead).
+- The field is re-solved only when the set of known boxes or the leg changes.
+- A goal is reached within ``goal_radius_m`` (3D); then the next goal, or, after
+  the last, the mission is complete.
+- If a solve fails (goal inside a known box, infeasible or singular), the last
+  good field is kept and the failure counted; with none, the empty field leads
+  straight to the goal. Either way a reference is always produced.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.errors import FieldError
+from planner.field import FieldParams, PotentialField
+from planner.guidance import reference
+from planner.local_map import LocalMap, MapParams, ScanLike
+from planner.obstacles import Box
+
+FloatArray = NDArray[np.float64]
+
+
+class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    goal_radius_m: Annotated[float, msgspec.Meta(gt=0.0)] = 50.0
+    guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
+    flow_anchor: Literal["leg_start", "current"] = "leg_start"
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """One reference for the autopilot, with what produced it."""
+
+    t: float
+    heading_rad: float
+    vrate_mps: float
+    airspeed_mps: float
+    u: FloatArray
+    goal_index: int
+    known_boxes: int
+    complete: bool
+
+
+class AvoidancePlanner:
+    """Local map + potential field + guidance, fed by scans and the UAV position."""
+
+    def __init__(
+        self,
+        goals: Sequence[Sequence[float]],
+        field_params: FieldParams | None = None,
+        map_params: MapParams | None = None,
+        mission: MissionParams | None = None,
+        airspeed_mps: float = 22.0,
+        vrate_limit_mps: float = 3.3,
+    ) -> None:
+        if not goals:
+            raise ValueError("a mission needs at least one goal")
+        self.goals = [np.asarray(g, dtype=float) for g in goals]
+        self.field_params = field_params or FieldParams()
+        self.map = LocalMap(map_params)
+        self.mission = mission or MissionParams()
+        self.airspeed_mps = airspeed_mps
+        self.vrate_limit_mps = vrate_limit_mps
+        self.goal_index = 0
+        self.complete = False
+        self.field: PotentialField | None = None
+        self.solves = 0
+        self.solve_failures = 0
+        self._leg_start: FloatArray | None = None
+        self._solved_key: tuple | None = None
+        self._boxes: list[Box] = []
+
+    @property
+    def goal(self) -> FloatArray:
+        return self.goals[min(self.goal_index, len(self.goals) - 1)]
+
+    @property
+    def known_boxes(self) -> list[Box]:
+        return list(self._boxes)
+
+    def on_scan(self, scan: ScanLike) -> None:
+        self.map.recentre(scan.origin)
+        self.map.update(scan)
+
+    def guidance(self, t: float, position: Sequence[float] | FloatArray) -> Guidance:
+        """The reference at ``position`` (ENU), re-solving the field if needed."""
+        x = np.asarray(position, dtype=float)
+        if not self.complete and np.linalg.norm(x - self.goal) <= self.mission.goal_radius_m:
+            self.goal_index += 1
+            self._leg_start = x.copy()
+            if self.goal_index >= len(self.goals):
+                self.complete = True
+                self.goal_index = len(self.goals) - 1
+        self.map.recentre(x)
+        boxes = self.map.boxes()
+        avoidance_switches_on = bool(boxes) and not self._boxes
+        if (self._leg_start is None or self.mission.flow_anchor == "current" or not boxes
+                or avoidance_switches_on):
+            self._leg_start = x.copy()
+        self._boxes = boxes
+        self._ensure_field(x)
+        assert self.field is not None
+        u = self.field.velocity(x)[0]
+        if not np.all(np.isfinite(u)) or not np.any(u):
+            u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
+        heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
+        return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
+
+    def _ensure_field(self, x: FloatArray) -> None:
+        start = self._leg_start if self._leg_start is not None else x
+        if np.linalg.norm(self.goal - start) < 1e-6:  # the leg has no direction: any will do
+            start = self.goal + np.array([0.0, 1.0, 0.0])
+        key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in self._boxes), tuple(start), self.goal_index)
+        if key == self._solved_key and self.field is not None:
+            return
+        self._solved_key = key
+        try:
+            self.field = PotentialField.solve(self._boxes, start, self.goal, self.field_params)
+            self.solves += 1
+        except FieldError:
+            self.solve_failures += 1
+            if self.field is None or not np.array_equal(self.field.goal, self.goal):
+                self.field = PotentialField.solve([], start, self.goal, self.field_params)
+
+
+def heading_error_deg(a_rad: float, b_rad: float) -> float:
+    """Smallest absolute difference between two headings, degrees."""
+    return abs(math.degrees((a_rad - b_rad + math.pi) % (2 * math.pi) - math.pi))

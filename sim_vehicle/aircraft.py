@@ -1,0 +1,132 @@
+"""A fixed-wing aircraft with its autopilot's inner loops, good enough for the
+paper's effects: coordinated turns limited in bank and roll rate, a lagged and
+saturated vertical rate, an airspeed held with a first-order lag.
+
+Kinematics (ENU, heading clockwise from North, air-relative):
+
+    turn rate      ψ̇ = g tan φ / V                       (coordinated turn)
+    bank           φ̇ = clip((φ_cmd - φ) / τ_φ, ±p_max),   φ_cmd = clip(atan(k_ψ Δψ V / g), ±φ_max)
+    vertical rate  ḣ → clip(ḣ_cmd, ±ḣ_max) with time constant τ_h
+    airspeed       V → clip(V_cmd, V_stall + margin, V_max) with time constant τ_V,
+                   steering the indicated airspeed (air speed seen through the gust)
+    ground velocity = air velocity + wind (mean + turbulence)
+
+The minimum turn radius follows: R_min = V² / (g tan φ_max).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+G = 9.80665
+
+Positive = Annotated[float, msgspec.Meta(gt=0.0)]
+
+
+class AircraftParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """An aircraft and its autopilot's inner-loop limits (`configs/aircraft/*.yaml`)."""
+
+    name: str
+    wingspan_m: Positive
+    stall_speed_mps: Positive
+    max_speed_mps: Positive
+    cruise_airspeed_mps: Positive
+    stall_margin_mps: Annotated[float, msgspec.Meta(ge=0.0)] = 3.0
+    max_bank_deg: Annotated[float, msgspec.Meta(gt=0.0, lt=80.0)] = 30.0
+    max_roll_rate_dps: Positive = 45.0
+    bank_time_constant_s: Positive = 0.5
+    heading_gain_per_s: Positive = 0.5
+    vrate_limit_mps: Positive = 3.3
+    vrate_time_constant_s: Positive = 1.5
+    airspeed_time_constant_s: Positive = 3.0
+
+    @property
+    def min_airspeed_mps(self) -> float:
+        """The lowest airspeed the autopilot will hold: stall + margin."""
+        return self.stall_speed_mps + self.stall_margin_mps
+
+    def min_turn_radius_m(self, airspeed_mps: float | None = None) -> float:
+        v = self.cruise_airspeed_mps if airspeed_mps is None else airspeed_mps
+        return v * v / (G * math.tan(math.radians(self.max_bank_deg)))
+
+
+def load_aircraft(path: str | Path) -> AircraftParams:
+    """Read an aircraft file; errors name the file and the key (see `panelnav.scenario`)."""
+    from panelnav.config_io import decode_yaml_file
+
+    params = decode_yaml_file(path, AircraftParams)
+    if not params.stall_speed_mps < params.cruise_airspeed_mps <= params.max_speed_mps:
+        from panelnav.errors import ConfigError
+
+        raise ConfigError(f"{path}: key 'cruise_airspeed_mps': expected stall_speed_mps < cruise <= max_speed_mps")
+    return params
+
+
+@dataclass
+class AircraftState:
+    """Mutable state of the simulated aircraft (SI, ENU, radians)."""
+
+    t: float
+    position: NDArray[np.float64]
+    heading_rad: float
+    airspeed_mps: float
+    vrate_mps: float = 0.0
+    bank_rad: float = 0.0
+
+    def air_velocity(self) -> NDArray[np.float64]:
+        horizontal = math.sqrt(max(self.airspeed_mps**2 - self.vrate_mps**2, 0.0))
+        return np.array([horizontal * math.sin(self.heading_rad), horizontal * math.cos(self.heading_rad),
+                         self.vrate_mps])
+
+
+def wrap_pi(angle: float) -> float:
+    """Angle wrapped to [-π, π)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class Aircraft:
+    """Integrates `AircraftState` under heading / vertical-rate / airspeed targets."""
+
+    def __init__(self, params: AircraftParams, state: AircraftState) -> None:
+        self.params = params
+        self.state = state
+        self._bank_max = math.radians(params.max_bank_deg)
+        self._roll_rate_max = math.radians(params.max_roll_rate_dps)
+
+    def step(
+        self,
+        dt: float,
+        heading_rad: float,
+        vrate_mps: float,
+        airspeed_mps: float,
+        wind_mps: NDArray[np.float64],
+        gust_along_mps: float = 0.0,
+    ) -> None:
+        """Advance by ``dt`` towards the targets, in wind ``wind_mps`` (ENU,
+        mean + turbulence); ``gust_along_mps`` is the gust along the flight path
+        (a tailwind gust lowers the indicated airspeed)."""
+        p, s = self.params, self.state
+        v = max(s.airspeed_mps, 1.0)
+        error = wrap_pi(heading_rad - s.heading_rad)
+        bank_cmd = max(-self._bank_max, min(self._bank_max, math.atan(p.heading_gain_per_s * error * v / G)))
+        bank_rate = (bank_cmd - s.bank_rad) / p.bank_time_constant_s
+        bank_rate = max(-self._roll_rate_max, min(self._roll_rate_max, bank_rate))
+        s.bank_rad += bank_rate * dt
+        s.heading_rad = (s.heading_rad + G * math.tan(s.bank_rad) / v * dt) % (2.0 * math.pi)
+        target_vrate = max(-p.vrate_limit_mps, min(p.vrate_limit_mps, vrate_mps))
+        s.vrate_mps += (target_vrate - s.vrate_mps) * (1.0 - math.exp(-dt / p.vrate_time_constant_s))
+        target_speed = max(p.min_airspeed_mps, min(p.max_speed_mps, airspeed_mps))
+        indicated = s.airspeed_mps - gust_along_mps
+        s.airspeed_mps += (target_speed - indicated) * (1.0 - math.exp(-dt / p.airspeed_time_constant_s))
+        s.position = s.position + (s.air_velocity() + wind_mps) * dt
+        s.t += dt
+
+    def indicated_airspeed(self, gust_along_mps: float = 0.0) -> float:
+        return self.state.airspeed_mps - gust_along_mps

@@ -1,0 +1,106 @@
+"""Dryden turbulence, MIL-F-8785C low-altitude form (also MIL-HDBK-1797).
+
+Spectra (ω in rad/s, V airspeed, L scale lengths, σ intensities):
+
+    Φ_u(ω) = σ_u² (2 L_u / π V) / (1 + (L_u ω / V)²)
+    Φ_v(ω) = σ_v² (L_v / π V) (1 + 3 (L_v ω / V)²) / (1 + (L_v ω / V)²)²     (Φ_w likewise)
+
+so u is a first-order Gauss–Markov process with correlation time T = L_u / V,
+and v, w have the autocorrelation σ² (1 - τ / 2T) e^{-τ/T}. Low altitude
+(h in feet, clamped to 10…1000 ft): L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2,
+σ_w = 0.1 W20, σ_u = σ_v = σ_w / (0.177 + 0.000823 h)^0.4, with W20 the wind
+speed at 20 ft.
+
+Each component is a linear shaping filter driven by white noise, discretised
+exactly (matrix exponential, Van Loan for the noise covariance) and started
+from its stationary distribution, so the samples have the specified variance
+and correlation at any step size. Seeded: the same seed gives the same gusts.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+FT = 0.3048
+
+
+def dryden_parameters(altitude_m: float, w20_mps: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Scale lengths (L_u, L_v, L_w) in m and intensities (σ_u, σ_v, σ_w) in m/s."""
+    h = min(max(altitude_m / FT, 10.0), 1000.0)
+    k = 0.177 + 0.000823 * h
+    l_w = h * FT
+    l_uv = h / k**1.2 * FT
+    sigma_w = 0.1 * w20_mps
+    sigma_uv = sigma_w / k**0.4
+    return np.array([l_uv, l_uv, l_w]), np.array([sigma_uv, sigma_uv, sigma_w])
+
+
+def _shaping_filter(kind: str, T: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """State-space (A, B, C) of unit-variance Dryden shaping filters, time constant T."""
+    if kind == "u":  # 1 / (1 + T s)
+        A, B, C = np.array([[-1.0 / T]]), np.array([[1.0 / T]]), np.array([[1.0]])
+    else:  # (1 + √3 T s) / (1 + T s)²
+        A = np.array([[0.0, 1.0], [-1.0 / T**2, -2.0 / T]])
+        B = np.array([[0.0], [1.0 / T**2]])
+        C = np.array([[1.0, math.sqrt(3.0) * T]])
+    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    C = C / math.sqrt(float((C @ P @ C.T)[0, 0]))  # unit stationary variance
+    return A, B, C
+
+
+@lru_cache(maxsize=256)
+def _discrete(kind: str, T: float, dt: float) -> tuple[NDArray[np.float64], ...]:
+    A, B, C = _shaping_filter(kind, T)
+    n = A.shape[0]
+    # Van Loan: expm([[-A, BBᵀ], [0, Aᵀ]] dt) gives Ad and Qd at once.
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n], M[:n, n:], M[n:, n:] = -A, B @ B.T, A.T
+    E = scipy.linalg.expm(M * dt)
+    Ad = E[n:, n:].T
+    Qd = Ad @ E[:n, n:]
+    Qd = 0.5 * (Qd + Qd.T)
+    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    chol_q = np.linalg.cholesky(Qd + 1e-300 * np.eye(n))
+    chol_p = np.linalg.cholesky(P)
+    return Ad, chol_q, C, chol_p
+
+
+class DrydenTurbulence:
+    """Gust velocities (u along the flight path, v to the right, w up) in m/s."""
+
+    def __init__(self, w20_mps: float, seed: int, altitude_bin_m: float = 10.0) -> None:
+        if not (math.isfinite(w20_mps) and w20_mps >= 0.0):
+            raise ValueError(f"w20_mps must be >= 0, got {w20_mps!r}")
+        self.w20_mps = w20_mps
+        self._rng = np.random.default_rng(seed)
+        self._bin = altitude_bin_m
+        self._states: list[NDArray[np.float64]] | None = None
+
+    def step(self, dt: float, altitude_m: float, airspeed_mps: float) -> NDArray[np.float64]:
+        """Advance by ``dt`` and return (u, v, w). Parameters follow the
+        altitude in bins of ``altitude_bin_m`` and the airspeed to 0.5 m/s."""
+        if self.w20_mps == 0.0:
+            return np.zeros(3)
+        h = max(self._bin, round(altitude_m / self._bin) * self._bin)
+        v = max(1.0, round(airspeed_mps * 2.0) / 2.0)
+        lengths, sigmas = dryden_parameters(h, self.w20_mps)
+        out = np.empty(3)
+        new_states = []
+        for i, kind in enumerate(("u", "v", "w")):
+            Ad, chol_q, C, chol_p = _discrete(kind, float(lengths[i] / v), float(dt))
+            if self._states is None:
+                x = chol_p @ self._rng.standard_normal(Ad.shape[0])
+            else:
+                x = self._states[i]
+                if x.shape[0] != Ad.shape[0]:  # pragma: no cover - same kinds always
+                    x = chol_p @ self._rng.standard_normal(Ad.shape[0])
+            x = Ad @ x + chol_q @ self._rng.standard_normal(Ad.shape[0])
+            new_states.append(x)
+            out[i] = sigmas[i] * float((C @ x)[0])
+        self._states = new_states
+        return out
