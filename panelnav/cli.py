@@ -24,6 +24,64 @@ def _cmd_field(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from panelnav.flight_io import write_flight
+    from panelnav.fly import fly
+    from panelnav.plotting import draw_figures
+    from panelnav.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    limit = scenario.time_limit_s
+
+    def progress(t: float) -> None:
+        if sys.stderr.isatty():
+            done = int(30 * min(t / limit, 1.0))
+            print(f"\r  [{'#' * done}{'.' * (30 - done)}] t = {t:6.1f} s", end="", file=sys.stderr, flush=True)
+
+    result = fly(scenario, seed=args.seed, progress=progress)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    out = write_flight(result, args.out or f"out/{scenario.name}")
+    columns = {name: result.column(name) for name in ("t_s", "east_m", "north_m", "up_m", "heading_deg",
+                                                       "ref_heading_deg", "vrate_mps", "ref_vrate_mps",
+                                                       "airspeed_mps")}
+    true_boxes = [{"center": o.center, "size": o.size, "height": o.height, "yaw_deg": o.yaw_deg}
+                  for o in scenario.obstacles]
+    draw_figures(columns, true_boxes, scenario.goals, out, scenario.name)
+    s = result.summary
+    print(f"{scenario.name}: {'reached the goal' if s['reached_goal'] else 'did NOT reach the goal'}"
+          f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
+          f" min clearance {s['min_clearance_m']} m, min airspeed {s['min_airspeed_mps']:.1f} m/s"
+          f" (stall {s['stall_speed_mps']:.0f}), |vrate| max {s['max_abs_vrate_mps']:.2f} m/s,"
+          f" saturated {s['vrate_saturated_s']:.0f} s")
+    if scenario.name == "paper-1":
+        print("  paper (set 1, HIL): 171 s over 3,726 m")
+    print(f"  wrote {out}/flight.csv, boxes.jsonl, summary.json, top.png, side.png, references.png")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from panelnav.flight_io import read_flight
+    from panelnav.plotting import draw_figures
+    from panelnav.scenario import load_scenario
+
+    columns, _, _ = read_flight(args.log)
+    folder = Path(args.log) if Path(args.log).is_dir() else Path(args.log).parent
+    scenario_path = folder / "scenario.yaml"
+    true_boxes: list = []
+    goals: list = []
+    if scenario_path.exists():
+        sc = load_scenario(scenario_path)
+        true_boxes = [{"center": o.center, "size": o.size, "height": o.height, "yaw_deg": o.yaw_deg}
+                      for o in sc.obstacles]
+        goals = sc.goals
+    paths = draw_figures(columns, true_boxes, goals, args.out or folder)
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from panelnav.bench_planner import format_results, run_planner_bench
 
@@ -44,6 +102,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario YAML file, e.g. configs/scenarios/paper-1.yaml")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_cmd_field)
+
+    p = sub.add_parser("fly", help="fly a scenario in one process and write log, summary and figures")
+    p.add_argument("scenario", help="scenario YAML file")
+    p.add_argument("--out", help="output folder (default out/<scenario name>)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    p.set_defaults(func=_cmd_fly)
+
+    p = sub.add_parser("plot", help="redraw the figures from a flight log (folder or flight.csv)")
+    p.add_argument("log", help="output folder of `panelnav fly`, or its flight.csv")
+    p.add_argument("--out", help="where to write the PNGs (default: beside the log)")
+    p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser("bench", help="measure speed (numbers for the README)")
     p.add_argument("target", choices=["planner"], help="what to measure")

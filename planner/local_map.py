@@ -7,6 +7,11 @@ updated from range-finder hits, and the boxes it implies.
 - A cell holds the height of the obstacle column in it.
 - Clusters of occupied cells (8-connected) become boxes: the minimum-area
   rectangle around the cluster's cells (shapely), as tall as the cluster.
+  Unlike the paper, a cluster whose rectangle is mostly empty (cells cover
+  less than ``min_fill`` of it: an L, a U, two walls joined at a corner) is
+  cut in two across the rectangle's longer side, and each connected piece is
+  treated again (depth-limited). One rectangle round a U-shaped corridor
+  would swallow the corridor, and the aircraft in it.
 
 Heights are estimated conservatively. A beam that hits a side face proves
 only that the column is at least that tall; the top is *seen* when the next
@@ -54,6 +59,8 @@ class MapParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     size_m: float = 600.0
     cell_m: float = 20.0
     unseen_top: Literal["sensor_top", "hit"] = "sensor_top"
+    min_fill: float = 0.5  # split clusters that fill less of their rectangle (0 = never split)
+    max_split_depth: int = 4
 
     def __post_init__(self) -> None:
         if not (self.cell_m > 0 and self.size_m >= 2 * self.cell_m):
@@ -156,21 +163,65 @@ class LocalMap:
 
     def _cluster_boxes(self) -> list[MapBox]:
         h = self.heights()
-        labels, _count = ndimage.label(h > 0.0, structure=np.ones((3, 3), dtype=bool))
+        # Close one-cell gaps first: a yawed face seen at a grazing angle leaves
+        # its hits in cells that do not touch, and a gap in the map is a gap
+        # the flow will try to fly through. Closed cells take the height of
+        # their tallest neighbour.
+        occupied = ndimage.binary_closing(h > 0.0, structure=_EIGHT) | (h > 0.0)
+        h = np.where(h > 0.0, h, np.where(occupied, ndimage.maximum_filter(h, size=3), 0.0))
+        labels, _ = ndimage.label(occupied, structure=_EIGHT)
         out: list[MapBox] = []
-        c = self.params.cell_m
-        for index, cells in enumerate(ndimage.find_objects(labels), start=1):
-            if cells is None:
+        for index, window in enumerate(ndimage.find_objects(labels), start=1):
+            if window is None:
                 continue
-            sub = labels[cells] == index
-            ii, jj = np.nonzero(sub)
-            ii, jj = ii + cells[0].start, jj + cells[1].start
-            x0 = (self.anchor[0] + ii) * c
-            y0 = (self.anchor[1] + jj) * c
-            corners = np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
-            box = rectangle_box(corners, float(h[ii, jj].max()))
-            out.append(MapBox(box, len(ii)))
+            ii, jj = np.nonzero(labels[window] == index)
+            cells = np.column_stack((ii + window[0].start, jj + window[1].start))
+            for piece in self._pieces(cells, 0):
+                out.append(MapBox(rectangle_box(self._corners(piece), float(h[piece[:, 0], piece[:, 1]].max())),
+                                  len(piece)))
         return out
+
+    def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
+        c = self.params.cell_m
+        x0 = (self.anchor[0] + cells[:, 0]) * c
+        y0 = (self.anchor[1] + cells[:, 1]) * c
+        return np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
+
+    def _pieces(self, cells: NDArray[np.int64], depth: int) -> list[NDArray[np.int64]]:
+        """The cluster, or its connected pieces after cuts where it fills its rectangle poorly."""
+        p = self.params
+        if len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0:
+            return [cells]
+        rect = MultiPoint(self._corners(cells)).minimum_rotated_rectangle
+        if len(cells) * p.cell_m**2 >= p.min_fill * rect.area:
+            return [cells]
+        xy = np.asarray(rect.exterior.coords)[:3]
+        edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
+        axis = edge_a if np.hypot(*edge_a) >= np.hypot(*edge_b) else edge_b
+        axis = axis / np.hypot(*axis)
+        along = (cells + 0.5) @ axis
+        cut = 0.5 * (along.min() + along.max())
+        out: list[NDArray[np.int64]] = []
+        for side in (along < cut, along >= cut):
+            part = cells[side]
+            if len(part) == 0:
+                continue
+            for piece in _connected(part):
+                out.extend(self._pieces(piece, depth + 1))
+        return out
+
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
+    """8-connected components of a set of grid cells."""
+    lo = cells.min(axis=0)
+    grid = np.zeros(tuple(cells.max(axis=0) - lo + 1), dtype=bool)
+    grid[cells[:, 0] - lo[0], cells[:, 1] - lo[1]] = True
+    labels, count = ndimage.label(grid, structure=_EIGHT)
+    index = labels[cells[:, 0] - lo[0], cells[:, 1] - lo[1]]
+    return [cells[index == k] for k in range(1, count + 1)]
 
 
 def rectangle_box(points: FloatArray, height: float) -> Box:

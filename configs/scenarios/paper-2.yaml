@@ -8,8 +8,8 @@ start: {position_m: [0.0, 0.0, 180.0], heading_deg: 180.0, airspeed_mps: 22.0}
 goals:
   - [0.0, -2000.0, 150.0]
 obstacles:
-  - {center: [-160.0, -900.0], size: [700.0, 60.0], height: 300.0, yaw_deg: 92.0}
-  - {center: [160.0, -900.0], size: [700.0, 60.0], height: 300.0, yaw_deg: 88.0}
-  - {center: [0.0, -1280.0], size: [440.0, 60.0], height: 300.0, yaw_deg: 0.0}
+  - {center: [-250.0, -900.0], size: [700.0, 60.0], height: 300.0, yaw_deg: 91.0}
+  - {center: [270.0, -900.0], size: [700.0, 60.0], height: 300.0, yaw_deg: 87.0}
+  - {center: [10.0, -1280.0], size: [600.0, 60.0], height: 300.0, yaw_deg: 2.0}
 aircraft: antex-x02
 planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.5, wingspan: 2.415, subdivide: [1, 1]}

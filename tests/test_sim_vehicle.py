@@ -1,0 +1,160 @@
+"""The simulated aircraft, autopilot emulator, turbulence and range finder
+against the physics and specifications they model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner import Box
+from sim_vehicle.aircraft import Aircraft, AircraftState, G, load_aircraft
+from sim_vehicle.autopilot import AutopilotEmulator, AutopilotMode, Command
+from sim_vehicle.range_finder import RangeFinder, SensorParams, beam_directions, ray_box_distances
+from sim_vehicle.turbulence import DrydenTurbulence, dryden_parameters
+from tests.conftest import ROOT
+
+PARAMS = load_aircraft(ROOT / "configs" / "aircraft" / "antex-x02.yaml")
+
+
+def make(heading_deg: float = 0.0, altitude: float = 180.0) -> Aircraft:
+    return Aircraft(PARAMS, AircraftState(0.0, np.array([0.0, 0.0, altitude]), math.radians(heading_deg), 22.0))
+
+
+def test_steady_turn_rate_is_g_tan_bank_over_v_at_the_bank_limit():
+    ac = make()
+    for _ in range(500):  # 10 s with a heading command half a turn away keeps the bank saturated
+        ac.step(0.02, math.radians(179.0), 0.0, 22.0, np.zeros(3))
+    assert math.degrees(ac.state.bank_rad) == pytest.approx(PARAMS.max_bank_deg, abs=0.5)
+    h0 = ac.state.heading_rad
+    ac.step(0.02, ac.state.heading_rad + 2.5, 0.0, 22.0, np.zeros(3))
+    rate = ((ac.state.heading_rad - h0) % (2 * math.pi)) / 0.02
+    assert rate == pytest.approx(G * math.tan(ac.state.bank_rad) / ac.state.airspeed_mps, rel=0.02)
+    assert PARAMS.min_turn_radius_m() == pytest.approx(22.0**2 / (G * math.tan(math.radians(30))))
+
+
+def test_vertical_rate_follows_with_lag_and_saturates():
+    ac = make()
+    ac.step(1.5, 0.0, 10.0, 22.0, np.zeros(3))  # one time constant
+    assert ac.state.vrate_mps == pytest.approx(3.3 * (1 - math.exp(-1)), rel=1e-6)
+    for _ in range(1000):
+        ac.step(0.02, 0.0, 10.0, 22.0, np.zeros(3))
+    assert ac.state.vrate_mps == pytest.approx(3.3, abs=1e-4)
+    assert ac.state.vrate_mps <= 3.3
+
+
+def test_airspeed_held_within_one_mps_in_still_air_while_manoeuvring():
+    ac = make()
+    speeds = []
+    for k in range(3000):
+        heading = math.radians(90.0 if (k // 500) % 2 else 270.0)
+        ac.step(0.02, heading, 3.3 if k < 1500 else -3.3, 22.0, np.zeros(3))
+        speeds.append(ac.state.airspeed_mps)
+    assert max(abs(s - 22.0) for s in speeds) <= 1.0
+
+
+def test_ground_track_drifts_with_the_wind():
+    ac = make(heading_deg=0.0)
+    for _ in range(500):
+        ac.step(0.02, 0.0, 0.0, 22.0, np.array([5.0, 0.0, 0.0]))
+    assert ac.state.position[0] == pytest.approx(5.0 * 10.0, rel=1e-6)
+    assert ac.state.position[1] == pytest.approx(22.0 * 10.0, rel=1e-6)
+
+
+def test_autopilot_refuses_bad_commands_and_never_holds_below_stall_margin():
+    ap = AutopilotEmulator(PARAMS, Command(0.0, 0.0, 22.0))
+    for bad in (Command(float("nan"), 0, 22), Command(0, 5.0, 22), Command(7.0, 0, 22), Command(0, 0, 14.0),
+                Command(0, 0, float("inf"))):
+        result = ap.submit(bad, 0.0)
+        assert not result.accepted and result.reason
+    assert ap.rejected == 5 and ap.command == Command(0.0, 0.0, 22.0)
+    assert ap.submit(Command(1.0, 1.0, 20.0), 0.0).accepted
+    ac = make()
+    for _ in range(2000):
+        ac.step(0.02, 0.0, 0.0, 5.0, np.zeros(3))  # the inner loop clamps an absurd target too
+    assert ac.state.airspeed_mps >= PARAMS.min_airspeed_mps - 1e-6
+
+
+def test_lost_link_loiters_around_where_it_was():
+    ac = make()
+    ap = AutopilotEmulator(PARAMS, Command(0.0, 0.0, 22.0), lost_link_s=3.0)
+    ap.submit(Command(0.0, 0.0, 22.0), 0.0)
+    positions = []
+    for _ in range(int(120 / 0.02)):
+        cmd = ap.targets(ac.state)
+        ac.step(0.02, cmd.heading_rad, cmd.vrate_mps, cmd.airspeed_mps, np.zeros(3))
+        positions.append(ac.state.position.copy())
+    assert ap.mode is AutopilotMode.LOITER
+    late = np.array(positions[-3000:])
+    centre = late[:, :2].mean(axis=0)
+    assert np.linalg.norm(centre - np.array([0.0, 66.0])) < 120  # near where the link went quiet
+    assert np.ptp(late[:, 2]) < 5.0
+
+
+def test_dryden_variance_and_correlation_match_the_specification():
+    lengths, sigmas = dryden_parameters(180.0, 7.7)
+    V, dt, n = 22.0, 0.5, 3000
+    samples = []
+    for seed in range(24):
+        turb = DrydenTurbulence(7.7, seed)
+        samples.append(np.array([turb.step(dt, 180.0, V) for _ in range(n)]))
+    x = np.stack(samples)  # (seeds, n, 3)
+    variance = x.var(axis=(0, 1))
+    np.testing.assert_allclose(np.sqrt(variance), sigmas, rtol=0.08)
+    for axis in range(3):
+        T = lengths[axis] / V
+        lag = round(T / dt)
+        corr = np.mean(x[:, :-lag, axis] * x[:, lag:, axis]) / variance[axis]
+        tau = lag * dt
+        expected = math.exp(-tau / T) if axis == 0 else (1 - tau / (2 * T)) * math.exp(-tau / T)
+        assert corr == pytest.approx(expected, abs=0.05)
+    a = DrydenTurbulence(7.7, 3)
+    b = DrydenTurbulence(7.7, 3)
+    assert all(np.array_equal(a.step(0.02, 180, 22), b.step(0.02, 180, 22)) for _ in range(10))
+
+
+def _march(origin, direction, boxes, max_range, step=0.05):
+    """Brute force: walk along the ray until inside a box."""
+    for t in np.arange(0.0, max_range, step):
+        p = origin + t * direction
+        if any(b.contains(p[None])[0] for b in boxes):
+            return t
+    return math.inf
+
+
+def test_ray_box_matches_brute_force_marching(rng):
+    boxes = [Box((30, 120), (40, 20), 60, 25), Box((-50, 90), (30, 30), 200, -10), Box((0, 200), (80, 10), 30, 0)]
+    origin = np.array([0.0, 0.0, 40.0])
+    dirs = beam_directions(0.0, rng.uniform(-0.6, 0.6, 150), rng.uniform(-0.6, 0.6, 150))
+    exact = ray_box_distances(origin, dirs, boxes).min(axis=1)
+    for d, t in zip(dirs, exact, strict=True):
+        brute = _march(origin, d, boxes, 300.0)
+        if math.isinf(brute):
+            assert math.isinf(t) or t > 299.9
+        else:
+            assert t == pytest.approx(brute, abs=0.06)
+
+
+def test_hits_lie_on_a_box_surface_and_nothing_is_seen_through_a_box():
+    near = Box((0, -100), (60, 20), 300)
+    far = Box((0, -200), (200, 40), 500)  # hidden behind `near` for central beams
+    rf = RangeFinder(SensorParams(), [near, far])
+    scan = rf.scan(0.0, np.array([0.0, 0.0, 150.0]), math.pi)
+    assert scan.count > 0
+    dist = np.array([min(near.distance(p[None])[0], far.distance(p[None])[0]) for p in scan.points])
+    assert dist.max() < 1e-6
+    # beams that meet the near box's face (|az| < 8°, below its top) report it, never the far box behind it
+    central = (np.abs(scan.azimuth_rad) < math.radians(8)) & (np.abs(scan.elevation_rad) < 0.5)
+    assert central.sum() > 20
+    assert near.distance(scan.points[central]).max() < 1e-6
+
+
+def test_beams_outside_the_fan_never_hit():
+    behind = Box((0, 100), (100, 100), 300)  # north of the UAV, which flies south
+    side = Box((-250, 0), (40, 40), 300)  # 90° to the right of a southbound UAV's track
+    rf = RangeFinder(SensorParams(), [behind, side])
+    scan = rf.scan(0.0, np.array([0.0, 0.0, 150.0]), math.pi)
+    assert scan.count == 0
+    assert np.all(np.abs(rf._az) <= math.radians(30) + 1e-12)
+    assert np.all(np.abs(rf._el) <= math.radians(45) + 1e-12)
