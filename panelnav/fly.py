@@ -108,7 +108,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             last_hits = scan.count
             planner.on_scan(scan)
         if k % guide_every == 0:
-            g = planner.guidance(t, pos)
+            g = planner.guidance(t, pos, state.air_velocity() + wind)
             if g.complete:
                 reached = True
             out = relay.from_planner(g.heading_rad, g.vrate_mps, g.airspeed_mps)

@@ -40,6 +40,7 @@ class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     goal_radius_m: Annotated[float, msgspec.Meta(gt=0.0)] = 50.0
     guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
     flow_anchor: Literal["leg_start", "current"] = "leg_start"
+    lookahead_s: Annotated[float, msgspec.Meta(ge=0.0, le=30.0)] = 0.0
 
 
 @dataclass(frozen=True)
@@ -97,8 +98,14 @@ class AvoidancePlanner:
         self.map.recentre(scan.origin)
         self.map.update(scan)
 
-    def guidance(self, t: float, position: Sequence[float] | FloatArray) -> Guidance:
-        """The reference at ``position`` (ENU), re-solving the field if needed."""
+    def guidance(self, t: float, position: Sequence[float] | FloatArray,
+                 velocity: Sequence[float] | FloatArray | None = None) -> Guidance:
+        """The reference at ``position`` (ENU), re-solving the field if needed.
+
+        With ``lookahead_s > 0`` and a ``velocity``, the flow is read at the
+        point the aircraft will reach in that time, which offsets the
+        autopilot's lag; a point inside a known (expanded) box falls back to
+        the current position."""
         x = np.asarray(position, dtype=float)
         if not self.complete and np.linalg.norm(x - self.goal) <= self.mission.goal_radius_m:
             self.goal_index += 1
@@ -115,7 +122,13 @@ class AvoidancePlanner:
         self._boxes = boxes
         self._ensure_field(x)
         assert self.field is not None
-        u = self.field.velocity(x)[0]
+        probe = x
+        if self.mission.lookahead_s > 0.0 and velocity is not None:
+            ahead = x + self.mission.lookahead_s * np.asarray(velocity, dtype=float)
+            margin = self.field_params.wingspan
+            if not any(b.contains(ahead[None], margin=margin)[0] for b in boxes):
+                probe = ahead
+        u = self.field.velocity(probe)[0]
         if not np.all(np.isfinite(u)) or not np.any(u):
             u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
