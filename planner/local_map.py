@@ -15,7 +15,8 @@ updated from range-finder hits, and the boxes it implies.
 
 Heights are estimated conservatively. A beam that hits a side face proves
 only that the column is at least that tall; the top is *seen* when the next
-beam up passes over the column (misses it, or hits something farther away).
+beam up passes over the column (hits something farther away, or misses while
+the column is within its range).
 Then the column's height is taken as the upper beam's height above the hit
 (an upper bound: the top lies between the two beams). If the top is not seen
 (the upper beam hits the same column, or the hit is in the top row of the
@@ -51,6 +52,7 @@ class ScanLike(Protocol):
     points: FloatArray
     elevation_max_rad: float
     resolution_rad: float
+    max_range_m: float
 
 
 class MapParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -121,7 +123,10 @@ class LocalMap:
         in_top_row = upper_el > scan.elevation_max_rad + 1e-9
         upper_horizontal = upper_range * np.cos(upper_el)
         same_column = np.isfinite(upper_range) & (np.abs(upper_horizontal - horizontal) < cell * math.sqrt(2.0))
-        top_seen = ~in_top_row & ~same_column
+        # A miss by the upper beam proves the top only if that beam could
+        # still reach the column within the sensor's range.
+        reaches = horizontal / np.maximum(np.cos(upper_el), 1e-9) <= scan.max_range_m
+        top_seen = ~in_top_row & ~same_column & (np.isfinite(upper_range) | reaches)
         z_upper = scan.origin[2] + horizontal * np.tan(np.minimum(upper_el, 0.5 * math.pi - 1e-6))
         z_fan = scan.origin[2] + horizontal * math.tan(scan.elevation_max_rad)
 
