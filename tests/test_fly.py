@@ -1,0 +1,97 @@
+"""`panelnav fly` on the paper's three obstacle sets: the behaviour the paper
+reports (Sec. 4.2), checked on the summary and the log."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from panelnav.fly import fly
+from panelnav.scenario import load_scenario
+from tests.conftest import SCENARIOS
+
+
+@pytest.fixture(scope="module")
+def flights():
+    return {name: fly(load_scenario(SCENARIOS / f"{name}.yaml")) for name in ("paper-1", "paper-2", "paper-3")}
+
+
+@pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3"])
+def test_paper_set_reaches_the_goal_without_collision_above_stall(flights, name):
+    result = flights[name]
+    s = result.summary
+    wingspan = result.scenario.aircraft_params.wingspan_m
+    assert s["reached_goal"] is True
+    assert s["collisions"] == 0
+    assert s["min_clearance_m"] >= wingspan / 2
+    assert s["min_airspeed_mps"] > s["stall_speed_mps"]
+    assert s["max_abs_vrate_mps"] <= 3.3 + 1e-9
+    for key in ("time_s", "path_length_m", "vrate_saturated_s"):
+        assert s[key] > 0
+
+
+@pytest.mark.parametrize(("name", "cross_wall_north"), [("paper-2", -1250.0), ("paper-3", -1270.0)])
+def test_blocked_corridor_makes_the_uav_turn_back_before_crossing(flights, name, cross_wall_north):
+    """Sets 2 and 3: the heading reverses (points north) while the UAV is still
+    north of the cross wall, as in paper Figs. 15 and 17."""
+    r = flights[name]
+    north, heading = r.column("north_m"), r.column("heading_deg")
+    before = north > cross_wall_north
+    reversed_ = np.abs(((heading - 0.0 + 180.0) % 360.0) - 180.0) < 60.0  # within 60° of North
+    first_south = int(np.argmax(north < cross_wall_north - 60.0))
+    assert first_south > 0
+    assert np.any(reversed_[:first_south] & before[:first_south])
+
+
+def test_set_one_passes_beside_the_tall_obstacle_and_over_the_wide_one(flights):
+    r = flights["paper-1"]
+    east, north, up = r.column("east_m"), r.column("north_m"), r.column("up_m")
+    tall, wide = r.scenario.boxes()[0], r.scenario.boxes()[1]
+    near_tall = np.abs(north - tall.center[1]) < 60
+    assert np.all(up[near_tall] < tall.height)  # did not overfly the 500 m one
+    over_wide = wide.contains(np.column_stack((east, north, np.zeros_like(up) + 1.0)))
+    assert over_wide.any() and np.all(up[over_wide] > wide.height)  # flew over the wide one
+
+
+def test_heading_and_vrate_lag_their_references(flights):
+    """Fig. 14: the actual values follow the references with a delay."""
+    r = flights["paper-1"]
+    ref, actual = r.column("ref_vrate_mps"), r.column("vrate_mps")
+    lags = range(0, 40)
+    scores = [np.corrcoef(ref[: len(ref) - k], actual[k:])[0, 1] for k in lags]
+    assert int(np.argmax(scores)) > 0
+
+
+def test_same_seed_same_flight_and_turbulence_changes_it():
+    sc = load_scenario(SCENARIOS / "paper-1.yaml")
+    a, b, c = fly(sc, seed=5), fly(sc, seed=5), fly(sc, seed=6)
+    assert a.summary == b.summary
+    assert a.summary["path_length_m"] != c.summary["path_length_m"]
+
+
+def test_fly_cli_writes_log_summary_and_figures(tmp_path):
+    out = tmp_path / "run"
+    result = subprocess.run([sys.executable, "-m", "panelnav.cli", "fly", str(SCENARIOS / "paper-3.yaml"),
+                             "--out", str(out)], capture_output=True, text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("reached_goal", "time_s", "path_length_m", "min_clearance_m", "min_airspeed_mps",
+                "max_abs_vrate_mps", "collisions", "vrate_saturated_s"):
+        assert key in summary
+    header = (out / "flight.csv").read_text().splitlines()[0].split(",")
+    assert {"t_s", "east_m", "north_m", "up_m", "ref_heading_deg", "heading_deg"} <= set(header)
+    for png in ("top.png", "side.png", "references.png"):
+        assert (out / png).stat().st_size > 1000
+    (out / "top.png").unlink()
+    replot = subprocess.run([sys.executable, "-m", "panelnav.cli", "plot", str(out)], capture_output=True,
+                            text=True, timeout=120, check=False)
+    assert replot.returncode == 0 and (out / "top.png").exists()
+    missing = subprocess.run([sys.executable, "-m", "panelnav.cli", "plot", str(tmp_path / "none")],
+                             capture_output=True, text=True, timeout=60, check=False)
+    assert missing.returncode == 2 and "Traceback" not in missing.stderr
+    assert math.isfinite(summary["time_s"])
