@@ -83,10 +83,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.target == "fly":
+        from panelnav.bench_fly import format_fly_results, run_fly_bench
+
+        fly_results = run_fly_bench(args.scenario, repeats=1 if args.quick else max(1, args.repeats // 2))
+        print(json.dumps(fly_results, indent=2) if args.json else format_fly_results(fly_results))
+        return 0
     from panelnav.bench_planner import format_results, run_planner_bench
 
-    if args.target != "planner":
-        raise UserError(f"unknown benchmark {args.target!r}; available: planner")
     results = run_planner_bench(quick=args.quick, repeats=args.repeats)
     print(json.dumps(results, indent=2) if args.json else format_results(results))
     return 0
@@ -115,7 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser("bench", help="measure speed (numbers for the README)")
-    p.add_argument("target", choices=["planner"], help="what to measure")
+    p.add_argument("target", choices=["planner", "fly"], help="what to measure")
+    p.add_argument("--scenario", help="scenario for `bench fly` (default paper-1)")
     p.add_argument("--quick", action="store_true", help="smaller sizes and fewer repeats")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per case (best is kept)")
     p.add_argument("--json", action="store_true", help="print JSON")

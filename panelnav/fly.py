@@ -28,6 +28,7 @@ from sim_vehicle.range_finder import RangeFinder
 from sim_vehicle.turbulence import DrydenTurbulence
 
 DT_S = 0.02
+GUST_EVERY = 5  # turbulence sampled at 10 Hz (exact discretisation) and held in between
 
 LOG_COLUMNS = (
     "t_s", "east_m", "north_m", "up_m", "heading_deg", "airspeed_mps", "vrate_mps", "bank_deg",
@@ -64,11 +65,11 @@ class _Clearance:
     def __call__(self, p: np.ndarray) -> float:
         if not self.n:
             return math.inf
-        d = p - self.centre
-        local = np.column_stack((self.cos * d[:, 0] + self.sin * d[:, 1], -self.sin * d[:, 0] + self.cos * d[:, 1],
-                                 d[:, 2]))
-        q = np.maximum(np.abs(local) - self.half, 0.0)
-        return float(np.sqrt((q * q).sum(axis=1)).min())
+        de, dn, du = p[0] - self.centre[:, 0], p[1] - self.centre[:, 1], p[2] - self.centre[:, 2]
+        qx = np.maximum(np.abs(self.cos * de + self.sin * dn) - self.half[:, 0], 0.0)
+        qy = np.maximum(np.abs(self.cos * dn - self.sin * de) - self.half[:, 1], 0.0)
+        qz = np.maximum(np.abs(du) - self.half[:, 2], 0.0)
+        return float(np.sqrt(qx * qx + qy * qy + qz * qz).min())
 
 
 def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float], None] | None = None) -> FlightResult:
@@ -132,7 +133,8 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             if reached:
                 break
         targets = autopilot.targets(state)
-        gust = turbulence.step(DT_S, pos[2], state.airspeed_mps)
+        if k % GUST_EVERY == 0:
+            gust = turbulence.step(DT_S * GUST_EVERY, pos[2], state.airspeed_mps)
         s, c = math.sin(state.heading_rad), math.cos(state.heading_rad)
         gust_enu = np.array([gust[0] * s + gust[1] * c, gust[0] * c - gust[1] * s, gust[2]])
         before = pos.copy()

@@ -116,11 +116,16 @@ class RangeFinder:
         self.boxes = list(boxes)
         self._az, self._el = params.beam_angles()
         self._rng = np.random.default_rng(seed)
+        self._centres = np.array([[b.center[0], b.center[1]] for b in self.boxes]).reshape(-1, 2)
+        self._radii = np.array([0.5 * math.hypot(*b.size) for b in self.boxes])
 
     def scan(self, t: float, origin: FloatArray, heading_rad: float) -> Scan:
         p = self.params
         directions = beam_directions(heading_rad, self._az, self._el)
-        dist = ray_box_distances(np.asarray(origin, dtype=float), directions, self.boxes)
+        # only boxes whose footprint circle comes within range can return anything
+        reach = np.hypot(*(self._centres - np.asarray(origin)[:2]).T) <= p.range_m + self._radii
+        candidates = [b for b, near in zip(self.boxes, reach, strict=True) if near]
+        dist = ray_box_distances(np.asarray(origin, dtype=float), directions, candidates)
         nearest = dist.min(axis=1) if dist.shape[1] else np.full(len(directions), np.inf)
         hit = nearest <= p.range_m
         if p.dropout > 0.0:

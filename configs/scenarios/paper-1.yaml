@@ -14,6 +14,7 @@ obstacles:
   - {center: [90.0, -1250.0], size: [200.0, 120.0], height: 300.0, yaw_deg: 20.0}
   - {center: [-80.0, -1600.0], size: [200.0, 120.0], height: 250.0, yaw_deg: -15.0}
 aircraft: antex-x02
+map: {cell_m: 10.0}     # finer than the paper's 20 m: measured to keep boxes whole (README)
 wind: {mean_mps: [-3.0, -3.0, 0.0]}   # towards the south-west, 3√2 m/s
 turbulence: {w20_mps: 7.7}           # light (15 kt at 20 ft)
 planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.9, wingspan: 2.415, subdivide: [1, 1]}
