@@ -50,7 +50,8 @@ def run_fly_bench(scenario: str | Path | None = None, repeats: int = 3) -> dict[
 
 
 def format_fly_results(r: dict[str, Any]) -> str:
+    gain = r["numpy_kernels_wall_s"] / r["wall_s"]
     return (f"{Path(r['scenario']).name}: {r['simulated_s']:.1f} s simulated in {r['wall_s']:.2f} s wall"
             f" = {r['speedup']:.0f}x real time ({r['field_solves']} field solves)\n"
             f"  baseline, same run, numpy kernels: {r['numpy_kernels_wall_s']:.2f} s = "
-            f"{r['numpy_kernels_speedup']:.0f}x real time (compiled kernels x{r['numpy_kernels_wall_s'] / r['wall_s']:.2f})")
+            f"{r['numpy_kernels_speedup']:.0f}x real time (compiled kernels x{gain:.2f})")

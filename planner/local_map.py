@@ -53,6 +53,8 @@ class ScanLike(Protocol):
     elevation_max_rad: float
     resolution_rad: float
     max_range_m: float
+    elevation_min_rad: float
+    azimuth_min_rad: float
 
 
 class MapParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -259,7 +261,8 @@ def _upper_beam_range(scan: ScanLike) -> FloatArray:
     """For each hit, the range returned by the beam one resolution step above
     it at the same azimuth (inf when that beam returned nothing)."""
     res = scan.resolution_rad
-    key_az = np.round(scan.azimuth_rad / res).astype(np.int64)
-    key_el = np.round(scan.elevation_rad / res).astype(np.int64)
+    # beam indices on the fan's grid (offset from its first beam, so no two round alike)
+    key_az = np.rint((scan.azimuth_rad - scan.azimuth_min_rad) / res).astype(np.int64)
+    key_el = np.rint((scan.elevation_rad - scan.elevation_min_rad) / res).astype(np.int64)
     lookup = {(int(a), int(e)): float(r) for a, e, r in zip(key_az, key_el, scan.range_m, strict=True)}
     return np.array([lookup.get((int(a), int(e) + 1), math.inf) for a, e in zip(key_az, key_el, strict=True)])

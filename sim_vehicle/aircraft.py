@@ -6,6 +6,7 @@ Kinematics (ENU, heading clockwise from North, air-relative):
 
     turn rate      ψ̇ = g tan φ / V                       (coordinated turn)
     bank           φ̇ = clip((φ_cmd - φ) / τ_φ, ±p_max),   φ_cmd = clip(atan(k_ψ Δψ V / g), ±φ_max)
+                   (a turn of more than 120° keeps the direction it started in)
     vertical rate  ḣ → clip(ḣ_cmd, ±ḣ_max) with time constant τ_h
     airspeed       V → clip(V_cmd, V_stall + margin, V_max) with time constant τ_V,
                    steering the indicated airspeed (air speed seen through the gust)
@@ -99,6 +100,22 @@ class Aircraft:
         self.state = state
         self._bank_max = math.radians(params.max_bank_deg)
         self._roll_rate_max = math.radians(params.max_roll_rate_dps)
+        self._turn_sign = 0.0  # committed direction of a large turn (see `_heading_error`)
+
+    def _heading_error(self, target_rad: float) -> float:
+        """Heading error, with the turn direction committed once a turn of more
+        than 120° has begun: a reference close to behind the aircraft would
+        otherwise flip between left and right as it moves by a degree, and the
+        aircraft would fly straight on, dithering."""
+        error = wrap_pi(target_rad - self.state.heading_rad)
+        if abs(error) < math.radians(90.0):
+            self._turn_sign = 0.0
+        elif abs(error) > math.radians(120.0):
+            if self._turn_sign == 0.0:
+                self._turn_sign = math.copysign(1.0, error)
+            elif math.copysign(1.0, error) != self._turn_sign:
+                error += self._turn_sign * 2.0 * math.pi
+        return error
 
     def step(
         self,
@@ -114,7 +131,7 @@ class Aircraft:
         (a tailwind gust lowers the indicated airspeed)."""
         p, s = self.params, self.state
         v = max(s.airspeed_mps, 1.0)
-        error = wrap_pi(heading_rad - s.heading_rad)
+        error = self._heading_error(heading_rad)
         bank_cmd = max(-self._bank_max, min(self._bank_max, math.atan(p.heading_gain_per_s * error * v / G)))
         bank_rate = (bank_cmd - s.bank_rad) / p.bank_time_constant_s
         bank_rate = max(-self._roll_rate_max, min(self._roll_rate_max, bank_rate))

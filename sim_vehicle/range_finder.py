@@ -59,6 +59,8 @@ class Scan:
     max_range_m: float
     elevation_max_rad: float
     resolution_rad: float
+    elevation_min_rad: float = -math.pi / 4
+    azimuth_min_rad: float = -math.pi / 6
 
     @property
     def count(self) -> int:
@@ -135,4 +137,5 @@ class RangeFinder:
             rng_m = np.clip(rng_m + self._rng.normal(0.0, p.range_noise_m, rng_m.shape), 0.0, p.range_m)
         points = np.asarray(origin, dtype=float) + directions[hit] * rng_m[:, None]
         return Scan(t, np.asarray(origin, dtype=float).copy(), heading_rad, self._az[hit], self._el[hit], rng_m,
-                    points, p.range_m, math.radians(p.elevation_deg[1]), math.radians(p.resolution_deg))
+                    points, p.range_m, math.radians(p.elevation_deg[1]), math.radians(p.resolution_deg),
+                    math.radians(p.elevation_deg[0]), math.radians(p.azimuth_deg[0]))

@@ -52,7 +52,7 @@ def test_eight_connected_clusters_become_separate_boxes_with_their_heights():
     fill(m, [(10, 10), (10, 11), (11, 10), (11, 11)], 120.0)
     fill(m, [(20, 5)], 40.0)
     boxes = sorted(m.boxes(), key=lambda b: b.height)
-    labels, count = ndimage.label(m.heights() > 0, structure=np.ones((3, 3)))
+    _labels, count = ndimage.label(m.heights() > 0, structure=np.ones((3, 3)))
     assert count == 3 and len(boxes) == 3
     assert [b.height for b in boxes] == [40.0, 80.0, 120.0]
     assert boxes[0].size == pytest.approx((20.0, 20.0))

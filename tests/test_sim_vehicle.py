@@ -158,3 +158,14 @@ def test_beams_outside_the_fan_never_hit():
     assert scan.count == 0
     assert np.all(np.abs(rf._az) <= math.radians(30) + 1e-12)
     assert np.all(np.abs(rf._el) <= math.radians(45) + 1e-12)
+
+
+def test_a_turn_towards_a_reference_behind_keeps_its_direction():
+    """A reference flickering around 180° off must not make the aircraft dither
+    between left and right (and so fly straight on)."""
+    ac = make(heading_deg=0.0)
+    flicker = [math.radians(179.0), math.radians(181.0)]
+    for k in range(1500):
+        ac.step(0.02, flicker[k % 2], 0.0, 22.0, np.zeros(3))
+    error = abs(math.degrees((ac.state.heading_rad - math.pi + math.pi) % (2 * math.pi) - math.pi))
+    assert error < 10.0  # it completed the turn
