@@ -35,7 +35,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
-from shapely import MultiPoint
+from shapely import MultiPoint, Polygon
 
 from planner.obstacles import Box
 
@@ -183,9 +183,8 @@ class LocalMap:
                 continue
             ii, jj = np.nonzero(labels[window] == index)
             cells = np.column_stack((ii + window[0].start, jj + window[1].start))
-            for piece in self._pieces(cells, 0):
-                out.append(MapBox(rectangle_box(self._corners(piece), float(h[piece[:, 0], piece[:, 1]].max())),
-                                  len(piece)))
+            for piece, rect in self._pieces(cells, 0):
+                out.append(MapBox(rectangle_box(rect, float(h[piece[:, 0], piece[:, 1]].max())), len(piece)))
         return out
 
     def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
@@ -194,21 +193,21 @@ class LocalMap:
         y0 = (self.anchor[1] + cells[:, 1]) * c
         return np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
 
-    def _pieces(self, cells: NDArray[np.int64], depth: int) -> list[NDArray[np.int64]]:
-        """The cluster, or its connected pieces after cuts where it fills its rectangle poorly."""
+    def _pieces(self, cells: NDArray[np.int64], depth: int) -> list[tuple[NDArray[np.int64], Polygon]]:
+        """The cluster, or its connected pieces after cuts where it fills its
+        rectangle poorly; each with its minimum-area rectangle."""
         p = self.params
-        if len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0:
-            return [cells]
         rect = MultiPoint(self._corners(cells)).minimum_rotated_rectangle
-        if len(cells) * p.cell_m**2 >= p.min_fill * rect.area:
-            return [cells]
+        if (len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0
+                or len(cells) * p.cell_m**2 >= p.min_fill * rect.area):
+            return [(cells, rect)]
         xy = np.asarray(rect.exterior.coords)[:3]
         edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
         axis = edge_a if np.hypot(*edge_a) >= np.hypot(*edge_b) else edge_b
         axis = axis / np.hypot(*axis)
         along = (cells + 0.5) @ axis
         cut = 0.5 * (along.min() + along.max())
-        out: list[NDArray[np.int64]] = []
+        out: list[tuple[NDArray[np.int64], Polygon]] = []
         for side in (along < cut, along >= cut):
             part = cells[side]
             if len(part) == 0:
@@ -231,9 +230,10 @@ def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
     return [cells[index == k] for k in range(1, count + 1)]
 
 
-def rectangle_box(points: FloatArray, height: float) -> Box:
-    """The minimum-area rectangle around 2D points, as a `Box` of that height."""
-    rect = MultiPoint(points).minimum_rotated_rectangle
+def rectangle_box(points: FloatArray | Polygon, height: float) -> Box:
+    """The minimum-area rectangle around 2D points (or that rectangle itself),
+    as a `Box` of that height."""
+    rect = points if isinstance(points, Polygon) else MultiPoint(points).minimum_rotated_rectangle
     xy = np.asarray(rect.exterior.coords)[:4]
     edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
     la, lb = float(np.hypot(*edge_a)), float(np.hypot(*edge_b))

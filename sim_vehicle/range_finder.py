@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.obstacles import Box
+from sim_vehicle._raycast_numba import nearest_hits
 
 FloatArray = NDArray[np.float64]
 
@@ -120,15 +121,20 @@ class RangeFinder:
         self._rng = np.random.default_rng(seed)
         self._centres = np.array([[b.center[0], b.center[1]] for b in self.boxes]).reshape(-1, 2)
         self._radii = np.array([0.5 * math.hypot(*b.size) for b in self.boxes])
+        yaw = np.radians([b.yaw_deg for b in self.boxes])
+        self._cos_yaw, self._sin_yaw = np.cos(yaw), np.sin(yaw)
+        self._half = np.array([[b.size[0] / 2, b.size[1] / 2] for b in self.boxes]).reshape(-1, 2)
+        self._height = np.array([b.height for b in self.boxes], dtype=float)
+        self._cos_el, self._sin_el = np.cos(self._el), np.sin(self._el)
 
     def scan(self, t: float, origin: FloatArray, heading_rad: float) -> Scan:
         p = self.params
-        directions = beam_directions(heading_rad, self._az, self._el)
+        origin = np.asarray(origin, dtype=float)
         # only boxes whose footprint circle comes within range can return anything
-        reach = np.hypot(*(self._centres - np.asarray(origin)[:2]).T) <= p.range_m + self._radii
-        candidates = [b for b, near in zip(self.boxes, reach, strict=True) if near]
-        dist = ray_box_distances(np.asarray(origin, dtype=float), directions, candidates)
-        nearest = dist.min(axis=1) if dist.shape[1] else np.full(len(directions), np.inf)
+        near = np.hypot(*(self._centres - origin[:2]).T) <= p.range_m + self._radii
+        directions, nearest = nearest_hits(origin, float(heading_rad), self._az, self._cos_el, self._sin_el,
+                                           self._centres[near], self._cos_yaw[near], self._sin_yaw[near],
+                                           self._half[near], self._height[near])
         hit = nearest <= p.range_m
         if p.dropout > 0.0:
             hit &= self._rng.random(hit.shape[0]) >= p.dropout

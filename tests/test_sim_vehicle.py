@@ -169,3 +169,35 @@ def test_a_turn_towards_a_reference_behind_keeps_its_direction():
         ac.step(0.02, flicker[k % 2], 0.0, 22.0, np.zeros(3))
     error = abs(math.degrees((ac.state.heading_rad - math.pi + math.pi) % (2 * math.pi) - math.pi))
     assert error < 10.0  # it completed the turn
+
+
+def test_compiled_scan_matches_the_numpy_slab_reference(rng):
+    boxes = [Box(tuple(rng.uniform(-200, 200, 2)), tuple(rng.uniform(10, 120, 2)), rng.uniform(20, 400),
+                 rng.uniform(0, 180)) for _ in range(8)]
+    rf = RangeFinder(SensorParams(), boxes)
+    for _ in range(10):
+        origin = np.array([*rng.uniform(-300, 300, 2), rng.uniform(20, 300)])
+        heading = rng.uniform(0, 2 * math.pi)
+        if any(b.contains(origin[None])[0] for b in boxes):
+            continue
+        scan = rf.scan(0.0, origin, heading)
+        dirs = beam_directions(heading, rf._az, rf._el)
+        ref = ray_box_distances(origin, dirs, boxes).min(axis=1)
+        hit = ref <= 300.0
+        assert scan.count == int(hit.sum())
+        np.testing.assert_allclose(scan.range_m, ref[hit], rtol=1e-12, atol=1e-9)
+
+
+def test_range_noise_and_dropout_are_seeded_and_have_their_statistics():
+    wall = Box((0, -150), (400, 40), 400)
+    clean = RangeFinder(SensorParams(), [wall]).scan(0.0, np.array([0.0, 0.0, 100.0]), math.pi)
+    noisy_params = SensorParams(range_noise_m=2.0, dropout=0.3)
+    a = RangeFinder(noisy_params, [wall], seed=4).scan(0.0, np.array([0.0, 0.0, 100.0]), math.pi)
+    b = RangeFinder(noisy_params, [wall], seed=4).scan(0.0, np.array([0.0, 0.0, 100.0]), math.pi)
+    np.testing.assert_array_equal(a.range_m, b.range_m)
+    assert a.count / clean.count == pytest.approx(0.7, abs=0.05)
+    lookup = {(round(x, 9), round(y, 9)): r for x, y, r in zip(clean.azimuth_rad, clean.elevation_rad,
+                                                               clean.range_m, strict=True)}
+    residual = np.array([r - lookup[(round(x, 9), round(y, 9))]
+                         for x, y, r in zip(a.azimuth_rad, a.elevation_rad, a.range_m, strict=True)])
+    assert residual.std() == pytest.approx(2.0, rel=0.15)

@@ -1,0 +1,57 @@
+"""Compiled nearest-hit ray casting for the range finder: the slab method of
+`sim_vehicle.range_finder.ray_box_distances`, one beam at a time, keeping only
+the nearest box. The numpy version stays the reference the tests compare with."""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True)
+def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, half, height):
+    """Directions (n, 3) and nearest entry distance (n,) (inf: no box) of each beam."""
+    n = az.shape[0]
+    m = centre.shape[0]
+    dirs = np.empty((n, 3))
+    nearest = np.full(n, np.inf)
+    for i in range(n):
+        bearing = heading + az[i]
+        d0 = cos_el[i] * math.sin(bearing)
+        d1 = cos_el[i] * math.cos(bearing)
+        d2 = sin_el[i]
+        dirs[i, 0] = d0
+        dirs[i, 1] = d1
+        dirs[i, 2] = d2
+        for j in range(m):
+            oe = origin[0] - centre[j, 0]
+            on = origin[1] - centre[j, 1]
+            c = cos_yaw[j]
+            s = sin_yaw[j]
+            o = (c * oe + s * on, -s * oe + c * on, origin[2])
+            d = (c * d0 + s * d1, -s * d0 + c * d1, d2)
+            lo = (-half[j, 0], -half[j, 1], 0.0)
+            hi = (half[j, 0], half[j, 1], height[j])
+            t_near = 0.0
+            t_far = np.inf
+            hit = True
+            for axis in range(3):
+                if d[axis] == 0.0:
+                    if o[axis] < lo[axis] or o[axis] > hi[axis]:
+                        hit = False
+                        break
+                    continue
+                t1 = (lo[axis] - o[axis]) / d[axis]
+                t2 = (hi[axis] - o[axis]) / d[axis]
+                if t1 > t2:
+                    t1, t2 = t2, t1
+                t_near = max(t_near, t1)
+                t_far = min(t_far, t2)
+                if t_near > t_far:
+                    hit = False
+                    break
+            if hit and t_near < nearest[i]:
+                nearest[i] = t_near
+    return dirs, nearest
