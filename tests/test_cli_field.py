@@ -83,3 +83,21 @@ def test_paper_scenarios_load(name):
     sc = load_scenario(SCENARIOS / f"{name}.yaml")
     assert sc.start.heading_deg == 180.0 and sc.start.position_m[2] == 180.0
     assert sc.goals[0] == [0.0, -2000.0, 150.0]
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    ("sensor: {range_m: -1}\n", "sensor.range_m"),
+    ("turbulence: {w20_mps: -3}\n", "turbulence.w20_mps"),
+    ("map: {unseen_top: guess}\n", "map.unseen_top"),
+    ("mission: {goal_radius_m: 0}\n", "mission.goal_radius_m"),
+    ("wind: {mean_mps: [1, 2]}\n", "wind.mean_mps"),
+    ("aircraft: no-such-plane\n", "no-such-plane"),
+])
+def test_bad_flight_sections_name_the_key(tmp_path, extra, needle):
+    path = tmp_path / "bad.yaml"
+    path.write_text(GOOD + extra)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert needle in str(info.value)
+    result = run_cli("fly", str(path), "--out", str(tmp_path / "out"))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
