@@ -1,0 +1,69 @@
+"""Key expressions: the one place that names what crosses the bus.
+
+Everything is per vehicle id, so several vehicles share one bus:
+
+    panelnav/<vehicle>/state | detections | guidance | pilot | command | map | goal | events
+    panelnav/<vehicle>/alive/<role>        liveliness tokens (vehicle, planner, gs, bridge)
+    panelnav/<vehicle>/gs/<verb>           ground-station queryables (status, takeover, ...)
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+ROOT = "panelnav"
+TOPICS = ("state", "detections", "guidance", "pilot", "command", "map", "goal", "events")
+ROLES = ("vehicle", "planner", "gs", "bridge", "recorder")
+_VEHICLE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_vehicle_id(vehicle: str) -> str:
+    """A vehicle id is 1–64 letters, digits, '_' or '-' (no key-expression wildcards)."""
+    if not isinstance(vehicle, str) or not _VEHICLE_ID.match(vehicle):
+        raise ValueError(f"vehicle id must be 1-64 of [A-Za-z0-9_-], got {vehicle!r}")
+    return vehicle
+
+
+@dataclass(frozen=True)
+class Keys:
+    """All key expressions of one vehicle."""
+
+    vehicle: str
+
+    def __post_init__(self) -> None:
+        check_vehicle_id(self.vehicle)
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.vehicle}"
+
+    def topic(self, name: str) -> str:
+        if name not in TOPICS:
+            raise ValueError(f"unknown topic {name!r}; expected one of {TOPICS}")
+        return f"{self.prefix}/{name}"
+
+    def alive(self, role: str) -> str:
+        if role not in ROLES:
+            raise ValueError(f"unknown role {role!r}; expected one of {ROLES}")
+        return f"{self.prefix}/alive/{role}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/*"
+
+    def gs(self, verb: str) -> str:
+        return f"{self.prefix}/gs/{verb}"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.prefix}/**"
+
+    state = property(lambda self: self.topic("state"))
+    detections = property(lambda self: self.topic("detections"))
+    guidance = property(lambda self: self.topic("guidance"))
+    pilot = property(lambda self: self.topic("pilot"))
+    command = property(lambda self: self.topic("command"))
+    map = property(lambda self: self.topic("map"))
+    goal = property(lambda self: self.topic("goal"))
+    events = property(lambda self: self.topic("events"))
