@@ -1,0 +1,130 @@
+"""The simulated vehicle on one clock: aircraft + autopilot emulator +
+turbulence + range finder (what the paper's Cloud Cap simulator and Piccolo
+were), and a monitor that measures the flight against the true obstacles.
+
+Both `panelnav fly` (one process) and `panelnav vehicle` (a process on the
+bus) drive this same object, so the two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.obstacles import Box
+from sim_vehicle.aircraft import Aircraft, AircraftParams, AircraftState
+from sim_vehicle.autopilot import AutopilotEmulator, Command, CommandResult
+from sim_vehicle.range_finder import RangeFinder, Scan, SensorParams
+from sim_vehicle.turbulence import DrydenTurbulence
+
+DT_S = 0.02  # dynamics step (50 Hz)
+GUST_EVERY = 5  # turbulence sampled at 10 Hz (exact discretisation) and held in between
+
+
+class SimulatedVehicle:
+    def __init__(
+        self,
+        aircraft: AircraftParams,
+        position_m: Sequence[float],
+        heading_rad: float,
+        airspeed_mps: float,
+        boxes: Sequence[Box],
+        sensor: SensorParams,
+        wind_mps: Sequence[float] = (0.0, 0.0, 0.0),
+        w20_mps: float = 0.0,
+        seed: int = 0,
+        lost_link_s: float = 3.0,
+    ) -> None:
+        self.params = aircraft
+        self.state = AircraftState(0.0, np.array(position_m, dtype=float), heading_rad, airspeed_mps)
+        self.aircraft = Aircraft(aircraft, self.state)
+        self.autopilot = AutopilotEmulator(aircraft, Command(heading_rad, 0.0, airspeed_mps), lost_link_s)
+        self.sensor = RangeFinder(sensor, boxes, seed=seed)
+        self.turbulence = DrydenTurbulence(w20_mps, seed=seed + 1)
+        self.wind = np.array(wind_mps, dtype=float)
+        self.gust = np.zeros(3)
+        self.steps = 0
+
+    @property
+    def t(self) -> float:
+        return self.state.t
+
+    def submit(self, command: Command) -> CommandResult:
+        return self.autopilot.submit(command, self.state.t)
+
+    def scan(self) -> Scan:
+        return self.sensor.scan(self.state.t, self.state.position, self.state.heading_rad)
+
+    def ground_velocity(self) -> NDArray[np.float64]:
+        return self.state.air_velocity() + self.wind + self._gust_enu()
+
+    def indicated_airspeed(self) -> float:
+        return self.aircraft.indicated_airspeed(float(self.gust[0]))
+
+    def _gust_enu(self) -> NDArray[np.float64]:
+        s, c = math.sin(self.state.heading_rad), math.cos(self.state.heading_rad)
+        g = self.gust
+        return np.array([g[0] * s + g[1] * c, g[0] * c - g[1] * s, g[2]])
+
+    def step(self) -> float:
+        """Advance one `DT_S`; returns the distance flown."""
+        st = self.state
+        targets = self.autopilot.targets(st)
+        if self.steps % GUST_EVERY == 0:
+            self.gust = self.turbulence.step(DT_S * GUST_EVERY, st.position[2], st.airspeed_mps)
+        before = st.position.copy()
+        self.aircraft.step(DT_S, targets.heading_rad, targets.vrate_mps, targets.airspeed_mps,
+                           self.wind + self._gust_enu(), gust_along_mps=float(self.gust[0]))
+        self.steps += 1
+        return float(np.linalg.norm(st.position - before))
+
+
+class Clearance:
+    """Distance from a point to the nearest true (unexpanded) box, vectorised over boxes."""
+
+    def __init__(self, boxes: Sequence[Box]) -> None:
+        self.n = len(boxes)
+        self.centre = np.array([[b.center[0], b.center[1], b.height / 2] for b in boxes]).reshape(-1, 3)
+        yaw = np.radians([b.yaw_deg for b in boxes])
+        self.cos, self.sin = np.cos(yaw), np.sin(yaw)
+        self.half = np.array([[b.size[0] / 2, b.size[1] / 2, b.height / 2] for b in boxes]).reshape(-1, 3)
+
+    def __call__(self, p: NDArray[np.float64]) -> float:
+        if not self.n:
+            return math.inf
+        de, dn, du = p[0] - self.centre[:, 0], p[1] - self.centre[:, 1], p[2] - self.centre[:, 2]
+        qx = np.maximum(np.abs(self.cos * de + self.sin * dn) - self.half[:, 0], 0.0)
+        qy = np.maximum(np.abs(self.cos * dn - self.sin * de) - self.half[:, 1], 0.0)
+        qz = np.maximum(np.abs(du) - self.half[:, 2], 0.0)
+        return float(np.sqrt(qx * qx + qy * qy + qz * qz).min())
+
+
+class FlightMonitor:
+    """Measures a flight against the true obstacles, one sample at a time."""
+
+    def __init__(self, boxes: Sequence[Box]) -> None:
+        self.clearance = Clearance(boxes)
+        self.min_clearance = math.inf
+        self.collisions = 0
+        self.path_m = 0.0
+        self.min_airspeed = math.inf
+        self.max_abs_vrate = 0.0
+        self._inside = False
+        self._last: NDArray[np.float64] | None = None
+
+    def sample(self, position: NDArray[np.float64], airspeed_mps: float, vrate_mps: float) -> float:
+        """Record one sample; returns its clearance."""
+        if self._last is not None:
+            self.path_m += float(np.linalg.norm(position - self._last))
+        self._last = np.array(position, dtype=float)
+        d = self.clearance(position)
+        self.min_clearance = min(self.min_clearance, d)
+        if d == 0.0 and not self._inside:
+            self.collisions += 1
+        self._inside = d == 0.0
+        self.min_airspeed = min(self.min_airspeed, airspeed_mps)
+        self.max_abs_vrate = max(self.max_abs_vrate, abs(vrate_mps))
+        return d
