@@ -16,6 +16,7 @@ import math
 from typing import Annotated, Literal
 
 import msgspec
+import numpy as np
 
 SCHEMA_VERSION = 1
 
@@ -120,7 +121,15 @@ class Event(Header, tag="event"):
 
 Message = State | Detections | Guidance | Command | PilotCommand | KnownBoxes | Goal | Event
 
-_encoder = msgspec.msgpack.Encoder()
+def _enc_hook(value: object) -> object:
+    """numpy scalars and arrays (what the cores compute in) encode as plain numbers and lists."""
+    tolist = getattr(value, "tolist", None)
+    if tolist is not None:
+        return tolist()
+    raise NotImplementedError(f"cannot encode {type(value).__name__}")
+
+
+_encoder = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 _decoder = msgspec.msgpack.Decoder(Message)
 _typed_decoders: dict[type, msgspec.msgpack.Decoder] = {}
 
@@ -175,8 +184,10 @@ def _check(message: Message) -> None:
 
 
 def _finite(value: object) -> bool:
-    if isinstance(value, float):
+    if isinstance(value, float | int) and not isinstance(value, bool):
         return math.isfinite(value)
+    if hasattr(value, "dtype"):  # numpy scalar or array
+        return bool(np.all(np.isfinite(value)))
     if isinstance(value, list):
         return all(_finite(v) for v in value)
     if isinstance(value, msgspec.Struct):

@@ -82,6 +82,77 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_vehicle(args: argparse.Namespace) -> int:
+    from panelnav.chain import run_vehicle
+
+    if not args.speedup > 0:
+        raise UserError(f"--speedup must be > 0, got {args.speedup}")
+    return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, args.connect)
+
+
+def _cmd_planner(args: argparse.Namespace) -> int:
+    from panelnav.chain import run_planner
+
+    return run_planner(args.scenario, args.vehicle, args.port, args.connect)
+
+
+def _cmd_gs(args: argparse.Namespace) -> int:
+    from panelnav.chain import gs_request, run_gs
+
+    verb = getattr(args, "gs_command", None)
+    if verb is None:
+        return run_gs(args.scenario, args.vehicle, args.port, args.connect)
+    payload: dict = {}
+    if verb in ("takeover", "pilot"):
+        for name, key in (("heading", "heading_deg"), ("vrate", "vrate_mps"), ("airspeed", "airspeed_mps")):
+            value = getattr(args, name)
+            if value is not None:
+                payload[key] = value
+    if verb == "goal":
+        payload = {"east_m": args.east, "north_m": args.north, "up_m": args.up}
+    reply = gs_request(verb, payload, args.vehicle, args.port, args.timeout, args.connect)
+    if not reply.get("ok"):
+        raise UserError(f"ground station refused: {reply.get('error', 'no reason given')}")
+    print(json.dumps(reply, indent=2) if args.json else _format_gs(verb, reply))
+    return 0
+
+
+def _format_gs(verb: str, reply: dict) -> str:
+    if verb != "status":
+        return " ".join(f"{k}: {v}" for k, v in reply.items() if k != "ok")
+    lines = [f"mode {reply['mode']}" + ("  (HOLDING: planner lost)" if reply.get("holding") else "")]
+    lines.append("links: " + ", ".join(f"{k} {v}" for k, v in reply["links"].items()))
+    if reply.get("vehicle"):
+        v = reply["vehicle"]
+        lines.append(f"vehicle t {v['t_s']} s  position {v['position_m']}  altitude {v['altitude_m']} m"
+                     f"  airspeed {v['airspeed_mps']} m/s  heading {v['heading_deg']} deg")
+    if reply.get("last_command"):
+        c = reply["last_command"]
+        lines.append(f"last command ({c['source']}): heading {c['heading_deg']} deg, vrate {c['vrate_mps']} m/s,"
+                     f" airspeed {c['airspeed_mps']} m/s at t {c['t_s']} s")
+    lines.append("alarms: " + ("; ".join(reply["alarms"]) if reply["alarms"] else "none"))
+    return "\n".join(lines)
+
+
+def _cmd_up(args: argparse.Namespace) -> int:
+    from panelnav.chain import run_up
+
+    if not args.speedup > 0:
+        raise UserError(f"--speedup must be > 0, got {args.speedup}")
+    s = run_up(args.scenario, args.speedup, args.out, args.vehicle, args.port, args.seed)
+    outcome = "reached the goal" if s["reached_goal"] else "did NOT reach the goal"
+    print(f"{s['scenario']} (up, x{args.speedup:g}): {outcome}"
+          f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
+          f" min clearance {s['min_clearance_m']} m; wrote {s['out']}")
+    return 0
+
+
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", default="uav1", help="vehicle id (default uav1)")
+    p.add_argument("--port", type=int, default=7447, help="embedded bus port on 127.0.0.1 (default 7447)")
+    p.add_argument("--connect", help="connect to this Zenoh endpoint instead (e.g. tcp/10.0.0.2:7447)")
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "fly":
         from panelnav.bench_fly import format_fly_results, run_fly_bench
@@ -117,6 +188,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", help="output folder of `panelnav fly`, or its flight.csv")
     p.add_argument("--out", help="where to write the PNGs (default: beside the log)")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("vehicle", help="run the simulated vehicle on the bus (it listens; it owns the clock)")
+    p.add_argument("scenario")
+    p.add_argument("--speedup", type=float, default=1.0, help="vehicle time per wall time (default 1)")
+    p.add_argument("--seed", type=int, default=None)
+    _bus_args(p)
+    p.set_defaults(func=_cmd_vehicle)
+
+    p = sub.add_parser("planner", help="run the avoidance planner on the bus")
+    p.add_argument("scenario")
+    _bus_args(p)
+    p.set_defaults(func=_cmd_planner)
+
+    p = sub.add_parser("gs", help="run the ground station, or talk to the running one (status, takeover, ...)")
+    p.add_argument("--scenario", help="scenario (limits and cruise airspeed) when running the station")
+    _bus_args(p)
+    p.set_defaults(func=_cmd_gs, gs_command=None)
+    verbs = p.add_subparsers(dest="gs_command", metavar="VERB")
+    for verb, text in (("status", "mode, links, last command, vehicle, alarms"),
+                       ("takeover", "pilot takes control (next command is the pilot's)"),
+                       ("pilot", "change the manual command"), ("release", "back to planner guidance"),
+                       ("goal", "send a new goal to the planner")):
+        v = verbs.add_parser(verb, help=text)
+        _bus_args(v)
+        v.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
+        v.add_argument("--json", action="store_true")
+        if verb in ("takeover", "pilot"):
+            v.add_argument("--heading", type=float, help="degrees clockwise from North")
+            v.add_argument("--vrate", type=float, help="m/s, up positive")
+            v.add_argument("--airspeed", type=float, help="m/s")
+        if verb == "goal":
+            for name in ("east", "north", "up"):
+                v.add_argument(name, type=float, help="metres (local ENU)")
+
+    p = sub.add_parser("up", help="start vehicle, planner and gs as processes, watch, stop, write the flight")
+    p.add_argument("scenario")
+    p.add_argument("--speedup", type=float, default=1.0)
+    p.add_argument("--out", help="output folder (default out/<scenario>-up)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--vehicle", default="uav1")
+    p.add_argument("--port", type=int, default=7447)
+    p.set_defaults(func=_cmd_up)
 
     p = sub.add_parser("bench", help="measure speed (numbers for the README)")
     p.add_argument("target", choices=["planner", "fly"], help="what to measure")

@@ -86,6 +86,15 @@ class AvoidancePlanner:
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
 
+    def set_goals(self, goals: Sequence[Sequence[float]]) -> None:
+        """Replace the remaining goals (a new leg starts at the next guidance)."""
+        if not goals:
+            raise ValueError("a mission needs at least one goal")
+        self.goals = [np.asarray(g, dtype=float) for g in goals]
+        self.goal_index = 0
+        self.complete = False
+        self._leg_start = None
+
     @property
     def goal(self) -> FloatArray:
         return self.goals[min(self.goal_index, len(self.goals) - 1)]

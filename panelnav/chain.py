@@ -1,0 +1,253 @@
+"""The chain as separate processes: how each one is built from a scenario,
+how `panelnav up` starts and stops them, and the ground-station CLI client.
+
+Embedded default (no router): the vehicle listens on tcp/127.0.0.1:PORT, the
+planner, the ground station, `up` and the CLI connect to it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bridge.bus import DEFAULT_PORT, BusConfig, Subscriber, open_session
+from bridge.keys import Keys
+from bridge.messages import Command, Guidance, KnownBoxes, State
+from panelnav.errors import UserError
+from panelnav.scenario import Scenario, load_scenario
+
+
+def bus_for(role: str, port: int, connect: str | None = None) -> BusConfig:
+    if connect:
+        return BusConfig(connect=(connect,))
+    return BusConfig.embedded_listener(port) if role == "vehicle" else BusConfig.embedded_connector(port)
+
+
+def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
+                connect: str | None = None) -> int:
+    from panelnav.fly import simulated_vehicle
+    from sim_vehicle.service import VehicleService
+
+    sc = load_scenario(scenario_path)
+    sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
+    service = VehicleService(sim, bus_for("vehicle", port, connect), vehicle, speedup, sc.time_limit_s,
+                             sc.sensor.rate_hz)
+    return service.run()
+
+
+def run_planner(scenario_path: str, vehicle: str, port: int, connect: str | None = None) -> int:
+    from planner.mission import AvoidancePlanner
+    from planner.service import PlannerService
+
+    sc = load_scenario(scenario_path)
+    ap = sc.aircraft_params
+    assert ap is not None
+    planner = AvoidancePlanner(sc.goals, sc.planner.field_params(), sc.map, sc.mission,
+                               airspeed_mps=sc.start.airspeed_mps,
+                               vrate_limit_mps=min(sc.planner.vrate_limit_mps, ap.vrate_limit_mps))
+    return PlannerService(planner, bus_for("planner", port, connect), vehicle, sc.mission.guidance_rate_hz).run()
+
+
+def run_gs(scenario_path: str | None, vehicle: str, port: int, connect: str | None = None) -> int:
+    from ground_station.relay import Limits
+    from ground_station.service import GroundStationService
+
+    limits, cruise = Limits(), 22.0
+    if scenario_path:
+        sc = load_scenario(scenario_path)
+        ap = sc.aircraft_params
+        assert ap is not None
+        limits = Limits(min(sc.planner.vrate_limit_mps, ap.vrate_limit_mps), ap.min_airspeed_mps, ap.max_speed_mps)
+        cruise = sc.start.airspeed_mps
+    return GroundStationService(bus_for("gs", port, connect), vehicle, limits, cruise).run()
+
+
+def gs_request(verb: str, args: dict[str, Any], vehicle: str, port: int, timeout_s: float = 3.0,
+               connect: str | None = None) -> dict[str, Any]:
+    """Ask the running ground station; a clear UserError when nobody answers."""
+    endpoint = connect or f"tcp/127.0.0.1:{port}"
+    if not connect and not _port_open(port):
+        raise UserError(f"no chain is running: nothing listens on {endpoint} (start one with `panelnav up`)")
+    config = BusConfig(connect=(endpoint,))
+    with open_session(config) as session:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            replies = list(session.get(Keys(vehicle).gs(verb), payload=json.dumps(args).encode(),
+                                       timeout=min(1.0, max(0.1, deadline - time.monotonic()))))
+            for reply in replies:
+                if reply.ok is not None:
+                    return json.loads(reply.ok.payload.to_bytes())
+            time.sleep(0.1)
+    raise UserError(f"no ground station answered for vehicle {vehicle!r} on {endpoint} within {timeout_s:.0f} s")
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.5)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def wait_port(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if _port_open(port):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+class ChainProcesses:
+    """vehicle, planner and gs as child processes, stopped by PID on exit."""
+
+    def __init__(self, scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None) -> None:
+        self.port = port
+        base = [sys.executable, "-m", "panelnav.cli"]
+        common = ["--vehicle", vehicle, "--port", str(port)]
+        seed_args = [] if seed is None else ["--seed", str(seed)]
+        self.commands = {
+            "vehicle": [*base, "vehicle", scenario_path, *common, "--speedup", str(speedup), *seed_args],
+            "planner": [*base, "planner", scenario_path, *common],
+            "gs": [*base, "gs", "--scenario", scenario_path, *common],
+        }
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, role: str) -> subprocess.Popen:
+        proc = subprocess.Popen(self.commands[role], stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs[role] = proc
+        return proc
+
+    def start_all(self, timeout_s: float = 30.0) -> None:
+        self.start("vehicle")
+        if not wait_port(self.port, timeout_s):
+            self.stop_all()
+            raise UserError(f"the vehicle process did not open tcp/127.0.0.1:{self.port} within {timeout_s:.0f} s")
+        self.start("planner")
+        self.start("gs")
+
+    def stop(self, role: str, timeout_s: float = 5.0) -> None:
+        proc = self.procs.get(role)
+        if proc is None or proc.poll() is not None:
+            return
+        os.kill(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout_s)
+
+    def stop_all(self) -> None:
+        for role in ("gs", "planner", "vehicle"):
+            self.stop(role)
+
+    def dead(self) -> list[str]:
+        return [role for role, p in self.procs.items() if p.poll() is not None]
+
+
+def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
+           seed: int | None = None, status: bool = True) -> dict[str, Any]:
+    """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`."""
+    from panelnav.flight_io import write_flight
+    from panelnav.fly import LOG_COLUMNS, FlightResult, _box_dict, flight_summary
+    from panelnav.plotting import draw_figures
+    from planner import Box
+    from sim_vehicle.simulation import FlightMonitor
+
+    sc = load_scenario(scenario_path)
+    if _port_open(port):
+        raise UserError(f"tcp/127.0.0.1:{port} is in use (another chain?); pick another with --port")
+    chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed)
+    keys = Keys(vehicle)
+    result = FlightResult(sc)
+    monitor = FlightMonitor(sc.boxes())
+    latest: dict[str, Any] = {"guidance": None, "command": None, "complete": False}
+    states: list[State] = []
+
+    def on_state(m: State) -> None:
+        states.append(m)
+
+    def on_guidance(m: Guidance) -> None:
+        latest["guidance"] = m
+        latest["complete"] = latest["complete"] or m.complete
+
+    def on_command(m: Command) -> None:
+        latest["command"] = m
+
+    def on_map(m: KnownBoxes) -> None:
+        boxes = [_box_dict(Box(tuple(b.center_m), tuple(b.size_m), b.height_m, b.yaw_deg)) for b in m.boxes]
+        result.box_history.append({"t_s": round(m.t, 3), "boxes": boxes})
+
+    chain.start_all()
+    saturated = 0.0
+    processed = 0
+    last_status = 0.0
+    last_row_t = -math.inf
+    try:
+        with open_session(BusConfig.embedded_connector(port)) as session:
+            subs = [Subscriber(session, keys.state, State, on_state, vehicle),
+                    Subscriber(session, keys.guidance, Guidance, on_guidance, vehicle),
+                    Subscriber(session, keys.command, Command, on_command, vehicle),
+                    Subscriber(session, keys.map, KnownBoxes, on_map, vehicle)]
+            wall_limit = time.monotonic() + sc.time_limit_s / speedup + 60.0
+            while time.monotonic() < wall_limit:
+                time.sleep(0.05)
+                new, processed = states[processed:], len(states)
+                for st in new:
+                    pos = np.array(st.position_m)
+                    d = monitor.sample(pos, st.airspeed_mps, st.vrate_mps)
+                    g, c = latest["guidance"], latest["command"]
+                    if st.t - last_row_t >= 0.1 - 1e-9 and g is not None:
+                        last_row_t = st.t
+                        if abs(g.vrate_mps) >= 3.3 - 1e-9:
+                            saturated += 0.1
+                        result.rows.append((
+                            round(st.t, 3), *st.position_m, math.degrees(st.heading_rad), st.airspeed_mps,
+                            st.vrate_mps, math.degrees(st.bank_rad), math.degrees(g.heading_rad), g.vrate_mps,
+                            g.airspeed_mps, math.degrees(c.heading_rad) if c else math.nan,
+                            c.vrate_mps if c else math.nan, c.airspeed_mps if c else math.nan, 0, g.known_boxes,
+                            g.goal_index, d, st.mode))
+                if status and states and time.monotonic() - last_status > 0.5:
+                    last_status = time.monotonic()
+                    st = states[-1]
+                    dist = float(np.linalg.norm(np.array(st.position_m) - np.array(sc.goals[-1])))
+                    mode = latest["command"].source if latest["command"] else "-"
+                    print(f"\r  t {st.t:6.1f} s  pos ({st.position_m[0]:7.1f}, {st.position_m[1]:7.1f},"
+                          f" {st.position_m[2]:6.1f})  cmd {mode:<7}  to goal {dist:6.0f} m", end="",
+                          file=sys.stderr, flush=True)
+                if latest["complete"] or (states and states[-1].t >= sc.time_limit_s - 0.05):
+                    break
+                if chain.dead():
+                    raise UserError(f"chain process(es) exited early: {', '.join(chain.dead())}")
+            for sub in subs:
+                sub.undeclare()
+    finally:
+        chain.stop_all()
+        if status:
+            print(file=sys.stderr)
+    time_s = states[-1].t if states else 0.0
+    result.summary = flight_summary(sc, sc.seed if seed is None else seed, bool(latest["complete"]), time_s,
+                                    monitor, saturated) | {"speedup": speedup, "processes": list(chain.commands)}
+    out_dir = write_flight(result, out or f"out/{sc.name}-up")
+    if result.rows:
+        cols = {name: result.column(name) for name in LOG_COLUMNS if name != "autopilot_mode"}
+        true_boxes = [{"center": o.center, "size": o.size, "height": o.height, "yaw_deg": o.yaw_deg}
+                      for o in sc.obstacles]
+        draw_figures(cols, true_boxes, sc.goals, out_dir, f"{sc.name} (up)")
+    result.summary["out"] = str(out_dir)
+    return result.summary
+
+
+def scenario_name(path: str) -> str:
+    return Path(path).stem
+
+
+__all__ = ["ChainProcesses", "Scenario", "gs_request", "run_gs", "run_planner", "run_up", "run_vehicle"]

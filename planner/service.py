@@ -1,0 +1,110 @@
+"""`panelnav planner`: the avoidance planner as a process on the bus.
+
+Thin: it feeds `Detections` to the core's local map, and on the freshest
+`State` (never a queue of old ones) publishes `Guidance` at the guidance rate
+of vehicle time, and the known boxes at 1 Hz. A new `Goal` replaces the
+mission's goals. (The core modules of `planner` never import the bus; only
+this one does.)
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+from bridge.bus import BusConfig, Publisher, Subscriber
+from bridge.messages import BoxSpec, Detections, Goal, Guidance, KnownBoxes, State
+from bridge.service import Service
+from planner.mission import AvoidancePlanner
+
+
+@dataclass(frozen=True)
+class _Scan:
+    origin: NDArray[np.float64]
+    azimuth_rad: NDArray[np.float64]
+    elevation_rad: NDArray[np.float64]
+    range_m: NDArray[np.float64]
+    points: NDArray[np.float64]
+    elevation_max_rad: float
+    elevation_min_rad: float
+    azimuth_min_rad: float
+    resolution_rad: float
+    max_range_m: float
+
+    @classmethod
+    def from_message(cls, m: Detections) -> _Scan:
+        return cls(np.array(m.origin_m), np.array(m.azimuth_rad), np.array(m.elevation_rad), np.array(m.range_m),
+                   np.array(m.points_m, dtype=float).reshape(-1, 3), m.elevation_max_rad, m.elevation_min_rad,
+                   m.azimuth_min_rad, m.resolution_rad, m.max_range_m)
+
+
+class PlannerService(Service):
+    role = "planner"
+
+    def __init__(self, planner: AvoidancePlanner, bus: BusConfig, vehicle: str, guidance_rate_hz: float = 10.0
+                 ) -> None:
+        super().__init__(bus, vehicle)
+        self.planner = planner
+        self.period = 1.0 / guidance_rate_hz
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._state: State | None = None
+        self._scans: collections.deque[Detections] = collections.deque(maxlen=4)
+        self._goal: Goal | None = None
+        self._next_t = 0.0
+        self._next_boxes_t = 0.0
+        self._seq = 0
+
+    def setup(self, session: zenoh.Session) -> None:
+        self.pub_guidance = Publisher(session, self.keys.guidance, reliable=True)
+        self.pub_map = Publisher(session, self.keys.map, reliable=True)
+        self.subs = [
+            Subscriber(session, self.keys.state, State, self._on_state, self.vehicle),
+            Subscriber(session, self.keys.detections, Detections, self._on_detections, self.vehicle),
+            Subscriber(session, self.keys.goal, Goal, self._on_goal, self.vehicle),
+        ]
+
+    def _on_state(self, m: State) -> None:
+        with self._lock:
+            self._state = m
+        self._wake.set()
+
+    def _on_detections(self, m: Detections) -> None:
+        with self._lock:
+            self._scans.append(m)
+
+    def _on_goal(self, m: Goal) -> None:
+        with self._lock:
+            self._goal = m
+
+    def tick(self) -> bool:
+        self._wake.wait(0.1)
+        self._wake.clear()
+        with self._lock:
+            state, self._state = self._state, None
+            scans = list(self._scans)
+            self._scans.clear()
+            goal, self._goal = self._goal, None
+        if goal is not None:
+            self.planner.set_goals([goal.position_m])
+        for scan in scans:
+            self.planner.on_scan(_Scan.from_message(scan))
+        if state is None or state.t + 1e-9 < self._next_t:
+            return not self.stopping.is_set()
+        self._next_t = state.t + self.period
+        g = self.planner.guidance(state.t, state.position_m, state.velocity_mps)
+        self._seq += 1
+        self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,
+                                           vrate_mps=g.vrate_mps, airspeed_mps=g.airspeed_mps,
+                                           goal_index=g.goal_index, known_boxes=g.known_boxes, complete=g.complete))
+        if state.t >= self._next_boxes_t:
+            self._next_boxes_t = state.t + 1.0
+            self._seq += 1
+            boxes = [BoxSpec(list(b.center), list(b.size), b.height, b.yaw_deg) for b in self.planner.known_boxes]
+            self.pub_map.publish(KnownBoxes(vehicle=self.vehicle, seq=self._seq, t=state.t, boxes=boxes))
+        return True

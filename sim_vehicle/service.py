@@ -1,0 +1,114 @@
+"""`panelnav vehicle`: the simulated aircraft as a process on the bus.
+
+It owns the clock: vehicle time advances in 20 ms steps, paced at
+``speedup`` times real time. It publishes `State` at 25 Hz and `Detections`
+at the sensor rate, and obeys `Command` (validated by the autopilot
+emulator; a refused one becomes an event). No command for 3 s of vehicle
+time → the autopilot loiters, as DESIGN.md says.
+
+The clock starts with the first command from the planner or a pilot (a
+ground station's hold does not count), or after ``start_timeout_s`` of wall
+time without one: until then the aircraft sits at its start state and
+publishes it, so a chain whose planner is still loading does not fly its
+first seconds blind.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+
+from bridge.bus import BusConfig, Publisher, Subscriber
+from bridge.messages import Command as CommandMsg
+from bridge.messages import Detections, Event, State
+from bridge.service import Service
+from sim_vehicle.autopilot import Command
+from sim_vehicle.simulation import DT_S, SimulatedVehicle
+
+STATE_EVERY = 2  # 25 Hz
+
+
+class VehicleService(Service):
+    role = "vehicle"
+
+    def __init__(self, sim: SimulatedVehicle, bus: BusConfig, vehicle: str, speedup: float = 1.0,
+                 time_limit_s: float = 600.0, scan_rate_hz: float = 10.0, start_timeout_s: float = 30.0) -> None:
+        super().__init__(bus, vehicle)
+        if not speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {speedup!r}")
+        self.sim = sim
+        self.speedup = speedup
+        self.time_limit_s = time_limit_s
+        self.scan_every = max(1, round(1.0 / (scan_rate_hz * DT_S)))
+        self._pending: CommandMsg | None = None
+        self._lock = threading.Lock()
+        self._seq = 0
+        self._wall0 = 0.0
+        self.commands_applied = 0
+        self.start_timeout_s = start_timeout_s
+        self.started = False
+
+    def setup(self, session: zenoh.Session) -> None:
+        self.pub_state = Publisher(session, self.keys.state, reliable=False)
+        self.pub_detections = Publisher(session, self.keys.detections, reliable=False)
+        self.pub_events = Publisher(session, self.keys.events, reliable=True)
+        self.sub_command = Subscriber(session, self.keys.command, CommandMsg, self._on_command, self.vehicle)
+        self._wall0 = time.monotonic()
+
+    def _on_command(self, message: CommandMsg) -> None:
+        with self._lock:
+            self._pending = message
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def tick(self) -> bool:
+        sim = self.sim
+        if sim.t >= self.time_limit_s:
+            return False
+        if not self.started:
+            with self._lock:
+                commanded = self._pending is not None and self._pending.source != "hold"
+            if commanded or time.monotonic() - self._wall0 > self.start_timeout_s:
+                self.started = True
+                self._wall0 = time.monotonic()
+            else:
+                self._publish(True)
+                self.stopping.wait(0.05)
+                return True
+        with self._lock:
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            result = sim.submit(Command(pending.heading_rad, pending.vrate_mps, pending.airspeed_mps))
+            self.commands_applied += result.accepted
+            if not result.accepted:
+                self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=sim.t,
+                                              kind="command_refused", detail=result.reason, level="warning"))
+        self._publish(sim.steps % self.scan_every == 0, state=sim.steps % STATE_EVERY == 0)
+        sim.step()
+        lag = self._wall0 + sim.t / self.speedup - time.monotonic()
+        if lag > 0:
+            self.stopping.wait(min(lag, 0.5))
+        return True
+
+    def _publish(self, with_scan: bool, state: bool = True) -> None:
+        sim = self.sim
+        if with_scan:
+            scan = sim.scan()
+            self.pub_detections.publish(Detections(
+                vehicle=self.vehicle, seq=self._next_seq(), t=sim.t, origin_m=scan.origin.tolist(),
+                heading_rad=scan.heading_rad, azimuth_rad=scan.azimuth_rad.tolist(),
+                elevation_rad=scan.elevation_rad.tolist(), range_m=scan.range_m.tolist(),
+                points_m=scan.points.tolist(), max_range_m=scan.max_range_m,
+                elevation_min_rad=scan.elevation_min_rad, elevation_max_rad=scan.elevation_max_rad,
+                azimuth_min_rad=scan.azimuth_min_rad, resolution_rad=scan.resolution_rad))
+        if state:
+            st = sim.state
+            self.pub_state.publish(State(
+                vehicle=self.vehicle, seq=self._next_seq(), t=st.t, position_m=st.position.tolist(),
+                velocity_mps=sim.ground_velocity().tolist(), heading_rad=st.heading_rad,
+                airspeed_mps=sim.indicated_airspeed(), vrate_mps=st.vrate_mps, bank_rad=st.bank_rad,
+                mode=sim.autopilot.mode.value))

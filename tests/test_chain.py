@@ -1,0 +1,155 @@
+"""The chain as real processes on loopback: it flies, the watchdog holds when
+the planner dies, a pilot takes over and releases, the CLI answers clearly.
+Every process is started here and stopped by PID; every wait is bounded."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from bridge.bus import BusConfig, Subscriber, open_session
+from bridge.keys import Keys
+from bridge.messages import Command, Event, State
+from panelnav.chain import ChainProcesses, gs_request, run_up, wait_port
+from panelnav.errors import UserError
+from panelnav.fly import fly
+from panelnav.scenario import load_scenario
+from tests.conftest import SCENARIOS
+
+PAPER_1 = str(SCENARIOS / "paper-1.yaml")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+def test_up_flies_paper_1_like_fly(tmp_path):
+    summary = run_up(PAPER_1, speedup=10.0, out=str(tmp_path / "up"), port=free_port(), status=False)
+    reference = fly(load_scenario(PAPER_1)).summary
+    assert summary["reached_goal"] is True and summary["collisions"] == 0
+    assert summary["path_length_m"] == pytest.approx(reference["path_length_m"], rel=0.05)
+    for name in ("flight.csv", "summary.json", "top.png", "side.png", "references.png"):
+        assert (tmp_path / "up" / name).exists()
+
+
+@pytest.fixture
+def chain():
+    port = free_port()
+    procs = ChainProcesses(PAPER_1, "uav1", port, speedup=2.0, seed=None)
+    try:
+        procs.start_all(timeout_s=60.0)
+        yield procs
+    finally:
+        procs.stop_all()
+        for p in procs.procs.values():
+            assert p.poll() is not None
+
+
+class Tap:
+    """A session that watches the vehicle's state, the commands and the events."""
+
+    def __init__(self, port: int) -> None:
+        self.session = open_session(BusConfig.embedded_connector(port))
+        keys = Keys("uav1")
+        self.states: list[State] = []
+        self.commands: list[Command] = []
+        self.events: list[Event] = []
+        self.subs = [Subscriber(self.session, keys.state, State, self.states.append),
+                     Subscriber(self.session, keys.command, Command, self.commands.append),
+                     Subscriber(self.session, keys.events, Event, self.events.append)]
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
+
+
+def test_killing_the_planner_raises_the_alarm_and_holds_then_restart_resumes(chain):
+    tap = Tap(chain.port)
+    try:
+        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
+        time.sleep(1.0)
+        os.kill(chain.procs["planner"].pid, signal.SIGKILL)
+        chain.procs["planner"].wait(10)
+        t_kill = tap.states[-1].t
+        assert wait_for(lambda: any(e.kind == "planner_lost" and e.level == "alarm" for e in tap.events), 10.0)
+        assert wait_for(lambda: any(c.source == "hold" for c in tap.commands), 10.0)
+        first_hold = next(c for c in tap.commands if c.source == "hold")
+        assert first_hold.t - t_kill <= 1.5
+        assert first_hold.vrate_mps == 0.0
+        chain.start("planner")
+        assert wait_for(lambda: any(e.kind == "planner_resumed" for e in tap.events), 60.0)
+        n = len(tap.commands)
+        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands[n:]), 10.0)
+    finally:
+        tap.close()
+
+
+def test_takeover_next_command_is_the_pilots_and_release_returns_to_guidance(chain):
+    tap = Tap(chain.port)
+    try:
+        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
+        n = len(tap.commands)
+        reply = gs_request("takeover", {"heading_deg": 90.0, "vrate_mps": 1.0, "airspeed_mps": 20.0}, "uav1",
+                           chain.port)
+        assert reply["ok"] and reply["mode"] == "MANUAL"
+        assert wait_for(lambda: len(tap.commands) > n, 5.0)
+        nxt = tap.commands[n]
+        assert nxt.source == "pilot" and nxt.heading_rad == pytest.approx(math.pi / 2) and nxt.vrate_mps == 1.0
+        time.sleep(0.5)
+        assert all(c.source == "pilot" for c in tap.commands[n:])
+        status = gs_request("status", {}, "uav1", chain.port)
+        assert status["mode"] == "MANUAL" and status["links"]["planner"] == "alive"
+        bad = gs_request("pilot", {"vrate_mps": 99.0}, "uav1", chain.port)
+        assert bad["ok"] is False and "out of range" in bad["error"]
+        assert gs_request("release", {}, "uav1", chain.port)["mode"] == "AUTO"
+        m = len(tap.commands)
+        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands[m:]), 5.0)
+    finally:
+        tap.close()
+
+
+def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "panelnav.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, check=False)
+
+
+def test_gs_cli_against_a_running_chain_and_against_none(chain):
+    port = str(chain.port)
+    assert wait_port(chain.port, 10)
+    ok = run_cli("gs", "status", "--port", port, "--json")
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["mode"] in ("AUTO", "MANUAL")
+    goal = run_cli("gs", "goal", "0", "-2000", "150", "--port", port)
+    assert goal.returncode == 0 and "goal_m" in goal.stdout
+    bad = run_cli("gs", "takeover", "--heading", "nan", "--port", port)
+    assert bad.returncode != 0 and "Traceback" not in bad.stderr
+    none = run_cli("gs", "status", "--port", str(free_port()))
+    assert none.returncode != 0 and "no chain is running" in none.stderr and "Traceback" not in none.stderr
+    for verb in ("takeover", "pilot", "release"):
+        r = run_cli("gs", verb, "--port", str(free_port()))
+        assert r.returncode != 0 and "Traceback" not in r.stderr
+
+
+def test_gs_request_without_chain_is_a_user_error():
+    with pytest.raises(UserError, match="no chain is running"):
+        gs_request("status", {}, "uav1", free_port())
