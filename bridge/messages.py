@@ -189,7 +189,12 @@ def _finite(value: object) -> bool:
     if hasattr(value, "dtype"):  # numpy scalar or array
         return bool(np.all(np.isfinite(value)))
     if isinstance(value, list):
-        return all(_finite(v) for v in value)
+        if not value:
+            return True
+        try:  # numeric lists (the bulk of a scan) are checked at C speed
+            return bool(np.isfinite(np.asarray(value, dtype=float)).all())
+        except (TypeError, ValueError):
+            return all(_finite(v) for v in value)
     if isinstance(value, msgspec.Struct):
         return all(_finite(getattr(value, f)) for f in value.__struct_fields__)
     return True
