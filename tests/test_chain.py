@@ -153,3 +153,52 @@ def test_gs_cli_against_a_running_chain_and_against_none(chain):
 def test_gs_request_without_chain_is_a_user_error():
     with pytest.raises(UserError, match="no chain is running"):
         gs_request("status", {}, "uav1", free_port())
+
+
+def test_killing_the_ground_station_makes_the_vehicle_loiter_after_three_seconds(chain):
+    tap = Tap(chain.port)
+    try:
+        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
+        os.kill(chain.procs["gs"].pid, signal.SIGKILL)
+        chain.procs["gs"].wait(10)
+        assert wait_for(lambda: bool(tap.commands), 1.0)
+        last_command_t = tap.commands[-1].t
+        assert wait_for(lambda: tap.states and tap.states[-1].mode == "loiter", 30.0)
+        first_loiter = next(s for s in tap.states if s.mode == "loiter")
+        assert 3.0 <= first_loiter.t - last_command_t <= 3.0 + 0.2
+    finally:
+        tap.close()
+
+
+def test_malformed_payloads_on_every_key_are_rejected_and_everyone_stays_up(chain):
+    tap = Tap(chain.port)
+    try:
+        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
+        keys = Keys("uav1")
+        forged = [b"", b"\xff\x00garbage", json.dumps({"type": "command"}).encode()]
+        import msgspec
+
+        nan_command = msgspec.msgpack.encode({"type": "command", "schema": 1, "vehicle": "uav1", "seq": 1, "t": 1.0,
+                                              "heading_rad": float("nan"), "vrate_mps": 0.0, "airspeed_mps": 22.0,
+                                              "source": "pilot"})
+        fast_command = msgspec.msgpack.encode({"type": "command", "schema": 1, "vehicle": "uav1", "seq": 1,
+                                               "t": 1.0, "heading_rad": 1.0, "vrate_mps": 50.0,
+                                               "airspeed_mps": 22.0, "source": "pilot"})
+        for topic in ("state", "detections", "guidance", "command", "goal"):
+            pub = tap.session.declare_publisher(keys.topic(topic))
+            for payload in [*forged, nan_command]:
+                pub.put(payload)
+            pub.undeclare()
+        cmd_pub = tap.session.declare_publisher(keys.command)
+        cmd_pub.put(fast_command)  # decodes, but the autopilot refuses it
+        cmd_pub.undeclare()
+        assert wait_for(lambda: any(e.kind == "command_refused" for e in tap.events), 10.0)
+        time.sleep(1.0)
+        assert not chain.dead()
+        n = len(tap.states)
+        assert wait_for(lambda: len(tap.states) > n + 10, 10.0)  # the vehicle still flies
+        assert all(math.isfinite(c.heading_rad) for c in tap.commands)
+        status = gs_request("status", {}, "uav1", chain.port)
+        assert status["links"]["planner"] == "alive" and status["links"]["vehicle"] == "alive"
+    finally:
+        tap.close()
