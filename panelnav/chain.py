@@ -27,25 +27,31 @@ from panelnav.errors import UserError
 from panelnav.scenario import Scenario, load_scenario
 
 
-def bus_for(role: str, port: int, connect: str | None = None) -> BusConfig:
-    if connect:
-        return BusConfig(connect=(connect,))
+def bus_for(role: str, port: int, connect: str | None = None, listen: str | None = None,
+            mode: str = "peer") -> BusConfig:
+    """The embedded default (the vehicle listens on 127.0.0.1:port, the rest
+    connect), or explicit endpoints (containers, several hosts, a router)."""
+    if connect or listen:
+        return BusConfig(mode=mode, connect=(connect,) if connect else (),  # type: ignore[arg-type]
+                         listen=(listen,) if listen else ())
+    if mode == "client":
+        return BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
     return BusConfig.embedded_listener(port) if role == "vehicle" else BusConfig.embedded_connector(port)
 
 
 def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
-                connect: str | None = None) -> int:
+                bus: BusConfig | None = None) -> int:
     from panelnav.fly import simulated_vehicle
     from sim_vehicle.service import VehicleService
 
     sc = load_scenario(scenario_path)
     sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
-    service = VehicleService(sim, bus_for("vehicle", port, connect), vehicle, speedup, sc.time_limit_s,
+    service = VehicleService(sim, bus or bus_for("vehicle", port), vehicle, speedup, sc.time_limit_s,
                              sc.sensor.rate_hz)
     return service.run()
 
 
-def run_planner(scenario_path: str, vehicle: str, port: int, connect: str | None = None) -> int:
+def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | None = None) -> int:
     from planner.mission import AvoidancePlanner
     from planner.service import PlannerService
 
@@ -55,10 +61,10 @@ def run_planner(scenario_path: str, vehicle: str, port: int, connect: str | None
     planner = AvoidancePlanner(sc.goals, sc.planner.field_params(), sc.map, sc.mission,
                                airspeed_mps=sc.start.airspeed_mps,
                                vrate_limit_mps=min(sc.planner.vrate_limit_mps, ap.vrate_limit_mps))
-    return PlannerService(planner, bus_for("planner", port, connect), vehicle, sc.mission.guidance_rate_hz).run()
+    return PlannerService(planner, bus or bus_for("planner", port), vehicle, sc.mission.guidance_rate_hz).run()
 
 
-def run_gs(scenario_path: str | None, vehicle: str, port: int, connect: str | None = None) -> int:
+def run_gs(scenario_path: str | None, vehicle: str, port: int, bus: BusConfig | None = None) -> int:
     from ground_station.relay import Limits
     from ground_station.service import GroundStationService
 
@@ -69,7 +75,7 @@ def run_gs(scenario_path: str | None, vehicle: str, port: int, connect: str | No
         assert ap is not None
         limits = Limits(min(sc.planner.vrate_limit_mps, ap.vrate_limit_mps), ap.min_airspeed_mps, ap.max_speed_mps)
         cruise = sc.start.airspeed_mps
-    return GroundStationService(bus_for("gs", port, connect), vehicle, limits, cruise).run()
+    return GroundStationService(bus or bus_for("gs", port), vehicle, limits, cruise).run()
 
 
 def gs_request(verb: str, args: dict[str, Any], vehicle: str, port: int, timeout_s: float = 3.0,

@@ -87,13 +87,13 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
-    return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, args.connect)
+    return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, _bus(args, "vehicle"))
 
 
 def _cmd_planner(args: argparse.Namespace) -> int:
     from panelnav.chain import run_planner
 
-    return run_planner(args.scenario, args.vehicle, args.port, args.connect)
+    return run_planner(args.scenario, args.vehicle, args.port, _bus(args, "planner"))
 
 
 def _cmd_gs(args: argparse.Namespace) -> int:
@@ -101,7 +101,7 @@ def _cmd_gs(args: argparse.Namespace) -> int:
 
     verb = getattr(args, "gs_command", None)
     if verb is None:
-        return run_gs(args.scenario, args.vehicle, args.port, args.connect)
+        return run_gs(args.scenario, args.vehicle, args.port, _bus(args, "gs"))
     payload: dict = {}
     if verb in ("takeover", "pilot"):
         for name, key in (("heading", "heading_deg"), ("vrate", "vrate_mps"), ("airspeed", "airspeed_mps")):
@@ -115,6 +115,12 @@ def _cmd_gs(args: argparse.Namespace) -> int:
         raise UserError(f"ground station refused: {reply.get('error', 'no reason given')}")
     print(json.dumps(reply, indent=2) if args.json else _format_gs(verb, reply))
     return 0
+
+
+def _bus(args: argparse.Namespace, role: str):
+    from panelnav.chain import bus_for
+
+    return bus_for(role, args.port, connect=args.connect, listen=args.listen, mode=args.mode)
 
 
 def _format_gs(verb: str, reply: dict) -> str:
@@ -151,6 +157,8 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", default="uav1", help="vehicle id (default uav1)")
     p.add_argument("--port", type=int, default=7447, help="embedded bus port on 127.0.0.1 (default 7447)")
     p.add_argument("--connect", help="connect to this Zenoh endpoint instead (e.g. tcp/10.0.0.2:7447)")
+    p.add_argument("--listen", help="listen on this Zenoh endpoint instead (e.g. tcp/0.0.0.0:7447 in a container)")
+    p.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh mode (client: via a router)")
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
