@@ -185,7 +185,8 @@ class GroundStationService(Service):
             self.relay.mode = Mode.MANUAL
             self._event("takeover", f"pilot has control: {self._describe()}", "warning")
             self._send(*self.pilot, "pilot")  # the very next command is the pilot's
-            return {"ok": True, "mode": "MANUAL", "pilot": self._describe()}
+            seq = self.last_command.seq if self.last_command else None
+            return {"ok": True, "mode": "MANUAL", "pilot": self._describe(), "command_seq": seq}
 
     def _q_pilot(self, args: dict[str, Any]) -> dict[str, Any]:
         with self._lock:

@@ -160,7 +160,7 @@ class ChainProcesses:
 
 
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
-           seed: int | None = None, status: bool = True) -> dict[str, Any]:
+           seed: int | None = None, status: bool = True, record: bool = True) -> dict[str, Any]:
     """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`."""
     from panelnav.flight_io import write_flight
     from panelnav.fly import LOG_COLUMNS, FlightResult, _box_dict, flight_summary
@@ -192,6 +192,10 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
         boxes = [_box_dict(Box(tuple(b.center_m), tuple(b.size_m), b.height_m, b.yaw_deg)) for b in m.boxes]
         result.box_history.append({"t_s": round(m.t, 3), "boxes": boxes})
 
+    from panelnav.record import McapRecorder
+
+    out_path = Path(out or f"out/{sc.name}-up")
+    recorder = McapRecorder(out_path / "flight.mcap") if record else None
     chain.start_all()
     saturated = 0.0
     processed = 0
@@ -203,6 +207,8 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
                     Subscriber(session, keys.guidance, Guidance, on_guidance, vehicle),
                     Subscriber(session, keys.command, Command, on_command, vehicle),
                     Subscriber(session, keys.map, KnownBoxes, on_map, vehicle)]
+            if recorder is not None:
+                subs.append(session.declare_subscriber(keys.everything, recorder.on_sample))
             wall_limit = time.monotonic() + sc.time_limit_s / speedup + 60.0
             while time.monotonic() < wall_limit:
                 time.sleep(0.05)
@@ -237,18 +243,22 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
                 sub.undeclare()
     finally:
         chain.stop_all()
+        if recorder is not None:
+            recorder.close()
         if status:
             print(file=sys.stderr)
     time_s = states[-1].t if states else 0.0
     result.summary = flight_summary(sc, sc.seed if seed is None else seed, bool(latest["complete"]), time_s,
                                     monitor, saturated) | {"speedup": speedup, "processes": list(chain.commands)}
-    out_dir = write_flight(result, out or f"out/{sc.name}-up")
+    out_dir = write_flight(result, out_path)
     if result.rows:
         cols = {name: result.column(name) for name in LOG_COLUMNS if name != "autopilot_mode"}
         true_boxes = [{"center": o.center, "size": o.size, "height": o.height, "yaw_deg": o.yaw_deg}
                       for o in sc.obstacles]
         draw_figures(cols, true_boxes, sc.goals, out_dir, f"{sc.name} (up)")
     result.summary["out"] = str(out_dir)
+    if recorder is not None:
+        result.summary["recorded_messages"] = recorder.written
     return result.summary
 
 

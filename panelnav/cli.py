@@ -60,14 +60,26 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_record(args: argparse.Namespace) -> int:
+    from panelnav.record import record
+
+    r = record(args.out, args.vehicle, _bus(args, "recorder"), args.duration)
+    print(f"recorded {r['messages']} messages ({r['rejected']} rejected) to {r['out']}")
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from panelnav.flight_io import read_flight
     from panelnav.plotting import draw_figures
+    from panelnav.record import read_mcap_columns
     from panelnav.scenario import load_scenario
 
-    columns, _, _ = read_flight(args.log)
+    if str(args.log).endswith(".mcap"):
+        columns = read_mcap_columns(args.log)
+    else:
+        columns, _, _ = read_flight(args.log)
     folder = Path(args.log) if Path(args.log).is_dir() else Path(args.log).parent
     scenario_path = folder / "scenario.yaml"
     true_boxes: list = []
@@ -192,8 +204,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.set_defaults(func=_cmd_fly)
 
-    p = sub.add_parser("plot", help="redraw the figures from a flight log (folder or flight.csv)")
-    p.add_argument("log", help="output folder of `panelnav fly`, or its flight.csv")
+    p = sub.add_parser("record", help="record every bus message of a vehicle to an MCAP file (Foxglove opens it)")
+    p.add_argument("--out", required=True, help="MCAP file to write")
+    p.add_argument("--duration", type=float, default=None, help="seconds of wall time (default: until Ctrl-C)")
+    _bus_args(p)
+    p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("plot", help="redraw the figures from a flight log (folder, flight.csv or .mcap)")
+    p.add_argument("log", help="output folder of `panelnav fly`/`up`, its flight.csv, or a recording .mcap")
     p.add_argument("--out", help="where to write the PNGs (default: beside the log)")
     p.set_defaults(func=_cmd_plot)
 

@@ -31,6 +31,12 @@ def draw_figures(columns: dict[str, np.ndarray], true_boxes: list[dict[str, Any]
                  out_dir: str | Path, title: str = "") -> list[Path]:
     plt = _pyplot()
     out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from panelnav.errors import UserError
+
+        raise UserError(f"cannot write figures to {out}: {exc.strerror}") from None
     paths = []
     e, n, u = columns["east_m"], columns["north_m"], columns["up_m"]
 

@@ -1,0 +1,120 @@
+"""Recording the bus to MCAP (which Foxglove opens) and reading it back.
+
+Every message of a vehicle (``panelnav/<vehicle>/**``) is written as JSON on a
+channel named by its key, with the message type's JSON Schema (from msgspec)
+registered once, so Foxglove shows typed fields. Log time is the wall clock
+at reception; publish time is the message's vehicle time ``t``.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import zenoh
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from bridge.bus import BusConfig, open_session
+from bridge.keys import Keys
+from bridge.messages import Message, MessageError, decode
+from panelnav.errors import UserError
+
+
+class McapRecorder:
+    """Thread-safe MCAP writer for bus messages."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = self.path.open("wb")
+        except OSError as exc:
+            raise UserError(f"cannot write recording {self.path}: {exc.strerror}") from None
+        self._writer = Writer(self._file)
+        self._writer.start(profile="", library="panelnav")
+        self._schemas: dict[type, int] = {}
+        self._channels: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.written = 0
+        self.rejected = 0
+
+    def write(self, key: str, message: Message, wall_ns: int | None = None) -> None:
+        kind = type(message)
+        with self._lock:
+            schema_id = self._schemas.get(kind)
+            if schema_id is None:
+                schema = json.dumps(msgspec.json.schema(kind)).encode()
+                schema_id = self._schemas[kind] = self._writer.register_schema(kind.__name__, "jsonschema", schema)
+            channel_id = self._channels.get(key)
+            if channel_id is None:
+                channel_id = self._channels[key] = self._writer.register_channel(key, "json", schema_id)
+            self._writer.add_message(channel_id, wall_ns or time.time_ns(), msgspec.json.encode(message),
+                                     int(message.t * 1e9), sequence=message.seq)
+            self.written += 1
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """A Zenoh callback: decode, validate, write (rejects are counted, not written)."""
+        try:
+            message = decode(sample.payload.to_bytes())
+        except MessageError:
+            with self._lock:
+                self.rejected += 1
+            return
+        self.write(str(sample.key_expr), message)
+
+    def close(self) -> None:
+        with self._lock:
+            self._writer.finish()
+            self._file.close()
+
+
+def record(out: str | Path, vehicle: str, bus: BusConfig, duration_s: float | None = None,
+           stop: threading.Event | None = None) -> dict[str, Any]:
+    """Record until ``duration_s`` of wall time passes or ``stop`` is set."""
+    recorder = McapRecorder(out)
+    stop = stop or threading.Event()
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    try:
+        with open_session(bus) as session:
+            sub = session.declare_subscriber(Keys(vehicle).everything, recorder.on_sample)
+            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                stop.wait(0.1)
+            sub.undeclare()
+    finally:
+        recorder.close()
+    return {"out": str(recorder.path), "messages": recorder.written, "rejected": recorder.rejected}
+
+
+def read_mcap_columns(path: str | Path) -> dict[str, np.ndarray]:
+    """The flight-log columns `panelnav plot` needs, rebuilt from a recording's
+    state, guidance and command channels."""
+    states: list[dict[str, Any]] = []
+    latest: dict[str, dict[str, Any]] = {}
+    rows: list[dict[str, float]] = []
+    try:
+        with Path(path).open("rb") as fh:
+            for _, channel, message in make_reader(fh).iter_messages():
+                topic = channel.topic.rsplit("/", 1)[-1]
+                data = json.loads(message.data)
+                if topic in ("guidance", "command"):
+                    latest[topic] = data
+                elif topic == "state":
+                    states.append(data)
+                    g = latest.get("guidance")
+                    if g is not None:
+                        rows.append({
+                            "t_s": data["t"], "east_m": data["position_m"][0], "north_m": data["position_m"][1],
+                            "up_m": data["position_m"][2], "heading_deg": np.degrees(data["heading_rad"]),
+                            "airspeed_mps": data["airspeed_mps"], "vrate_mps": data["vrate_mps"],
+                            "ref_heading_deg": np.degrees(g["heading_rad"]), "ref_vrate_mps": g["vrate_mps"]})
+    except (OSError, ValueError, KeyError) as exc:
+        raise UserError(f"cannot read recording {path}: {exc}") from None
+    if not rows:
+        raise UserError(f"recording {path} holds no state with guidance to plot")
+    return {key: np.array([r[key] for r in rows], dtype=float) for key in rows[0]}
