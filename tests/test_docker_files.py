@@ -21,7 +21,8 @@ from tests.conftest import ROOT
 
 COMPOSE = ROOT / "docker" / "compose.yaml"
 DOCKERFILE = ROOT / "docker" / "Dockerfile"
-SCHEMA = ROOT.parent / "shared" / "schemas" / "compose-spec.json"
+SHARED_SCHEMA = ROOT.parent / "shared" / "schemas" / "compose-spec.json"
+SCHEMA = SHARED_SCHEMA if SHARED_SCHEMA.exists() else ROOT / "docker" / "compose-spec.json"
 BINARY = Path(compose.__file__).parent / "docker-compose"  # the wrapper script always exits 0: call this
 
 
