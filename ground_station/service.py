@@ -83,7 +83,7 @@ class GroundStationService(Service):
                 if out is None:
                     self._event("guidance_dropped", "guidance out of range", "warning")
                 else:
-                    self._send(out.heading_rad, out.vrate_mps, out.airspeed_mps, "planner")
+                    self._send(out.heading_rad, out.vrate_mps, out.airspeed_mps, "planner", m.t)
 
     # -- logic ----------------------------------------------------------------
     def _stale(self) -> bool:
@@ -104,13 +104,17 @@ class GroundStationService(Service):
         self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind=kind, detail=detail,
                                       level=level))
 
-    def _send(self, heading: float, vrate: float, airspeed: float, source: str) -> None:
+    def _send(self, heading: float, vrate: float, airspeed: float, source: str, t: float | None = None) -> None:
+        """Publish a checked command stamped ``t`` (the guidance's time for
+        planner commands, so latency and freshness trace back to the state
+        it answers; the latest state's time otherwise)."""
         if self.state is None:
             return
         if not self.relay.valid(heading, vrate, airspeed):
             self.relay.dropped += 1
             return
-        cmd = Command(vehicle=self.vehicle, seq=self._next_seq(), t=self.state.t, heading_rad=heading,
+        cmd = Command(vehicle=self.vehicle, seq=self._next_seq(), t=self.state.t if t is None else t,
+                      heading_rad=heading,
                       vrate_mps=vrate, airspeed_mps=airspeed, source=source)
         self.pub_command.publish(cmd)
         self.last_command = cmd

@@ -174,6 +174,12 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.target == "chain":
+        from panelnav.bench_chain import format_chain_results, run_chain_bench
+
+        chain_results = run_chain_bench(duration_s=5.0 if args.quick else 20.0, scenario=args.scenario)
+        print(json.dumps(chain_results, indent=2) if args.json else format_chain_results(chain_results))
+        return 0
     if args.target == "fly":
         from panelnav.bench_fly import format_fly_results, run_fly_bench
 
@@ -258,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_up)
 
     p = sub.add_parser("bench", help="measure speed (numbers for the README)")
-    p.add_argument("target", choices=["planner", "fly"], help="what to measure")
+    p.add_argument("target", choices=["planner", "fly", "chain"], help="what to measure")
     p.add_argument("--scenario", help="scenario for `bench fly` (default paper-1)")
     p.add_argument("--quick", action="store_true", help="smaller sizes and fewer repeats")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per case (best is kept)")

@@ -116,6 +116,25 @@ class AvoidancePlanner:
         autopilot's lag; a point inside a known (expanded) box falls back to
         the current position."""
         x = np.asarray(position, dtype=float)
+        boxes = self.refresh(x)
+        assert self.field is not None
+        probe = x
+        if self.mission.lookahead_s > 0.0 and velocity is not None:
+            ahead = x + self.mission.lookahead_s * np.asarray(velocity, dtype=float)
+            margin = self.field_params.wingspan
+            if not any(b.contains(ahead[None], margin=margin)[0] for b in boxes):
+                probe = ahead
+        u = self.field.velocity(probe)[0]
+        if not np.all(np.isfinite(u)) or not np.any(u):
+            u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
+        heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
+        return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
+
+    def refresh(self, position: Sequence[float] | FloatArray) -> list[Box]:
+        """Bring goal, map boxes, leg and field up to date for ``position``; returns the
+        known boxes. `guidance` calls it; a service may call it after new scans so
+        the next guidance only has to evaluate the flow."""
+        x = np.asarray(position, dtype=float)
         if not self.complete and np.linalg.norm(x - self.goal) <= self.mission.goal_radius_m:
             self.goal_index += 1
             self._leg_start = x.copy()
@@ -130,18 +149,7 @@ class AvoidancePlanner:
             self._leg_start = x.copy()
         self._boxes = boxes
         self._ensure_field(x)
-        assert self.field is not None
-        probe = x
-        if self.mission.lookahead_s > 0.0 and velocity is not None:
-            ahead = x + self.mission.lookahead_s * np.asarray(velocity, dtype=float)
-            margin = self.field_params.wingspan
-            if not any(b.contains(ahead[None], margin=margin)[0] for b in boxes):
-                probe = ahead
-        u = self.field.velocity(probe)[0]
-        if not np.all(np.isfinite(u)) or not np.any(u):
-            u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
-        heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
-        return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
+        return boxes
 
     def _ensure_field(self, x: FloatArray) -> None:
         start = self._leg_start if self._leg_start is not None else x

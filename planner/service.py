@@ -59,6 +59,7 @@ class PlannerService(Service):
         self._next_t = 0.0
         self._next_boxes_t = 0.0
         self._seq = 0
+        self._last_position: list[float] | None = None
 
     def setup(self, session: zenoh.Session) -> None:
         self.pub_guidance = Publisher(session, self.keys.guidance, reliable=True)
@@ -92,11 +93,20 @@ class PlannerService(Service):
             goal, self._goal = self._goal, None
         if goal is not None:
             self.planner.set_goals([goal.position_m])
+        if state is not None and state.t + 1e-9 >= self._next_t:
+            # guidance first, on the freshest state and the field already solved;
+            # the new scans are folded in (and the field re-solved) right after
+            while self._next_t <= state.t + 1e-9:
+                self._next_t += self.period
+            self._publish_guidance(state)
         for scan in scans:
             self.planner.on_scan(_Scan.from_message(scan))
-        if state is None or state.t + 1e-9 < self._next_t:
-            return not self.stopping.is_set()
-        self._next_t = state.t + self.period
+        if scans and self._last_position is not None:
+            self.planner.refresh(self._last_position)
+        return not self.stopping.is_set()
+
+    def _publish_guidance(self, state: State) -> None:
+        self._last_position = state.position_m
         g = self.planner.guidance(state.t, state.position_m, state.velocity_mps)
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,
@@ -107,4 +117,3 @@ class PlannerService(Service):
             self._seq += 1
             boxes = [BoxSpec(list(b.center), list(b.size), b.height, b.yaw_deg) for b in self.planner.known_boxes]
             self.pub_map.publish(KnownBoxes(vehicle=self.vehicle, seq=self._seq, t=state.t, boxes=boxes))
-        return True
