@@ -126,7 +126,7 @@ def _enc_hook(value: object) -> object:
     tolist = getattr(value, "tolist", None)
     if tolist is not None:
         return tolist()
-    raise NotImplementedError(f"cannot encode {type(value).__name__}")
+    raise NotImplementedError(f"cannot encode {type(value).__name__}")  # msgspec's enc_hook protocol
 
 
 _encoder = msgspec.msgpack.Encoder(enc_hook=_enc_hook)

@@ -4,7 +4,6 @@ deliver, subscribers count rejects and go on, liveliness comes and goes."""
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 
@@ -16,6 +15,7 @@ from hypothesis import strategies as st
 from bridge.bus import BusConfig, Publisher, Subscriber, open_session
 from bridge.keys import Keys, check_vehicle_id
 from bridge.messages import Command, Detections, Event, Guidance, MessageError, State, decode, encode
+from tests.netutil import free_port, wait_for
 
 
 def state(**kw) -> State:
@@ -80,19 +80,6 @@ def test_keys_are_per_vehicle_and_refuse_wildcards():
         k.topic("nonsense")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def test_peers_on_loopback_deliver_reliably_and_count_rejects():

@@ -8,7 +8,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,23 +25,11 @@ from panelnav.fly import fly
 from panelnav.record import read_mcap_columns
 from panelnav.scenario import load_scenario
 from tests.conftest import SCENARIOS
+from tests.netutil import free_port, wait_for
 
 PAPER_1 = str(SCENARIOS / "paper-1.yaml")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
 
 
 def approach_length(east, north, up, goal, radius=150.0) -> float:
