@@ -214,3 +214,20 @@ def test_malformed_payloads_on_every_key_are_rejected_and_everyone_stays_up(chai
         assert status["links"]["planner"] == "alive" and status["links"]["vehicle"] == "alive"
     finally:
         tap.close()
+
+
+def test_record_cli_writes_an_mcap_with_schemas_that_plot_reads(chain, tmp_path):
+    out = tmp_path / "rec.mcap"
+    assert wait_port(chain.port, 10)
+    result = run_cli("record", "--out", str(out), "--duration", "4", "--port", str(chain.port))
+    assert result.returncode == 0, result.stderr
+    from mcap.reader import make_reader
+
+    with out.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    topics = {c.topic for c in summary.channels.values()}
+    assert {"panelnav/uav1/state", "panelnav/uav1/guidance", "panelnav/uav1/command"} <= topics
+    assert all(s.encoding == "jsonschema" and s.data for s in summary.schemas.values())
+    plot = run_cli("plot", str(out), "--out", str(tmp_path / "fig"))
+    assert plot.returncode == 0, plot.stderr
+    assert (tmp_path / "fig" / "top.png").exists()
