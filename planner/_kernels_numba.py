@@ -148,35 +148,39 @@ def _influence(pts, table):
     return phi, grad
 
 
+@nb.njit(cache=True, inline="always")
+def _sum_panels(x0, x1, x2, w, table, qx, qy, r):
+    """Σ_j w_j phi'_j(x) and Σ_j w_j grad phi'_j(x) (ENU) at one point."""
+    acc_f = 0.0
+    acc0 = 0.0
+    acc1 = 0.0
+    acc2 = 0.0
+    for j in range(table.shape[0]):
+        row = table[j]
+        f, gl, gm, gn = _pair(x0, x1, x2, row, qx, qy, r)
+        wj = w[j]
+        acc_f += wj * f
+        acc0 += wj * (gl * row[3] + gm * row[6] + gn * row[9])
+        acc1 += wj * (gl * row[4] + gm * row[7] + gn * row[10])
+        acc2 += wj * (gl * row[5] + gm * row[8] + gn * row[11])
+    return acc_f, acc0, acc1, acc2
+
+
 def _make_weighted(parallel: bool):
     loop = nb.prange if parallel else range
 
     @nb.njit(cache=True, parallel=parallel)
-    def weighted(pts, w, table, want_grad):
-        n = pts.shape[0]
-        m = table.shape[0]
-        out = np.zeros((n, 4))
-        for p in loop(n):
+    def weighted(pts, w, table):
+        out = np.empty((pts.shape[0], 4))
+        for p in loop(pts.shape[0]):
             qx = np.empty(_MAX_K)
             qy = np.empty(_MAX_K)
             r = np.empty(_MAX_K)
-            acc_f = 0.0
-            acc0 = 0.0
-            acc1 = 0.0
-            acc2 = 0.0
-            for j in range(m):
-                row = table[j]
-                f, gl, gm, gn = _pair(pts[p, 0], pts[p, 1], pts[p, 2], row, qx, qy, r)
-                wj = w[j]
-                acc_f += wj * f
-                if want_grad:
-                    acc0 += wj * (gl * row[3] + gm * row[6] + gn * row[9])
-                    acc1 += wj * (gl * row[4] + gm * row[7] + gn * row[10])
-                    acc2 += wj * (gl * row[5] + gm * row[8] + gn * row[11])
-            out[p, 0] = acc_f
-            out[p, 1] = acc0
-            out[p, 2] = acc1
-            out[p, 3] = acc2
+            f, g0, g1, g2 = _sum_panels(pts[p, 0], pts[p, 1], pts[p, 2], w, table, qx, qy, r)
+            out[p, 0] = f
+            out[p, 1] = g0
+            out[p, 2] = g1
+            out[p, 3] = g2
         return out
 
     return weighted
@@ -192,10 +196,8 @@ def _make_velocity(parallel: bool):
     @nb.njit(cache=True, parallel=parallel)
     def velocity(pts, w, table, uniform, goal, lambda_g):
         """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x), fused."""
-        n = pts.shape[0]
-        m = table.shape[0]
-        out = np.empty((n, 3))
-        for p in loop(n):
+        out = np.empty((pts.shape[0], 3))
+        for p in loop(pts.shape[0]):
             qx = np.empty(_MAX_K)
             qy = np.empty(_MAX_K)
             r = np.empty(_MAX_K)
@@ -207,19 +209,10 @@ def _make_velocity(parallel: bool):
             g2 = x2 - goal[2]
             rg = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             k = -lambda_g / (rg * rg * rg) if rg > 0.0 else -math.inf
-            acc0 = uniform[0] + k * g0
-            acc1 = uniform[1] + k * g1
-            acc2 = uniform[2] + k * g2
-            for j in range(m):
-                row = table[j]
-                _, gl, gm, gn = _pair(x0, x1, x2, row, qx, qy, r)
-                wj = w[j]
-                acc0 -= wj * (gl * row[3] + gm * row[6] + gn * row[9])
-                acc1 -= wj * (gl * row[4] + gm * row[7] + gn * row[10])
-                acc2 -= wj * (gl * row[5] + gm * row[8] + gn * row[11])
-            out[p, 0] = acc0
-            out[p, 1] = acc1
-            out[p, 2] = acc2
+            _, s0, s1, s2 = _sum_panels(x0, x1, x2, w, table, qx, qy, r)
+            out[p, 0] = uniform[0] + k * g0 - s0
+            out[p, 1] = uniform[1] + k * g1 - s1
+            out[p, 2] = uniform[2] + k * g2 - s2
         return out
 
     return velocity
@@ -273,17 +266,17 @@ def influence(pts: FloatArray, g: PanelGeometry) -> tuple[FloatArray, FloatArray
     return _influence(pts, _table(g))
 
 
-def _weighted(pts: FloatArray, w: FloatArray, g: PanelGeometry, want_grad: bool) -> FloatArray:
+def _weighted(pts: FloatArray, w: FloatArray, g: PanelGeometry) -> FloatArray:
     kernel = _weighted_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _weighted_serial
-    return kernel(pts, w, _table(g), want_grad)
+    return kernel(pts, w, _table(g))
 
 
 def weighted_potential(pts: FloatArray, w: FloatArray, g: PanelGeometry) -> FloatArray:
-    return _weighted(pts, w, g, False)[:, 0].copy()
+    return _weighted(pts, w, g)[:, 0].copy()
 
 
 def weighted_gradient(pts: FloatArray, w: FloatArray, g: PanelGeometry) -> FloatArray:
-    return _weighted(pts, w, g, True)[:, 1:].copy()
+    return _weighted(pts, w, g)[:, 1:].copy()
 
 
 def normal_derivative_matrix(centres: FloatArray, g: PanelGeometry) -> FloatArray:
