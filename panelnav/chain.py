@@ -24,7 +24,7 @@ from bridge.bus import DEFAULT_PORT, BusConfig, Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Guidance, KnownBoxes, State
 from panelnav.errors import UserError
-from panelnav.scenario import Scenario, load_scenario
+from panelnav.scenario import load_scenario
 
 
 def bus_for(role: str, port: int, connect: str | None = None, listen: str | None = None,
@@ -261,9 +261,3 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
         result.summary["recorded_messages"] = recorder.written
     return result.summary
 
-
-def scenario_name(path: str) -> str:
-    return Path(path).stem
-
-
-__all__ = ["ChainProcesses", "Scenario", "gs_request", "run_gs", "run_planner", "run_up", "run_vehicle"]

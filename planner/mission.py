@@ -18,7 +18,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Annotated, Literal
@@ -167,7 +166,3 @@ class AvoidancePlanner:
             if self.field is None or not np.array_equal(self.field.goal, self.goal):
                 self.field = PotentialField.solve([], start, self.goal, self.field_params)
 
-
-def heading_error_deg(a_rad: float, b_rad: float) -> float:
-    """Smallest absolute difference between two headings, degrees."""
-    return abs(math.degrees((a_rad - b_rad + math.pi) % (2 * math.pi) - math.pi))

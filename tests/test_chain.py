@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -92,52 +93,53 @@ class Tap:
         self.session.close()
 
 
-def test_killing_the_planner_raises_the_alarm_and_holds_then_restart_resumes(chain):
-    tap = Tap(chain.port)
+@pytest.fixture
+def tap(chain):
+    """A watching session, returned once the planner's guidance reaches the vehicle."""
+    watcher = Tap(chain.port)
     try:
-        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
-        time.sleep(1.0)
-        os.kill(chain.procs["planner"].pid, signal.SIGKILL)
-        chain.procs["planner"].wait(10)
-        t_kill = tap.states[-1].t
-        assert wait_for(lambda: any(e.kind == "planner_lost" and e.level == "alarm" for e in tap.events), 10.0)
-        assert wait_for(lambda: any(c.source == "hold" for c in tap.commands), 10.0)
-        first_hold = next(c for c in tap.commands if c.source == "hold")
-        assert first_hold.t - t_kill <= 1.5
-        assert first_hold.vrate_mps == 0.0
-        chain.start("planner")
-        assert wait_for(lambda: any(e.kind == "planner_resumed" for e in tap.events), 60.0)
-        n = len(tap.commands)
-        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands[n:]), 10.0)
+        assert wait_for(lambda: any(c.source == "planner" for c in watcher.commands), 60.0)
+        yield watcher
     finally:
-        tap.close()
+        watcher.close()
 
 
-def test_takeover_next_command_is_the_pilots_and_release_returns_to_guidance(chain):
-    tap = Tap(chain.port)
-    try:
-        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
-        n = len(tap.commands)
-        reply = gs_request("takeover", {"heading_deg": 90.0, "vrate_mps": 1.0, "airspeed_mps": 20.0}, "uav1",
-                           chain.port)
-        assert reply["ok"] and reply["mode"] == "MANUAL"
-        seq = reply["command_seq"]
-        assert wait_for(lambda: any(c.seq == seq for c in tap.commands[n:]), 5.0)
-        nxt = next(c for c in tap.commands if c.seq == seq)
-        assert nxt.source == "pilot" and nxt.heading_rad == pytest.approx(math.pi / 2) and nxt.vrate_mps == 1.0
-        earlier = [c for c in tap.commands if c.seq < seq]
-        assert earlier and earlier[-1].source == "planner"  # the command before it was the planner's
-        time.sleep(0.5)
-        assert all(c.source == "pilot" for c in tap.commands if c.seq >= seq)
-        status = gs_request("status", {}, "uav1", chain.port)
-        assert status["mode"] == "MANUAL" and status["links"]["planner"] == "alive"
-        bad = gs_request("pilot", {"vrate_mps": 99.0}, "uav1", chain.port)
-        assert bad["ok"] is False and "out of range" in bad["error"]
-        assert gs_request("release", {}, "uav1", chain.port)["mode"] == "AUTO"
-        m = len(tap.commands)
-        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands[m:]), 5.0)
-    finally:
-        tap.close()
+def test_killing_the_planner_raises_the_alarm_and_holds_then_restart_resumes(chain, tap):
+    time.sleep(1.0)
+    os.kill(chain.procs["planner"].pid, signal.SIGKILL)
+    chain.procs["planner"].wait(10)
+    t_kill = tap.states[-1].t
+    assert wait_for(lambda: any(e.kind == "planner_lost" and e.level == "alarm" for e in tap.events), 10.0)
+    assert wait_for(lambda: any(c.source == "hold" for c in tap.commands), 10.0)
+    first_hold = next(c for c in tap.commands if c.source == "hold")
+    assert first_hold.t - t_kill <= 1.5
+    assert first_hold.vrate_mps == 0.0
+    chain.start("planner")
+    assert wait_for(lambda: any(e.kind == "planner_resumed" for e in tap.events), 60.0)
+    n = len(tap.commands)
+    assert wait_for(lambda: any(c.source == "planner" for c in tap.commands[n:]), 10.0)
+
+
+def test_takeover_next_command_is_the_pilots_and_release_returns_to_guidance(chain, tap):
+    n = len(tap.commands)
+    reply = gs_request("takeover", {"heading_deg": 90.0, "vrate_mps": 1.0, "airspeed_mps": 20.0}, "uav1",
+                       chain.port)
+    assert reply["ok"] and reply["mode"] == "MANUAL"
+    seq = reply["command_seq"]
+    assert wait_for(lambda: any(c.seq == seq for c in tap.commands[n:]), 5.0)
+    nxt = next(c for c in tap.commands if c.seq == seq)
+    assert nxt.source == "pilot" and nxt.heading_rad == pytest.approx(math.pi / 2) and nxt.vrate_mps == 1.0
+    earlier = [c for c in tap.commands if c.seq < seq]
+    assert earlier and earlier[-1].source == "planner"  # the command before it was the planner's
+    time.sleep(0.5)
+    assert all(c.source == "pilot" for c in tap.commands if c.seq >= seq)
+    status = gs_request("status", {}, "uav1", chain.port)
+    assert status["mode"] == "MANUAL" and status["links"]["planner"] == "alive"
+    bad = gs_request("pilot", {"vrate_mps": 99.0}, "uav1", chain.port)
+    assert bad["ok"] is False and "out of range" in bad["error"]
+    assert gs_request("release", {}, "uav1", chain.port)["mode"] == "AUTO"
+    m = len(tap.commands)
+    assert wait_for(lambda: any(c.source == "planner" for c in tap.commands[m:]), 5.0)
 
 
 def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
@@ -167,53 +169,42 @@ def test_gs_request_without_chain_is_a_user_error():
         gs_request("status", {}, "uav1", free_port())
 
 
-def test_killing_the_ground_station_makes_the_vehicle_loiter_after_three_seconds(chain):
-    tap = Tap(chain.port)
-    try:
-        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
-        os.kill(chain.procs["gs"].pid, signal.SIGKILL)
-        chain.procs["gs"].wait(10)
-        assert wait_for(lambda: bool(tap.commands), 1.0)
-        last_command_t = tap.commands[-1].t
-        assert wait_for(lambda: tap.states and tap.states[-1].mode == "loiter", 30.0)
-        first_loiter = next(s for s in tap.states if s.mode == "loiter")
-        assert 3.0 <= first_loiter.t - last_command_t <= 3.0 + 0.2
-    finally:
-        tap.close()
+def test_killing_the_ground_station_makes_the_vehicle_loiter_after_three_seconds(chain, tap):
+    os.kill(chain.procs["gs"].pid, signal.SIGKILL)
+    chain.procs["gs"].wait(10)
+    assert wait_for(lambda: bool(tap.commands), 1.0)
+    last_command_t = tap.commands[-1].t
+    assert wait_for(lambda: tap.states and tap.states[-1].mode == "loiter", 30.0)
+    first_loiter = next(s for s in tap.states if s.mode == "loiter")
+    assert 3.0 <= first_loiter.t - last_command_t <= 3.0 + 0.2
 
 
-def test_malformed_payloads_on_every_key_are_rejected_and_everyone_stays_up(chain):
-    tap = Tap(chain.port)
-    try:
-        assert wait_for(lambda: any(c.source == "planner" for c in tap.commands), 60.0)
-        keys = Keys("uav1")
-        forged = [b"", b"\xff\x00garbage", json.dumps({"type": "command"}).encode()]
-        import msgspec
+def test_malformed_payloads_on_every_key_are_rejected_and_everyone_stays_up(chain, tap):
+    keys = Keys("uav1")
+    forged = [b"", b"\xff\x00garbage", json.dumps({"type": "command"}).encode()]
 
-        nan_command = msgspec.msgpack.encode({"type": "command", "schema": 1, "vehicle": "uav1", "seq": 1, "t": 1.0,
-                                              "heading_rad": float("nan"), "vrate_mps": 0.0, "airspeed_mps": 22.0,
-                                              "source": "pilot"})
-        fast_command = msgspec.msgpack.encode({"type": "command", "schema": 1, "vehicle": "uav1", "seq": 1,
-                                               "t": 1.0, "heading_rad": 1.0, "vrate_mps": 50.0,
-                                               "airspeed_mps": 22.0, "source": "pilot"})
-        for topic in ("state", "detections", "guidance", "command", "goal"):
-            pub = tap.session.declare_publisher(keys.topic(topic))
-            for payload in [*forged, nan_command]:
-                pub.put(payload)
-            pub.undeclare()
-        cmd_pub = tap.session.declare_publisher(keys.command)
-        cmd_pub.put(fast_command)  # decodes, but the autopilot refuses it
-        cmd_pub.undeclare()
-        assert wait_for(lambda: any(e.kind == "command_refused" for e in tap.events), 10.0)
-        time.sleep(1.0)
-        assert not chain.dead()
-        n = len(tap.states)
-        assert wait_for(lambda: len(tap.states) > n + 10, 10.0)  # the vehicle still flies
-        assert all(math.isfinite(c.heading_rad) for c in tap.commands)
-        status = gs_request("status", {}, "uav1", chain.port)
-        assert status["links"]["planner"] == "alive" and status["links"]["vehicle"] == "alive"
-    finally:
-        tap.close()
+    nan_command = msgspec.msgpack.encode({"type": "command", "schema": 1, "vehicle": "uav1", "seq": 1, "t": 1.0,
+                                          "heading_rad": float("nan"), "vrate_mps": 0.0, "airspeed_mps": 22.0,
+                                          "source": "pilot"})
+    fast_command = msgspec.msgpack.encode({"type": "command", "schema": 1, "vehicle": "uav1", "seq": 1,
+                                           "t": 1.0, "heading_rad": 1.0, "vrate_mps": 50.0,
+                                           "airspeed_mps": 22.0, "source": "pilot"})
+    for topic in ("state", "detections", "guidance", "command", "goal"):
+        pub = tap.session.declare_publisher(keys.topic(topic))
+        for payload in [*forged, nan_command]:
+            pub.put(payload)
+        pub.undeclare()
+    cmd_pub = tap.session.declare_publisher(keys.command)
+    cmd_pub.put(fast_command)  # decodes, but the autopilot refuses it
+    cmd_pub.undeclare()
+    assert wait_for(lambda: any(e.kind == "command_refused" for e in tap.events), 10.0)
+    time.sleep(1.0)
+    assert not chain.dead()
+    n = len(tap.states)
+    assert wait_for(lambda: len(tap.states) > n + 10, 10.0)  # the vehicle still flies
+    assert all(math.isfinite(c.heading_rad) for c in tap.commands)
+    status = gs_request("status", {}, "uav1", chain.port)
+    assert status["links"]["planner"] == "alive" and status["links"]["vehicle"] == "alive"
 
 
 def test_record_cli_writes_an_mcap_with_schemas_that_plot_reads(chain, tmp_path):
