@@ -51,6 +51,10 @@ class State(Header, tag="state"):
     bank_rad: float = 0.0
     mode: str = ""
     armed: bool = True
+    scan_t: float | None = None
+    """Vehicle time of the newest `Detections` sent before this state (None:
+    no range finder on this link); lets a lockstep planner know a scan is
+    still in flight."""
 
 
 class Detections(Header, tag="detections"):

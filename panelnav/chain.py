@@ -26,6 +26,10 @@ from bridge.messages import Command, Guidance, KnownBoxes, State
 from panelnav.errors import UserError
 from panelnav.scenario import load_scenario
 
+LOCKSTEP_START_S = 120.0
+"""In lockstep the vehicle waits this long (wall time) for the planner's first
+answer before it flies anyway: a planner on a cold kernel cache compiles first."""
+
 
 def bus_for(role: str, port: int, connect: str | None = None, listen: str | None = None,
             mode: str = "peer") -> BusConfig:
@@ -40,18 +44,20 @@ def bus_for(role: str, port: int, connect: str | None = None, listen: str | None
 
 
 def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
-                bus: BusConfig | None = None) -> int:
+                bus: BusConfig | None = None, lockstep: bool = False) -> int:
     from panelnav.fly import simulated_vehicle
     from sim_vehicle.service import VehicleService
 
     sc = load_scenario(scenario_path)
     sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
     service = VehicleService(sim, bus or bus_for("vehicle", port), vehicle, speedup, sc.time_limit_s,
-                             sc.sensor.rate_hz)
+                             sc.sensor.rate_hz, start_timeout_s=LOCKSTEP_START_S if lockstep else 30.0,
+                             lockstep=lockstep, guidance_rate_hz=sc.mission.guidance_rate_hz)
     return service.run()
 
 
-def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | None = None) -> int:
+def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | None = None,
+                lockstep: bool = False) -> int:
     from planner.mission import AvoidancePlanner
     from planner.service import PlannerService
 
@@ -61,7 +67,8 @@ def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | No
     planner = AvoidancePlanner(sc.goals, sc.planner.field_params(), sc.map, sc.mission,
                                airspeed_mps=sc.start.airspeed_mps,
                                vrate_limit_mps=min(sc.planner.vrate_limit_mps, ap.vrate_limit_mps))
-    return PlannerService(planner, bus or bus_for("planner", port), vehicle, sc.mission.guidance_rate_hz).run()
+    return PlannerService(planner, bus or bus_for("planner", port), vehicle, sc.mission.guidance_rate_hz,
+                          lockstep).run()
 
 
 def run_gs(scenario_path: str | None, vehicle: str, port: int, bus: BusConfig | None = None) -> int:
@@ -115,14 +122,16 @@ def wait_port(port: int, timeout_s: float) -> bool:
 class ChainProcesses:
     """vehicle, planner and gs as child processes, stopped by PID on exit."""
 
-    def __init__(self, scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None) -> None:
+    def __init__(self, scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
+                 lockstep: bool = False) -> None:
         self.port = port
         base = [sys.executable, "-m", "panelnav.cli"]
         common = ["--vehicle", vehicle, "--port", str(port)]
         seed_args = [] if seed is None else ["--seed", str(seed)]
+        step_args = ["--lockstep"] if lockstep else []
         self.commands = {
-            "vehicle": [*base, "vehicle", scenario_path, *common, "--speedup", str(speedup), *seed_args],
-            "planner": [*base, "planner", scenario_path, *common],
+            "vehicle": [*base, "vehicle", scenario_path, *common, "--speedup", str(speedup), *seed_args, *step_args],
+            "planner": [*base, "planner", scenario_path, *common, *step_args],
             "gs": [*base, "gs", "--scenario", scenario_path, *common],
         }
         self.procs: dict[str, subprocess.Popen] = {}
@@ -160,8 +169,12 @@ class ChainProcesses:
 
 
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
-           seed: int | None = None, status: bool = True, record: bool = True) -> dict[str, Any]:
-    """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`."""
+           seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True
+           ) -> dict[str, Any]:
+    """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`.
+
+    Lockstep by default (the vehicle waits for each answer), so `up` and `fly`
+    see the same flight in vehicle time whatever the machine's speed."""
     from panelnav.flight_io import write_flight
     from panelnav.fly import LOG_COLUMNS, FlightResult, _box_dict, flight_summary
     from panelnav.plotting import draw_figures
@@ -171,7 +184,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     sc = load_scenario(scenario_path)
     if _port_open(port):
         raise UserError(f"tcp/127.0.0.1:{port} is in use (another chain?); pick another with --port")
-    chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed)
+    chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed, lockstep)
     keys = Keys(vehicle)
     result = FlightResult(sc)
     monitor = FlightMonitor(sc.boxes())
@@ -196,6 +209,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
 
     out_path = Path(out or f"out/{sc.name}-up")
     recorder = McapRecorder(out_path / "flight.mcap") if record else None
+    wall0 = time.monotonic()
     chain.start_all()
     saturated = 0.0
     processed = 0
@@ -209,7 +223,9 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
                     Subscriber(session, keys.map, KnownBoxes, on_map, vehicle)]
             if recorder is not None:
                 subs.append(session.declare_subscriber(keys.everything, recorder.on_sample))
-            wall_limit = time.monotonic() + sc.time_limit_s / speedup + 60.0
+            # lockstep may run slower than `speedup`: allow it down to real time
+            slack = LOCKSTEP_START_S + sc.time_limit_s if lockstep else 60.0
+            wall_limit = time.monotonic() + sc.time_limit_s / speedup + slack
             while time.monotonic() < wall_limit:
                 time.sleep(0.05)
                 new, processed = states[processed:], len(states)
@@ -249,7 +265,9 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
             print(file=sys.stderr)
     time_s = states[-1].t if states else 0.0
     result.summary = flight_summary(sc, sc.seed if seed is None else seed, bool(latest["complete"]), time_s,
-                                    monitor, saturated) | {"speedup": speedup, "processes": list(chain.commands)}
+                                    monitor, saturated) | {
+        "speedup": speedup, "lockstep": lockstep, "wall_s": round(time.monotonic() - wall0, 2),
+        "processes": list(chain.commands)}
     out_dir = write_flight(result, out_path)
     if result.rows:
         cols = {name: result.column(name) for name in LOG_COLUMNS if name != "autopilot_mode"}

@@ -99,13 +99,14 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
-    return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, _bus(args, "vehicle"))
+    return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, _bus(args, "vehicle"),
+                       lockstep=args.lockstep)
 
 
 def _cmd_planner(args: argparse.Namespace) -> int:
     from panelnav.chain import run_planner
 
-    return run_planner(args.scenario, args.vehicle, args.port, _bus(args, "planner"))
+    return run_planner(args.scenario, args.vehicle, args.port, _bus(args, "planner"), lockstep=args.lockstep)
 
 
 def _cmd_gs(args: argparse.Namespace) -> int:
@@ -157,7 +158,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
-    s = run_up(args.scenario, args.speedup, args.out, args.vehicle, args.port, args.seed)
+    s = run_up(args.scenario, args.speedup, args.out, args.vehicle, args.port, args.seed,
+               lockstep=not args.free_run)
     outcome = "reached the goal" if s["reached_goal"] else "did NOT reach the goal"
     print(f"{s['scenario']} (up, x{args.speedup:g}): {outcome}"
           f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
@@ -225,11 +227,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario")
     p.add_argument("--speedup", type=float, default=1.0, help="vehicle time per wall time (default 1)")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--lockstep", action="store_true",
+                   help="at each guidance tick wait (at most 1 s) for the command answering the state")
     _bus_args(p)
     p.set_defaults(func=_cmd_vehicle)
 
     p = sub.add_parser("planner", help="run the avoidance planner on the bus")
     p.add_argument("scenario")
+    p.add_argument("--lockstep", action="store_true",
+                   help="fold in the scans up to a state before answering it (pair with vehicle --lockstep)")
     _bus_args(p)
     p.set_defaults(func=_cmd_planner)
 
@@ -256,7 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("up", help="start vehicle, planner and gs as processes, watch, stop, write the flight")
     p.add_argument("scenario")
-    p.add_argument("--speedup", type=float, default=1.0)
+    p.add_argument("--speedup", type=float, default=1.0, help="at most this many times real time (default 1)")
+    p.add_argument("--free-run", action="store_true",
+                   help="no lockstep: the vehicle never waits for the planner (latency then costs vehicle time)")
     p.add_argument("--out", help="output folder (default out/<scenario>-up)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--vehicle", default="uav1")

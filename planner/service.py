@@ -3,7 +3,10 @@
 Thin: it feeds `Detections` to the core's local map, and on the freshest
 `State` (never a queue of old ones) publishes `Guidance` at the guidance rate
 of vehicle time, and the known boxes at 1 Hz. A new `Goal` replaces the
-mission's goals. (The core modules of `planner` never import the bus; only
+mission's goals. With ``lockstep`` (the vehicle waits for each answer, see
+`sim_vehicle.service`) the scans up to the state's time are folded in before
+the guidance, as `panelnav fly` does; without it guidance goes first, so the
+solve time is never added to the answer's latency. (The core modules of `planner` never import the bus; only
 this one does.)
 """
 
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +25,9 @@ from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.messages import BoxSpec, Detections, Goal, Guidance, KnownBoxes, State
 from bridge.service import Service
 from planner.mission import AvoidancePlanner
+
+SCAN_WAIT_S = 0.5
+REANSWER_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -46,20 +53,26 @@ class _Scan:
 class PlannerService(Service):
     role = "planner"
 
-    def __init__(self, planner: AvoidancePlanner, bus: BusConfig, vehicle: str, guidance_rate_hz: float = 10.0
-                 ) -> None:
+    def __init__(self, planner: AvoidancePlanner, bus: BusConfig, vehicle: str, guidance_rate_hz: float = 10.0,
+                 lockstep: bool = False) -> None:
         super().__init__(bus, vehicle)
+        self.lockstep = lockstep
         self.planner = planner
         self.period = 1.0 / guidance_rate_hz
         self._lock = threading.Lock()
+        self._scan_arrived = threading.Condition(self._lock)
+        self._newest_scan_t = -1.0
+        self.scan_waits_timed_out = 0
         self._wake = threading.Event()
         self._state: State | None = None
-        self._scans: collections.deque[Detections] = collections.deque(maxlen=4)
+        self._scans: collections.deque[Detections] = collections.deque(maxlen=8)
         self._goal: Goal | None = None
         self._next_t = 0.0
         self._next_boxes_t = 0.0
         self._seq = 0
         self._last_position: list[float] | None = None
+        self._answered_t = -1.0
+        self._answered_wall = 0.0
 
     def setup(self, session: zenoh.Session) -> None:
         self.pub_guidance = Publisher(session, self.keys.guidance, reliable=True)
@@ -78,6 +91,8 @@ class PlannerService(Service):
     def _on_detections(self, m: Detections) -> None:
         with self._lock:
             self._scans.append(m)
+            self._newest_scan_t = max(self._newest_scan_t, m.t)
+            self._scan_arrived.notify_all()
 
     def _on_goal(self, m: Goal) -> None:
         with self._lock:
@@ -88,25 +103,56 @@ class PlannerService(Service):
         self._wake.clear()
         with self._lock:
             state, self._state = self._state, None
-            scans = list(self._scans)
-            self._scans.clear()
             goal, self._goal = self._goal, None
+            if self.lockstep and state is not None:
+                self._await_scan(state)
+                early = [m for m in self._scans if m.t <= state.t + 1e-9]
+                scans = [m for m in self._scans if m.t > state.t + 1e-9]
+                self._scans = collections.deque(scans, maxlen=self._scans.maxlen)
+            else:
+                early, scans = [], list(self._scans)
+                self._scans.clear()
         if goal is not None:
             self.planner.set_goals([goal.position_m])
-        if state is not None and state.t + 1e-9 >= self._next_t:
-            # guidance first, on the freshest state and the field already solved;
-            # the new scans are folded in (and the field re-solved) right after
+        for scan in early:
+            self.planner.on_scan(_Scan.from_message(scan))
+        # a vehicle whose clock stands still is waiting for an answer (before its
+        # start, or in lockstep): answer again now and then, in case the first
+        # one found no ground station listening yet
+        waiting = (state is not None and state.t <= self._answered_t + 1e-9
+                   and time.monotonic() - self._answered_wall > REANSWER_S)
+        if waiting:
+            self._publish_guidance(state)
+        elif state is not None and state.t + 1e-9 >= self._next_t:
+            # guidance on the freshest state; without lockstep the field is the one
+            # already solved, and the new scans are folded in (and re-solved) right after
             while self._next_t <= state.t + 1e-9:
                 self._next_t += self.period
             self._publish_guidance(state)
+        if self.lockstep:
+            return not self.stopping.is_set()
         for scan in scans:
             self.planner.on_scan(_Scan.from_message(scan))
         if scans and self._last_position is not None:
             self.planner.refresh(self._last_position)
         return not self.stopping.is_set()
 
+    def _await_scan(self, state: State) -> None:
+        """Lockstep: the scan sent just before ``state`` may still be decoding on
+        another thread; wait for it (bounded) so the answer includes it."""
+        if state.scan_t is None:
+            return
+        deadline = time.monotonic() + SCAN_WAIT_S
+        while self._newest_scan_t < state.scan_t - 1e-9:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.scan_waits_timed_out += 1
+                return
+            self._scan_arrived.wait(left)
+
     def _publish_guidance(self, state: State) -> None:
         self._last_position = state.position_m
+        self._answered_t, self._answered_wall = state.t, time.monotonic()
         g = self.planner.guidance(state.t, state.position_m, state.velocity_mps)
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,

@@ -6,6 +6,16 @@ at the sensor rate, and obeys `Command` (validated by the autopilot
 emulator; a refused one becomes an event). No command for 3 s of vehicle
 time → the autopilot loiters, as DESIGN.md says.
 
+Lockstep (``lockstep=True``, what `panelnav up` uses): at every guidance
+tick the vehicle publishes its state and scan, then waits (bounded in wall
+time) for the command that answers that very state before it steps on, as
+PX4's SITL lockstep does. The chain then sees, in vehicle time, what
+`panelnav fly` sees: no planner or bus latency. Without it, a ×10 chain pays
+ten times the planner's solve time in vehicle time. A wait that times out
+(planner or ground station gone) drops the vehicle back to free running
+until a command arrives again, so watchdogs and lost-link behave as without
+lockstep.
+
 The clock starts with the first command from the planner or a pilot (a
 ground station's hold does not count), or after ``start_timeout_s`` of wall
 time without one: until then the aircraft sits at its start state and
@@ -34,7 +44,8 @@ class VehicleService(Service):
     role = "vehicle"
 
     def __init__(self, sim: SimulatedVehicle, bus: BusConfig, vehicle: str, speedup: float = 1.0,
-                 time_limit_s: float = 600.0, scan_rate_hz: float = 10.0, start_timeout_s: float = 30.0) -> None:
+                 time_limit_s: float = 600.0, scan_rate_hz: float = 10.0, start_timeout_s: float = 30.0,
+                 lockstep: bool = False, guidance_rate_hz: float = 10.0, lockstep_timeout_s: float = 1.0) -> None:
         super().__init__(bus, vehicle)
         if not speedup > 0:
             raise ValueError(f"speedup must be > 0, got {speedup!r}")
@@ -44,15 +55,25 @@ class VehicleService(Service):
         self.scan_every = max(1, round(1.0 / (scan_rate_hz * DT_S)))
         self._pending: CommandMsg | None = None
         self._lock = threading.Lock()
+        self._answered = threading.Condition(self._lock)
+        self._last_command_t = -1.0
+        self.lockstep = lockstep
+        self.in_step = lockstep
+        self.guide_every = max(1, round(1.0 / (guidance_rate_hz * DT_S)))
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.lockstep_timeouts = 0
         self._seq = 0
+        self._scan_t: float | None = None
         self._wall0 = 0.0
         self.commands_applied = 0
         self.start_timeout_s = start_timeout_s
         self.started = False
 
     def setup(self, session: zenoh.Session) -> None:
-        self.pub_state = Publisher(session, self.keys.state, reliable=False)
-        self.pub_detections = Publisher(session, self.keys.detections, reliable=False)
+        # lockstep is a replay: nothing may be dropped, and state and scan share
+        # one (reliable) channel so the scan of a tick arrives before its state
+        self.pub_state = Publisher(session, self.keys.state, reliable=self.lockstep)
+        self.pub_detections = Publisher(session, self.keys.detections, reliable=self.lockstep)
         self.pub_events = Publisher(session, self.keys.events, reliable=True)
         self.sub_command = Subscriber(session, self.keys.command, CommandMsg, self._on_command, self.vehicle)
         self._wall0 = time.monotonic()
@@ -60,6 +81,10 @@ class VehicleService(Service):
     def _on_command(self, message: CommandMsg) -> None:
         with self._lock:
             self._pending = message
+            self._last_command_t = message.t
+            if self.lockstep:
+                self.in_step = True  # a live link again: wait for answers again
+            self._answered.notify_all()
 
     def _next_seq(self) -> int:
         self._seq += 1
@@ -79,6 +104,10 @@ class VehicleService(Service):
                 self._publish(True)
                 self.stopping.wait(0.05)
                 return True
+        tick = sim.steps % self.guide_every == 0
+        if self.lockstep and tick:
+            self._publish(sim.steps % self.scan_every == 0)
+            self._await_answer()
         with self._lock:
             pending, self._pending = self._pending, None
         if pending is not None:
@@ -87,12 +116,34 @@ class VehicleService(Service):
             if not result.accepted:
                 self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=sim.t,
                                               kind="command_refused", detail=result.reason, level="warning"))
-        self._publish(sim.steps % self.scan_every == 0, state=sim.steps % STATE_EVERY == 0)
+        if not (self.lockstep and tick):
+            self._publish(sim.steps % self.scan_every == 0, state=sim.steps % STATE_EVERY == 0)
         sim.step()
         lag = self._wall0 + sim.t / self.speedup - time.monotonic()
         if lag > 0:
             self.stopping.wait(min(lag, 0.5))
         return True
+
+    def _await_answer(self) -> None:
+        """Lockstep: wait for a command stamped with the state just published."""
+        t = self.sim.t
+        deadline = time.monotonic() + self.lockstep_timeout_s
+        with self._lock:
+            if not self.in_step:
+                return
+            while self._last_command_t < t - 1e-9 and not self.stopping.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.in_step = False
+                    self.lockstep_timeouts += 1
+                    break
+                self._answered.wait(min(left, 0.05))
+        if not self.in_step:
+            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind="lockstep_lost",
+                                          detail=f"no answer within {self.lockstep_timeout_s:g} s: free running "
+                                                 "until commands arrive again", level="warning"))
+        if self.in_step:  # time spent waiting is not made up afterwards in a burst
+            self._wall0 = max(self._wall0, time.monotonic() - t / self.speedup)
 
     def _publish(self, with_scan: bool, state: bool = True) -> None:
         sim = self.sim
@@ -105,10 +156,11 @@ class VehicleService(Service):
                 points_m=scan.points.tolist(), max_range_m=scan.max_range_m,
                 elevation_min_rad=scan.elevation_min_rad, elevation_max_rad=scan.elevation_max_rad,
                 azimuth_min_rad=scan.azimuth_min_rad, resolution_rad=scan.resolution_rad))
+            self._scan_t = sim.t
         if state:
             st = sim.state
             self.pub_state.publish(State(
                 vehicle=self.vehicle, seq=self._next_seq(), t=st.t, position_m=st.position.tolist(),
                 velocity_mps=sim.ground_velocity().tolist(), heading_rad=st.heading_rad,
                 airspeed_mps=sim.indicated_airspeed(), vrate_mps=st.vrate_mps, bank_rad=st.bank_rad,
-                mode=sim.autopilot.mode.value))
+                mode=sim.autopilot.mode.value, scan_t=self._scan_t))

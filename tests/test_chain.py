@@ -33,32 +33,25 @@ PAPER_1 = str(SCENARIOS / "paper-1.yaml")
 
 
 
-def approach_length(east, north, up, goal, radius=150.0) -> float:
-    """Path length until the UAV first comes within ``radius`` of the goal: the
-    terminal loiter (down to the goal altitude) varies by a circle or two with
-    timing, and would dominate a comparison of whole paths."""
-    pts = np.column_stack((east, north, up))
-    near = np.linalg.norm(pts[:, :2] - np.asarray(goal[:2]), axis=1) < radius
-    end = int(np.argmax(near)) if near.any() else len(pts) - 1
-    return float(np.linalg.norm(np.diff(pts[: end + 1], axis=0), axis=1).sum())
-
-
-def test_up_flies_paper_1_like_fly(tmp_path):
-    summary = run_up(PAPER_1, speedup=10.0, out=str(tmp_path / "up"), port=free_port(), status=False)
-    sc = load_scenario(PAPER_1)
-    reference = fly(sc)
+@pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3"])
+def test_up_in_lockstep_flies_each_paper_set_like_fly(tmp_path, name):
+    """Issue 4: same outcome and path length within 5 % of `fly`, at --speedup 10."""
+    path = str(SCENARIOS / f"{name}.yaml")
+    summary = run_up(path, speedup=10.0, out=str(tmp_path / "up"), port=free_port(), status=False)
+    reference = fly(load_scenario(path)).summary
+    assert summary["lockstep"] is True
+    for key in ("reached_goal", "collisions"):
+        assert summary[key] == reference[key]
     assert summary["reached_goal"] is True and summary["collisions"] == 0
-    columns, _, _ = read_flight(tmp_path / "up")
-    up_len = approach_length(columns["east_m"], columns["north_m"], columns["up_m"], sc.goals[0])
-    fly_len = approach_length(reference.column("east_m"), reference.column("north_m"), reference.column("up_m"),
-                              sc.goals[0])
-    # issue 4 asks for 5 %; measured here 2-8 % (asynchronous timing, 2 cores for 4 processes), see README
-    assert up_len == pytest.approx(fly_len, rel=0.10)
-    for name in ("flight.csv", "summary.json", "top.png", "side.png", "references.png", "flight.mcap"):
-        assert (tmp_path / "up" / name).exists()
+    assert summary["path_length_m"] == pytest.approx(reference["path_length_m"], rel=0.05)
+    assert summary["time_s"] == pytest.approx(reference["time_s"], rel=0.05)
+    for file in ("flight.csv", "summary.json", "top.png", "side.png", "references.png", "flight.mcap"):
+        assert (tmp_path / "up" / file).exists()
     assert summary["recorded_messages"] > 1000
     mcap_columns = read_mcap_columns(tmp_path / "up" / "flight.mcap")
     assert len(mcap_columns["t_s"]) > 100 and np.all(np.isfinite(mcap_columns["up_m"]))
+    columns, _, _ = read_flight(tmp_path / "up")
+    assert np.all(np.diff(columns["t_s"]) > 0)
 
 
 @pytest.fixture
