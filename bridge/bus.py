@@ -76,6 +76,10 @@ def open_session(config: BusConfig) -> zenoh.Session:
     return zenoh.open(config.zenoh_config())
 
 
+class BusClosedError(RuntimeError):
+    """A publish on a session that is closing (a process on its way out)."""
+
+
 class Publisher:
     """Publishes messages on one key; ``reliable`` selects BLOCK over DROP."""
 
@@ -89,7 +93,11 @@ class Publisher:
         self.sent = 0
 
     def publish(self, message: Message) -> None:
-        self._pub.put(encode(message))
+        payload = encode(message)
+        try:
+            self._pub.put(payload)
+        except zenoh.ZError as exc:
+            raise BusClosedError(f"{self.key}: {exc}") from None
         self.sent += 1
 
     def undeclare(self) -> None:
@@ -127,6 +135,8 @@ class Subscriber:
             self.received += 1
         try:
             self._handler(message)
+        except BusClosedError as exc:  # a reply after shutdown began: nothing to tell
+            log.debug("dropped during shutdown: %s", exc)
         except Exception:  # a handler bug must not kill the subscriber thread; it is logged with its trace
             log.exception("handler for %s failed", self.key)
 

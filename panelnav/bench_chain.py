@@ -8,10 +8,16 @@ A tap in this process timestamps, on one monotonic clock, the arrival of each
 with the message rates seen. Baseline in the same run: the bus round trip
 alone (state published here, echoed by nobody: the tap's own loopback
 subscription), so the ratio shows what the chain adds to Zenoh itself.
+
+Saturation (`saturation`): each process alone on a bus this process
+listens on, its input flooded (the planner with states, each one due for
+guidance; the ground station with fresh guidance; the vehicle with its clock
+unpaced), and its output counted: what it handles per second at most.
 """
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -23,7 +29,8 @@ import numpy as np
 from bridge.bus import BusConfig, Publisher, Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Guidance, State
-from panelnav.chain import ChainProcesses
+from panelnav.chain import ChainProcesses, wait_port
+from sim_vehicle.simulation import DT_S
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"
 
@@ -85,7 +92,92 @@ def run_chain_bench(duration_s: float = 20.0, scenario: str | None = None) -> di
     baseline = _bus_round_trip()
     return {"duration_s": duration_s, "state_to_guidance": _stats(to_guidance),
             "state_to_command": _stats(to_command), "bus_one_hop": baseline,
-            "rates_hz": {k: v / duration_s for k, v in counts.items()}}
+            "rates_hz": {k: v / duration_s for k, v in counts.items()},
+            "saturation": saturation(min(5.0, duration_s), scenario)}
+
+
+def saturation(duration_s: float = 5.0, scenario: str | None = None) -> dict[str, dict[str, float]]:
+    """Messages per second each process handles when its input never stops."""
+    path = str(scenario or DEFAULT_SCENARIO)
+    return {"planner": _flood(path, "planner", duration_s), "gs": _flood(path, "gs", duration_s),
+            "vehicle": _flood(path, "vehicle", duration_s)}
+
+
+def _flood(path: str, role: str, duration_s: float) -> dict[str, float]:
+    import subprocess
+    import sys
+
+    port = _free_port()
+    keys = Keys("uav1")
+    counts = {"in": 0, "out": 0}
+    out_kind, out_key = {"planner": (Guidance, keys.guidance), "gs": (Command, keys.command),
+                         "vehicle": (State, keys.state)}[role]
+    argv = [sys.executable, "-m", "panelnav.cli", role, *(["--scenario", path] if role == "gs" else [path]),
+            "--port", str(port)]
+    if role == "vehicle":
+        argv += ["--speedup", "1e9"]
+        bus = BusConfig.embedded_connector(port)
+    else:
+        bus = BusConfig.embedded_listener(port)
+
+    def on_out(_: Any) -> None:
+        counts["out"] += 1
+
+    if role == "vehicle":
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True)
+        if not wait_port(port, 60.0):
+            proc.kill()
+            proc.wait(10)
+            raise RuntimeError(f"the vehicle did not open 127.0.0.1:{port} within 60 s")
+    with open_session(bus) as session:
+        if role != "vehicle":
+            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            sub = Subscriber(session, out_key, out_kind, on_out, "uav1")
+            pub_state = Publisher(session, keys.state, reliable=True)
+            pub_guidance = Publisher(session, keys.guidance, reliable=True)
+            pub_command = Publisher(session, keys.command, reliable=True)
+            t = 0.0
+            deadline = time.monotonic() + 60.0
+            while counts["out"] == 0 and time.monotonic() < deadline:  # until the process answers
+                t = _feed(role, t, pub_state, pub_guidance, pub_command)
+                time.sleep(0.01)
+            counts.update({"in": 0, "out": 0})
+            start = time.monotonic()
+            while time.monotonic() - start < duration_s:
+                t = _feed(role, t, pub_state, pub_guidance, pub_command)
+                counts["in"] += role != "vehicle"
+                if role == "vehicle":
+                    time.sleep(0.01)
+            elapsed = time.monotonic() - start
+            out = counts["out"]
+            sub.undeclare()
+        finally:
+            proc.send_signal(2)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
+    if role == "vehicle":
+        return {"states_out_per_s": out / elapsed, "vehicle_time_per_wall_s": 2 * DT_S * out / elapsed}
+    name = {"planner": ("states_in_per_s", "guidance_out_per_s"), "gs": ("guidance_in_per_s", "commands_out_per_s")}
+    return {name[role][0]: counts["in"] / elapsed, name[role][1]: out / elapsed}
+
+
+def _feed(role: str, t: float, pub_state: Publisher, pub_guidance: Publisher, pub_command: Publisher) -> float:
+    """One input message for ``role``; each state is 0.1 s later, so each is due for guidance."""
+    t += 0.1
+    if role == "vehicle":
+        pub_command.publish(Command(vehicle="uav1", seq=int(t * 10), t=0.0, heading_rad=math.pi, vrate_mps=0.0,
+                                    airspeed_mps=22.0, source="planner"))
+        return t
+    pub_state.publish(State(vehicle="uav1", seq=int(t * 10), t=t, position_m=[0.0, -50.0, 180.0],
+                            velocity_mps=[0.0, -22.0, 0.0], heading_rad=math.pi, airspeed_mps=22.0, vrate_mps=0.0))
+    if role == "gs":
+        pub_guidance.publish(Guidance(vehicle="uav1", seq=int(t * 10), t=t, heading_rad=math.pi, vrate_mps=0.0,
+                                      airspeed_mps=22.0, goal_index=0, known_boxes=0, complete=False))
+    return t
 
 
 def _bus_round_trip(n: int = 2000) -> dict[str, float]:
@@ -119,4 +211,7 @@ def format_chain_results(r: dict[str, Any]) -> str:
     return "\n".join([f"chain at real time for {r['duration_s']:.0f} s ({rates}):",
                       line("state -> guidance", r["state_to_guidance"]),
                       line("state -> command (three processes)", r["state_to_command"]),
-                      line("baseline, one bus hop (same run)", r["bus_one_hop"])])
+                      line("baseline, one bus hop (same run)", r["bus_one_hop"]),
+                      "saturation, each process alone with its input flooded:",
+                      *(f"  {role}: " + ", ".join(f"{k} {v:,.0f}" for k, v in vals.items())
+                        for role, vals in r["saturation"].items())])

@@ -179,7 +179,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "chain":
         from panelnav.bench_chain import format_chain_results, run_chain_bench
 
-        chain_results = run_chain_bench(duration_s=5.0 if args.quick else 20.0, scenario=args.scenario)
+        if args.duration is not None and not args.duration > 0:
+            raise UserError(f"--duration must be > 0, got {args.duration}")
+        duration = args.duration or (5.0 if args.quick else 20.0)
+        chain_results = run_chain_bench(duration_s=duration, scenario=args.scenario)
         print(json.dumps(chain_results, indent=2) if args.json else format_chain_results(chain_results))
         return 0
     if args.target == "fly":
@@ -277,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smaller sizes and fewer repeats")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per case (best is kept)")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--duration", type=float, help="seconds of chain at real time for `bench chain` (default 20)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

@@ -107,15 +107,19 @@ class AvoidancePlanner:
         self.map.update(scan)
 
     def guidance(self, t: float, position: Sequence[float] | FloatArray,
-                 velocity: Sequence[float] | FloatArray | None = None) -> Guidance:
+                 velocity: Sequence[float] | FloatArray | None = None, refresh: bool = True) -> Guidance:
         """The reference at ``position`` (ENU), re-solving the field if needed.
+
+        ``refresh=False`` reads the field as last solved (the goal still
+        advances, and re-solves, on arrival): a service that calls `refresh`
+        after each scan keeps the solve off the answer's latency.
 
         With ``lookahead_s > 0`` and a ``velocity``, the flow is read at the
         point the aircraft will reach in that time, which offsets the
         autopilot's lag; a point inside a known (expanded) box falls back to
         the current position."""
         x = np.asarray(position, dtype=float)
-        boxes = self.refresh(x)
+        boxes = self.refresh(x) if refresh or self.field is None or self._advance_goal(x) else self._boxes
         assert self.field is not None
         probe = x
         if self.mission.lookahead_s > 0.0 and velocity is not None:
@@ -134,12 +138,7 @@ class AvoidancePlanner:
         known boxes. `guidance` calls it; a service may call it after new scans so
         the next guidance only has to evaluate the flow."""
         x = np.asarray(position, dtype=float)
-        if not self.complete and np.linalg.norm(x - self.goal) <= self.mission.goal_radius_m:
-            self.goal_index += 1
-            self._leg_start = x.copy()
-            if self.goal_index >= len(self.goals):
-                self.complete = True
-                self.goal_index = len(self.goals) - 1
+        self._advance_goal(x)
         self.map.recentre(x)
         boxes = self.map.boxes()
         avoidance_switches_on = bool(boxes) and not self._boxes
@@ -149,6 +148,17 @@ class AvoidancePlanner:
         self._boxes = boxes
         self._ensure_field(x)
         return boxes
+
+    def _advance_goal(self, x: FloatArray) -> bool:
+        """Next goal (a new leg from here) once within the goal radius; True if it advanced."""
+        if self.complete or np.linalg.norm(x - self.goal) > self.mission.goal_radius_m:
+            return False
+        self.goal_index += 1
+        self._leg_start = x.copy()
+        if self.goal_index >= len(self.goals):
+            self.complete = True
+            self.goal_index = len(self.goals) - 1
+        return True
 
     def _ensure_field(self, x: FloatArray) -> None:
         start = self._leg_start if self._leg_start is not None else x

@@ -153,7 +153,7 @@ class PlannerService(Service):
     def _publish_guidance(self, state: State) -> None:
         self._last_position = state.position_m
         self._answered_t, self._answered_wall = state.t, time.monotonic()
-        g = self.planner.guidance(state.t, state.position_m, state.velocity_mps)
+        g = self.planner.guidance(state.t, state.position_m, state.velocity_mps, refresh=self.lockstep)
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,
                                            vrate_mps=g.vrate_mps, airspeed_mps=g.airspeed_mps,

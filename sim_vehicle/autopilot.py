@@ -90,13 +90,20 @@ class AutopilotEmulator:
 
     def _loiter_command(self, state: AircraftState) -> Command:
         assert self._loiter_centre is not None
-        radius = 1.5 * self.params.min_turn_radius_m()
-        rel = state.position[:2] - self._loiter_centre
-        dist = float(np.hypot(*rel))
-        bearing_out = math.atan2(rel[0], rel[1])  # from the centre to the aircraft
-        # clockwise circle: tangent is bearing_out + 90°, corrected towards the radius
-        correction = math.atan2(dist - radius, radius)
-        heading = (bearing_out + 0.5 * math.pi + correction) % (2 * math.pi)
-        vrate = max(-self.params.vrate_limit_mps,
-                    min(self.params.vrate_limit_mps, 0.2 * (self._loiter_altitude - state.position[2])))
-        return Command(heading, vrate, self.params.cruise_airspeed_mps)
+        return loiter_command(self.params, self._loiter_centre, self._loiter_altitude, state)
+
+
+def loiter_command(params: AircraftParams, centre: NDArray[np.float64], altitude_m: float,
+                   state: AircraftState) -> Command:
+    """Clockwise circle of 1.5 minimum turn radii about ``centre`` (east, north)
+    at ``altitude_m``: what the emulator flies on lost link, and what the
+    MAVLink face flies in LOITER."""
+    radius = 1.5 * params.min_turn_radius_m()
+    rel = state.position[:2] - centre
+    dist = float(np.hypot(*rel))
+    bearing_out = math.atan2(rel[0], rel[1])  # from the centre to the aircraft
+    # clockwise circle: tangent is bearing_out + 90°, corrected towards the radius
+    correction = math.atan2(dist - radius, radius)
+    heading = (bearing_out + 0.5 * math.pi + correction) % (2 * math.pi)
+    vrate = max(-params.vrate_limit_mps, min(params.vrate_limit_mps, 0.2 * (altitude_m - state.position[2])))
+    return Command(heading, vrate, params.cruise_airspeed_mps)

@@ -18,3 +18,12 @@ def test_quick_planner_bench_reports_all_cases_and_baselines():
         assert baseline[key] > 0
     text = format_results(results)
     assert "baselines, same run" in text and "quadrature" in text
+
+
+def test_saturation_bench_floods_each_process_alone_and_counts_its_answers():
+    from panelnav.bench_chain import saturation
+
+    r = saturation(duration_s=1.0)
+    assert r["planner"]["states_in_per_s"] > 0 and r["planner"]["guidance_out_per_s"] > 0
+    assert r["gs"]["guidance_in_per_s"] > 0 and r["gs"]["commands_out_per_s"] > 0
+    assert r["vehicle"]["states_out_per_s"] > 0 and r["vehicle"]["vehicle_time_per_wall_s"] > 0
