@@ -5,6 +5,7 @@ Everything is per vehicle id, so several vehicles share one bus:
     panelnav/<vehicle>/state | detections | guidance | pilot | command | map | goal | events
     panelnav/<vehicle>/alive/<role>        liveliness tokens (vehicle, planner, gs, bridge)
     panelnav/<vehicle>/gs/<verb>           ground-station queryables (status, takeover, ...)
+    panelnav/<vehicle>/bridge/<verb>       MAVLink-bridge queryables (status, engage)
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ class Keys:
 
     def gs(self, verb: str) -> str:
         return f"{self.prefix}/gs/{verb}"
+
+    def bridge(self, verb: str) -> str:
+        return f"{self.prefix}/bridge/{verb}"
 
     @property
     def everything(self) -> str:

@@ -56,6 +56,56 @@ def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, see
     return service.run()
 
 
+def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
+                        urls: list[str], home: str | None, bus: BusConfig | None = None) -> int:
+    """The simulated aircraft behind a MAVLink face (one or more links), detections on the bus."""
+    from bridge.geodesy import DEFAULT_HOME, LocalFrame
+    from bridge.mavlink_link import LinkError, LinkSpec, open_link
+    from panelnav.fly import simulated_vehicle
+    from sim_vehicle.mavlink_face import COMPONENT_ID, SYSTEM_ID, ArduPlaneFace
+    from sim_vehicle.service import MavlinkVehicleService
+
+    sc = load_scenario(scenario_path)
+    try:
+        frame = LocalFrame.parse(home) if home else LocalFrame(*DEFAULT_HOME)
+        links = [open_link(LinkSpec.parse(url), SYSTEM_ID, COMPONENT_ID) for url in urls]
+    except (LinkError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
+    face = ArduPlaneFace(sim, links, frame)
+    service = MavlinkVehicleService(sim, face, bus or bus_for("vehicle", port), vehicle, speedup, sc.time_limit_s,
+                                    sc.sensor.rate_hz)
+    return service.run()
+
+
+def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenario_path: str | None,
+               allow_any_type: bool, heartbeat_timeout_s: float, bus: BusConfig | None = None) -> int:
+    """`panelnav bridge`: link checked and autopilot identified before the bus opens."""
+    from bridge.geodesy import DEFAULT_HOME, LocalFrame
+    from bridge.mavlink_bridge import BridgeParams, BridgeService, connect
+    from bridge.mavlink_link import LinkError, LinkSpec
+
+    try:
+        frame = LocalFrame.parse(home) if home else LocalFrame(*DEFAULT_HOME)
+        spec = LinkSpec.parse(autopilot)
+    except (LinkError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    params = BridgeParams(frame, allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s)
+    if scenario_path:
+        sc = load_scenario(scenario_path)
+        ap = sc.aircraft_params
+        assert ap is not None
+        params = BridgeParams(frame, bank_limit_rad=math.radians(ap.max_bank_deg),
+                              vrate_limit_mps=min(sc.planner.vrate_limit_mps, ap.vrate_limit_mps),
+                              allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s)
+    try:
+        link, who = connect(spec, params)
+    except LinkError as exc:
+        raise UserError(str(exc)) from None
+    print(f"panelnav bridge: {who.autopilot} (system {who.system}) on {spec.device}", file=sys.stderr, flush=True)
+    return BridgeService(bus or bus_for("bridge", port), vehicle, spec, params, link, who).run()
+
+
 def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | None = None,
                 lockstep: bool = False) -> int:
     from planner.mission import AvoidancePlanner
@@ -88,6 +138,17 @@ def run_gs(scenario_path: str | None, vehicle: str, port: int, bus: BusConfig | 
 def gs_request(verb: str, args: dict[str, Any], vehicle: str, port: int, timeout_s: float = 3.0,
                connect: str | None = None) -> dict[str, Any]:
     """Ask the running ground station; a clear UserError when nobody answers."""
+    return _query(Keys(vehicle).gs(verb), args, port, timeout_s, connect, "ground station", vehicle)
+
+
+def bridge_request(verb: str, vehicle: str, port: int, timeout_s: float = 3.0,
+                   connect: str | None = None) -> dict[str, Any]:
+    """Ask the running MAVLink bridge (status, engage)."""
+    return _query(Keys(vehicle).bridge(verb), {}, port, timeout_s, connect, "MAVLink bridge", vehicle)
+
+
+def _query(key: str, args: dict[str, Any], port: int, timeout_s: float, connect: str | None, who: str,
+           vehicle: str) -> dict[str, Any]:
     endpoint = connect or f"tcp/127.0.0.1:{port}"
     if not connect and not _port_open(port):
         raise UserError(f"no chain is running: nothing listens on {endpoint} (start one with `panelnav up`)")
@@ -95,13 +156,13 @@ def gs_request(verb: str, args: dict[str, Any], vehicle: str, port: int, timeout
     with open_session(config) as session:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            replies = list(session.get(Keys(vehicle).gs(verb), payload=json.dumps(args).encode(),
+            replies = list(session.get(key, payload=json.dumps(args).encode(),
                                        timeout=min(1.0, max(0.1, deadline - time.monotonic()))))
             for reply in replies:
                 if reply.ok is not None:
                     return json.loads(reply.ok.payload.to_bytes())
             time.sleep(0.1)
-    raise UserError(f"no ground station answered for vehicle {vehicle!r} on {endpoint} within {timeout_s:.0f} s")
+    raise UserError(f"no {who} answered for vehicle {vehicle!r} on {endpoint} within {timeout_s:.0f} s")
 
 
 def _port_open(port: int) -> bool:
@@ -123,17 +184,24 @@ class ChainProcesses:
     """vehicle, planner and gs as child processes, stopped by PID on exit."""
 
     def __init__(self, scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
-                 lockstep: bool = False) -> None:
+                 lockstep: bool = False, mavlink: tuple[str, str] | None = None) -> None:
+        """``mavlink`` = (the vehicle's MAVLink URL, the bridge's): state and
+        commands then go vehicle ⇄ MAVLink ⇄ bridge ⇄ bus, as with a real autopilot."""
         self.port = port
         base = [sys.executable, "-m", "panelnav.cli"]
         common = ["--vehicle", vehicle, "--port", str(port)]
         seed_args = [] if seed is None else ["--seed", str(seed)]
         step_args = ["--lockstep"] if lockstep else []
+        face_args = ["--mavlink", mavlink[0]] if mavlink else []
         self.commands = {
-            "vehicle": [*base, "vehicle", scenario_path, *common, "--speedup", str(speedup), *seed_args, *step_args],
+            "vehicle": [*base, "vehicle", scenario_path, *common, "--speedup", str(speedup), *seed_args, *step_args,
+                        *face_args],
             "planner": [*base, "planner", scenario_path, *common, *step_args],
             "gs": [*base, "gs", "--scenario", scenario_path, *common],
         }
+        if mavlink:
+            self.commands["bridge"] = [*base, "bridge", "--autopilot", mavlink[1], "--scenario", scenario_path,
+                                       *common]
         self.procs: dict[str, subprocess.Popen] = {}
 
     def start(self, role: str) -> subprocess.Popen:
@@ -146,8 +214,9 @@ class ChainProcesses:
         if not wait_port(self.port, timeout_s):
             self.stop_all()
             raise UserError(f"the vehicle process did not open tcp/127.0.0.1:{self.port} within {timeout_s:.0f} s")
-        self.start("planner")
-        self.start("gs")
+        for role in self.commands:
+            if role != "vehicle":
+                self.start(role)
 
     def stop(self, role: str, timeout_s: float = 5.0) -> None:
         proc = self.procs.get(role)
@@ -161,7 +230,7 @@ class ChainProcesses:
             proc.wait(timeout_s)
 
     def stop_all(self) -> None:
-        for role in ("gs", "planner", "vehicle"):
+        for role in ("bridge", "gs", "planner", "vehicle"):
             self.stop(role)
 
     def dead(self) -> list[str]:
@@ -169,8 +238,8 @@ class ChainProcesses:
 
 
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
-           seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True
-           ) -> dict[str, Any]:
+           seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True,
+           mavlink: tuple[str, str] | None = None) -> dict[str, Any]:
     """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`.
 
     Lockstep by default (the vehicle waits for each answer), so `up` and `fly`
@@ -184,7 +253,8 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     sc = load_scenario(scenario_path)
     if _port_open(port):
         raise UserError(f"tcp/127.0.0.1:{port} is in use (another chain?); pick another with --port")
-    chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed, lockstep)
+    lockstep = lockstep and mavlink is None  # MAVLink has no lockstep: the aircraft flies on
+    chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed, lockstep, mavlink)
     keys = Keys(vehicle)
     result = FlightResult(sc)
     monitor = FlightMonitor(sc.boxes())

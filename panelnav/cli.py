@@ -99,6 +99,13 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
+    if args.mavlink:
+        from panelnav.chain import run_vehicle_mavlink
+
+        if args.lockstep:
+            raise UserError("--lockstep needs the bus command path; it does not combine with --mavlink")
+        return run_vehicle_mavlink(args.scenario, args.vehicle, args.port, args.speedup, args.seed, args.mavlink,
+                                   args.home, _bus(args, "vehicle"))
     return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, _bus(args, "vehicle"),
                        lockstep=args.lockstep)
 
@@ -127,6 +134,25 @@ def _cmd_gs(args: argparse.Namespace) -> int:
     if not reply.get("ok"):
         raise UserError(f"ground station refused: {reply.get('error', 'no reason given')}")
     print(json.dumps(reply, indent=2) if args.json else _format_gs(verb, reply))
+    return 0
+
+
+def _cmd_bridge(args: argparse.Namespace) -> int:
+    from panelnav.chain import bridge_request, run_bridge
+
+    verb = getattr(args, "bridge_command", None)
+    if verb is None:
+        if not args.autopilot:
+            raise UserError("--autopilot URL is required (e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
+                            "serial:/dev/ttyUSB0:57600)")
+        if not args.heartbeat_timeout > 0:
+            raise UserError(f"--heartbeat-timeout must be > 0, got {args.heartbeat_timeout}")
+        return run_bridge(args.autopilot, args.vehicle, args.port, args.home, args.scenario, args.allow_any_type,
+                          args.heartbeat_timeout, _bus(args, "bridge"))
+    reply = bridge_request(verb, args.vehicle, args.port, args.timeout, args.connect)
+    if not reply.get("ok"):
+        raise UserError(f"bridge refused: {reply.get('error', 'no reason given')}")
+    print(json.dumps(reply, indent=2) if args.json or verb == "status" else "engaged: commanding again")
     return 0
 
 
@@ -232,8 +258,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--lockstep", action="store_true",
                    help="at each guidance tick wait (at most 1 s) for the command answering the state")
+    p.add_argument("--mavlink", action="append", metavar="URL",
+                   help="serve MAVLink like ArduPlane on URL (udpout:HOST:PORT, udpin:, tcpin:, serial:DEV[:BAUD]);"
+                        " repeat for more links; state and commands then go over MAVLink, not the bus")
+    p.add_argument("--home", help="LAT,LON,ALT of the scenario origin (default ArduPilot SITL's CMAC)")
     _bus_args(p)
     p.set_defaults(func=_cmd_vehicle)
+
+    p = sub.add_parser("bridge", help="connect a MAVLink autopilot (ArduPlane, PX4) to the bus, or ask the bridge")
+    p.add_argument("--autopilot", metavar="URL",
+                   help="udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, serial:/dev/ttyUSB0:57600, ...")
+    p.add_argument("--home", help="LAT,LON,ALT of the scenario origin (default ArduPilot SITL's CMAC)")
+    p.add_argument("--scenario", help="scenario (bank and vertical-rate limits of its aircraft)")
+    p.add_argument("--allow-any-type", action="store_true", help="command a vehicle that is not a fixed wing")
+    p.add_argument("--heartbeat-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    _bus_args(p)
+    p.set_defaults(func=_cmd_bridge, bridge_command=None)
+    verbs = p.add_subparsers(dest="bridge_command", metavar="VERB")
+    for verb, text in (("status", "link, autopilot, mode, counters"),
+                       ("engage", "command the autopilot again after a pilot took it")):
+        v = verbs.add_parser(verb, help=text)
+        _bus_args(v)
+        v.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
+        v.add_argument("--json", action="store_true")
 
     p = sub.add_parser("planner", help="run the avoidance planner on the bus")
     p.add_argument("scenario")

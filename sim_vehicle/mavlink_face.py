@@ -22,8 +22,10 @@ What it emulates (facts from ArduPlane's `GCS_MAVLink_Plane.cpp` and
   GLOBAL_POSITION_INT, VFR_HUD, ATTITUDE, SYS_STATUS (4/4/4/1 Hz until asked),
   in vehicle time.
 - GCS failsafe (as ArduPlane with FS_GCS_ENABL=1 and a loiter action; the
-  lost-link rule of DESIGN.md): in GUIDED, no HEARTBEAT from a ground station
-  for ``gcs_timeout_s`` of vehicle time → LOITER.
+  lost-link rule of DESIGN.md): in GUIDED, nothing from a ground station or
+  companion (HEARTBEAT or any message of a system that sent one) for
+  ``gcs_timeout_s`` of wall time → LOITER. Wall time, because heartbeats are
+  1 Hz of wall time at any speed-up.
 Bytes that do not parse are counted (``bad_frames``) and ignored.
 """
 
@@ -31,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -100,10 +103,12 @@ class ArduPlaneFace:
         self._loiter_centre = sim.state.position[:2].copy()
         self._loiter_alt = float(sim.state.position[2])
         self._cmd_heading = sim.state.heading_rad
-        self._last_gcs_t: float | None = None
+        self._last_gcs_wall: float | None = None
+        self._gcs_systems: set[int] = set()
         self._intervals = dict(DEFAULT_INTERVAL_S)
         self._next_send = {msg_id: 0.0 for msg_id in TELEMETRY}
         self._next_heartbeat = 0.0
+        self._clock_kind = ""
 
     # -- receiving ------------------------------------------------------------
     def poll(self, max_messages: int = 500) -> None:
@@ -126,9 +131,12 @@ class ArduPlaneFace:
             return
         self.counters.received += 1
         if kind == "HEARTBEAT":
-            if msg.type == mav.MAV_TYPE_GCS or msg.type == mav.MAV_TYPE_ONBOARD_CONTROLLER:
-                self._last_gcs_t = self.sim.t
+            if msg.type in (mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER):
+                self._gcs_systems.add(msg.get_srcSystem())
+                self._last_gcs_wall = time.monotonic()
             return
+        if msg.get_srcSystem() in self._gcs_systems:
+            self._last_gcs_wall = time.monotonic()
         if kind == "SET_MODE":
             if msg.target_system == SYSTEM_ID:
                 result = self._set_mode(int(msg.custom_mode), "SET_MODE")
@@ -238,8 +246,8 @@ class ArduPlaneFace:
     def command(self, dt_s: float) -> Command:
         """What the autopilot emulator tracks for the next step of ``dt_s``."""
         sim, st, p = self.sim, self.sim.state, self.sim.params
-        if (self.mode == MODES["GUIDED"] and self._last_gcs_t is not None
-                and st.t - self._last_gcs_t > self.gcs_timeout_s):
+        if (self.mode == MODES["GUIDED"] and self._last_gcs_wall is not None
+                and time.monotonic() - self._last_gcs_wall > self.gcs_timeout_s):
             self._enter(MODES["LOITER"], "GCS failsafe")
         if self.mode in LOITERING or (self.mode == MODES["GUIDED"] and self.guided.heading_rad is None):
             return loiter_command(p, self._loiter_centre, self._climb_target(), st)
@@ -264,13 +272,22 @@ class ArduPlaneFace:
         return self._loiter_alt if self.mode in LOITERING or self.mode == MODES["GUIDED"] else self._hold[1]
 
     # -- sending --------------------------------------------------------------
-    def send_due(self) -> None:
-        """Send the HEARTBEAT (1 Hz) and each stream whose interval has passed (vehicle time)."""
-        t = self.sim.t
-        if t >= self._next_heartbeat:
-            self._next_heartbeat = t + 1.0
+    def send_due(self, clock: float | None = None) -> None:
+        """Send the HEARTBEAT (1 Hz of wall time, like a real autopilot's, so a
+        link is judged alive the same at any speed-up) and each stream whose
+        interval has passed on ``clock`` (vehicle time unless given: before
+        the flight starts the clock stands, and telemetry runs on wall time)."""
+        wall = time.monotonic()
+        if wall >= self._next_heartbeat:
+            self._next_heartbeat = wall + 1.0
             for link in self.links:
                 self._send(link, mav.MAVLINK_MSG_ID_HEARTBEAT)
+        t = self.sim.t if clock is None else clock
+        if clock is not None and self._clock_kind != "wall":
+            self._next_send = dict.fromkeys(TELEMETRY, 0.0)
+        elif clock is None and self._clock_kind != "vehicle":
+            self._next_send = dict.fromkeys(TELEMETRY, t)
+        self._clock_kind = "wall" if clock is not None else "vehicle"
         for msg_id in TELEMETRY:
             interval = self._intervals[msg_id]
             if interval > 0 and t >= self._next_send[msg_id]:

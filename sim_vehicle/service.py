@@ -25,6 +25,7 @@ first seconds blind.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -35,6 +36,7 @@ from bridge.messages import Command as CommandMsg
 from bridge.messages import Detections, Event, State
 from bridge.service import Service
 from sim_vehicle.autopilot import Command
+from sim_vehicle.mavlink_face import MODES, ArduPlaneFace
 from sim_vehicle.simulation import DT_S, SimulatedVehicle
 
 STATE_EVERY = 2  # 25 Hz
@@ -164,3 +166,65 @@ class VehicleService(Service):
                 velocity_mps=sim.ground_velocity().tolist(), heading_rad=st.heading_rad,
                 airspeed_mps=sim.indicated_airspeed(), vrate_mps=st.vrate_mps, bank_rad=st.bank_rad,
                 mode=sim.autopilot.mode.value, scan_t=self._scan_t))
+
+
+class MavlinkVehicleService(VehicleService):
+    """The simulated vehicle with a MAVLink face instead of bus state and commands.
+
+    State and commands go over MAVLink (`sim_vehicle.mavlink_face`), through
+    `panelnav bridge` like a real autopilot's; the range finder still
+    publishes its detections on the bus (a real sensor would too). The clock
+    starts when the bridge puts the face in GUIDED (or after the start
+    timeout); until then telemetry repeats the start state at wall-clock rates.
+    """
+
+    def __init__(self, sim: SimulatedVehicle, face: ArduPlaneFace, bus: BusConfig, vehicle: str,
+                 speedup: float = 1.0, time_limit_s: float = 600.0, scan_rate_hz: float = 10.0,
+                 start_timeout_s: float = 60.0) -> None:
+        super().__init__(sim, bus, vehicle, speedup, time_limit_s, scan_rate_hz, start_timeout_s)
+        self.face = face
+        self._reported_modes = 0
+
+    def setup(self, session: zenoh.Session) -> None:
+        self.pub_detections = Publisher(session, self.keys.detections, reliable=False)
+        self.pub_events = Publisher(session, self.keys.events, reliable=True)
+        self._wall0 = time.monotonic()
+
+    def teardown(self) -> None:
+        for link in self.face.links:
+            with contextlib.suppress(OSError):
+                link.close()
+
+    def tick(self) -> bool:
+        sim, face = self.sim, self.face
+        if sim.t >= self.time_limit_s:
+            return False
+        face.poll()
+        self._report_modes()
+        if not self.started:
+            if face.mode == MODES["GUIDED"] or time.monotonic() - self._wall0 > self.start_timeout_s:
+                self.started = True
+                self._wall0 = time.monotonic()
+            else:
+                face.send_due(clock=time.monotonic() - self._wall0)
+                if sim.steps == 0 and self._scan_t is None:
+                    self._publish(True, state=False)
+                self.stopping.wait(0.02)
+                return True
+        sim.submit(face.command(DT_S))
+        if sim.steps % self.scan_every == 0:
+            self._publish(True, state=False)
+        face.send_due(clock=None)
+        sim.step()
+        lag = self._wall0 + sim.t / self.speedup - time.monotonic()
+        if lag > 0:
+            self.stopping.wait(min(lag, 0.5))
+        return True
+
+    def _report_modes(self) -> None:
+        changes = self.face.mode_changes
+        while self._reported_modes < len(changes):
+            t, name, why = changes[self._reported_modes]
+            self._reported_modes += 1
+            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind="autopilot_mode",
+                                          detail=f"{name} ({why})", level="info"))
