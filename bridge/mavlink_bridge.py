@@ -17,9 +17,10 @@ Policy:
   (REQUEST_DATA_STREAM if refused); no autopilot HEARTBEAT for
   ``link_timeout_s`` → "link_lost", and the link is reopened until it comes
   back ("link_restored", streams requested again).
-- Rates: heading on change (> 0.5°) or every second, at most 10 Hz wall;
-  the altitude ramp every 0.25 s of vehicle time, at most 10 Hz wall; speed
-  on change or every 5 s. Nothing non-finite is sent. A rejected or
+- Rates (vehicle time): heading on change (> 0.5°, at most 10 Hz) or every
+  second; the altitude ramp at 4 Hz; speed on change (at most 5 Hz) or every
+  5 s; and never any of them above 50 Hz of wall time. Nothing non-finite is
+  sent. A rejected or
   unanswered command is an event and a counter.
 """
 
@@ -57,6 +58,7 @@ mav = mavutil.mavlink
 
 PLANE_MODES = mavutil.mode_mapping_bynumber(mav.MAV_TYPE_FIXED_WING)
 PLANE_GUIDED = mav.PLANE_MODE_GUIDED
+MIN_WALL_S = 0.02
 PX4_HOLD = (4 << 16) | (3 << 24)  # AUTO main mode, LOITER sub mode
 STREAMS_HZ = {mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 20.0, mav.MAVLINK_MSG_ID_ATTITUDE: 20.0,
               mav.MAVLINK_MSG_ID_VFR_HUD: 10.0, mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
@@ -132,6 +134,7 @@ class BridgeService(Service):
         self.link = link
         self.identity = identity
         self.connected = False
+        self._ever_connected = False
         self.engaged = True  # may command (until a human on the autopilot side takes it)
         self.mode: int | None = None
         self.armed = False
@@ -283,8 +286,9 @@ class BridgeService(Service):
         self._last_hb_rx = time.monotonic()
         if not self.connected:
             self.connected = True
-            if self.counters.reconnects or self.counters.received > 1:
+            if self._ever_connected:
                 self._event("link_restored", f"HEARTBEAT from {self.identity.autopilot} again")
+            self._ever_connected = True
             self._request_streams()
         self.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         previous, self.mode = self.mode, int(msg.custom_mode)
@@ -381,19 +385,18 @@ class BridgeService(Service):
             self._command_px4(cmd, st, now)
             return
         heading_deg = math.degrees(cmd.heading_rad)
-        if self._due(mav.MAV_CMD_GUIDED_CHANGE_HEADING, now, st.t, (heading_deg,), min_wall_s=0.1, every_s=1.0,
+        if self._due(mav.MAV_CMD_GUIDED_CHANGE_HEADING, now, st.t, min_s=0.1, every_s=1.0,
                      changed=lambda old: abs((heading_deg - old[0] + 180.0) % 360.0 - 180.0) > 0.5):
             self._send_int(change_heading(cmd.heading_rad, self.params.bank_limit_rad), st.t, (heading_deg,))
-        if self._due(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, now, st.t, (), min_wall_s=0.1, every_s=0.25,
-                     vehicle_time=True):
+        if self._due(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, now, st.t, min_s=0.25, every_s=0.25):
             target = self._ramp.target(st.t, st.position_m[2], cmd.vrate_mps)
             self._send_int(change_altitude(target, self.params.vrate_limit_mps), st.t, (target,))
-        if self._due(mav.MAV_CMD_GUIDED_CHANGE_SPEED, now, st.t, (cmd.airspeed_mps,), min_wall_s=0.2, every_s=5.0,
+        if self._due(mav.MAV_CMD_GUIDED_CHANGE_SPEED, now, st.t, min_s=0.2, every_s=5.0,
                      changed=lambda old: abs(old[0] - cmd.airspeed_mps) > 0.2):
             self._send_int(change_speed(cmd.airspeed_mps), st.t, (cmd.airspeed_mps,))
 
     def _command_px4(self, cmd: Command, st: State, now: float) -> None:
-        if not self._due(mav.MAV_CMD_DO_REPOSITION, now, st.t, (), min_wall_s=0.2, every_s=0.5, vehicle_time=True):
+        if not self._due(mav.MAV_CMD_DO_REPOSITION, now, st.t, min_s=0.5, every_s=0.5):
             return
         ahead = cmd.airspeed_mps * self.params.px4_lookahead_s
         e = st.position_m[0] + ahead * math.sin(cmd.heading_rad)
@@ -402,17 +405,21 @@ class BridgeService(Service):
         lat, lon, alt = self.params.home.to_geodetic(e, n, u)
         self._send_int(reposition_ahead(lat, lon, alt), st.t, ())
 
-    def _due(self, command: int, now: float, t: float, values: tuple[float, ...], min_wall_s: float,
-             every_s: float, changed: Any = None, vehicle_time: bool = False) -> bool:
+    def _due(self, command: int, now: float, t: float, min_s: float, every_s: float, changed: Any = None) -> bool:
+        """Rate limits in vehicle time (``min_s`` between two, ``every_s`` at
+        the latest, sooner when ``changed``), and never more than 50 Hz of wall
+        time whatever the speed-up."""
         last = self._sent.get(command)
         if last is None:
             return True
         wall, vt, old = last
-        if now - wall < min_wall_s:
+        if now - wall < MIN_WALL_S:
             return False
-        if vehicle_time:
-            return t - vt >= every_s or t < vt
-        return now - wall >= every_s or (changed is not None and changed(old))
+        if t < vt:  # vehicle time went back (autopilot rebooted)
+            return True
+        if t - vt < min_s:
+            return False
+        return t - vt >= every_s or (changed is not None and changed(old))
 
     def _send_int(self, c: CommandInt, t: float, values: tuple[float, ...]) -> None:
         assert self.link is not None and self.identity is not None

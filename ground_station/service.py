@@ -131,8 +131,12 @@ class GroundStationService(Service):
             elif self._stale():
                 if not self.holding:
                     self.holding = True
-                    why = "planner liveliness lost" if self.alive.get("planner") is False else "guidance stale > 1 s"
-                    self._event("planner_lost", f"{why}: holding heading and altitude", "alarm")
+                    if self.guidance is None:  # start-up: nothing lost yet
+                        self._event("waiting_for_planner", "no guidance yet: holding heading and altitude", "info")
+                    else:
+                        why = ("planner liveliness lost" if self.alive.get("planner") is False
+                               else "guidance stale > 1 s")
+                        self._event("planner_lost", f"{why}: holding heading and altitude", "alarm")
                 self._send(st.heading_rad % (2 * math.pi), 0.0, self.cruise, "hold")
         return True
 

@@ -184,15 +184,16 @@ class ChainProcesses:
     """vehicle, planner and gs as child processes, stopped by PID on exit."""
 
     def __init__(self, scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
-                 lockstep: bool = False, mavlink: tuple[str, str] | None = None) -> None:
-        """``mavlink`` = (the vehicle's MAVLink URL, the bridge's): state and
+                 lockstep: bool = False, mavlink: tuple[str | list[str], str] | None = None) -> None:
+        """``mavlink`` = (the vehicle's MAVLink URL or URLs, the bridge's): state and
         commands then go vehicle ⇄ MAVLink ⇄ bridge ⇄ bus, as with a real autopilot."""
         self.port = port
         base = [sys.executable, "-m", "panelnav.cli"]
         common = ["--vehicle", vehicle, "--port", str(port)]
         seed_args = [] if seed is None else ["--seed", str(seed)]
         step_args = ["--lockstep"] if lockstep else []
-        face_args = ["--mavlink", mavlink[0]] if mavlink else []
+        face_urls = [] if not mavlink else [mavlink[0]] if isinstance(mavlink[0], str) else list(mavlink[0])
+        face_args = [arg for url in face_urls for arg in ("--mavlink", url)]
         self.commands = {
             "vehicle": [*base, "vehicle", scenario_path, *common, "--speedup", str(speedup), *seed_args, *step_args,
                         *face_args],
@@ -239,7 +240,7 @@ class ChainProcesses:
 
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
            seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True,
-           mavlink: tuple[str, str] | None = None) -> dict[str, Any]:
+           mavlink: tuple[str | list[str], str] | None = None) -> dict[str, Any]:
     """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`.
 
     Lockstep by default (the vehicle waits for each answer), so `up` and `fly`

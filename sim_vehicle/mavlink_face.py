@@ -16,7 +16,7 @@ What it emulates (facts from ArduPlane's `GCS_MAVLink_Plane.cpp` and
   DENIED, frames GLOBAL (AMSL) / RELATIVE_ALT / TERRAIN_ALT (flat ground at
   home); the climb-rate parameter is ignored, as current ArduPlane does
   (the target is approached at up to the aircraft's climb limit); speed type
-  other than airspeed or airspeed outside the envelope DENIED.
+  other than airspeed or airspeed outside AIRSPEED_MIN..AIRSPEED_MAX DENIED.
 - GUIDED without a heading target loiters about where it entered GUIDED.
 - Streams: SET_MESSAGE_INTERVAL, REQUEST_MESSAGE and REQUEST_DATA_STREAM for
   GLOBAL_POSITION_INT, VFR_HUD, ATTITUDE, SYS_STATUS (4/4/4/1 Hz until asked),
@@ -89,8 +89,14 @@ class ArduPlaneFace:
     """MAVLink links ↔ one `SimulatedVehicle`, on the vehicle's clock."""
 
     def __init__(self, sim: SimulatedVehicle, links: Sequence[mavutil.mavfile], frame: LocalFrame,
-                 gcs_timeout_s: float = 3.0) -> None:
+                 gcs_timeout_s: float = 3.0, airspeed_max_mps: float | None = None) -> None:
+        """``airspeed_max_mps`` is ArduPlane's AIRSPEED_MAX, a tuning limit below
+        the structural maximum: cruise + 8 m/s unless given; AIRSPEED_MIN is
+        the aircraft's stall + margin."""
         self.sim = sim
+        self.airspeed_min_mps = sim.params.min_airspeed_mps
+        self.airspeed_max_mps = (min(sim.params.cruise_airspeed_mps + 8.0, sim.params.max_speed_mps)
+                                 if airspeed_max_mps is None else airspeed_max_mps)
         self.links = list(links)
         self.frame = frame
         self.gcs_timeout_s = gcs_timeout_s
@@ -212,8 +218,7 @@ class ArduPlaneFace:
             return mav.MAV_RESULT_ACCEPTED
         if int(msg.param1) != 0:  # only SPEED_TYPE_AIRSPEED
             return mav.MAV_RESULT_DENIED
-        p = self.sim.params
-        if not (p.min_airspeed_mps <= msg.param2 <= p.max_speed_mps):
+        if not (self.airspeed_min_mps <= msg.param2 <= self.airspeed_max_mps):
             return mav.MAV_RESULT_DENIED
         self.guided.airspeed_mps = float(msg.param2)
         return mav.MAV_RESULT_ACCEPTED
