@@ -1,0 +1,253 @@
+"""The MAVLink adapter's pure parts and the simulator's ArduPlane face, in
+one process: URLs, the local frame, what each command carries, the altitude
+ramp against autopilots it does not know, and the face's ArduPlane rules."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from bridge.autopilot_commands import (
+    AltitudeRamp,
+    RateCheck,
+    change_altitude,
+    change_heading,
+    change_speed,
+    heading_degrees,
+)
+from bridge.geodesy import DEFAULT_HOME, LocalFrame
+from bridge.mavlink_link import LinkError, LinkSpec, open_link
+from panelnav.fly import simulated_vehicle
+from panelnav.scenario import load_scenario
+from sim_vehicle.mavlink_face import MODES, ArduPlaneFace
+from sim_vehicle.simulation import DT_S
+from tests.conftest import SCENARIOS
+from tests.netutil import free_udp_port
+
+mav = mavutil.mavlink
+
+
+@pytest.mark.parametrize(("url", "device", "serial"), [
+    ("udpin:0.0.0.0:14550", "udpin:0.0.0.0:14550", False),
+    ("udpout:127.0.0.1:14551", "udpout:127.0.0.1:14551", False),
+    ("tcp:127.0.0.1:5760", "tcp:127.0.0.1:5760", False),
+    ("udpin://127.0.0.1:14540", "udpin:127.0.0.1:14540", False),
+])
+def test_network_urls_become_pymavlink_devices(url, device, serial):
+    spec = LinkSpec.parse(url)
+    assert (spec.device, spec.serial) == (device, serial)
+
+
+def test_serial_urls_name_an_existing_device_and_a_baud_rate(tmp_path):
+    dev = tmp_path / "ttyFAKE"
+    dev.write_text("")
+    assert LinkSpec.parse(f"serial:{dev}:921600") == LinkSpec(str(dev), 921600, serial=True)
+    assert LinkSpec.parse(str(dev)).baud == 57600
+
+
+@pytest.mark.parametrize(("url", "says"), [
+    ("serial:/dev/does-not-exist:57600", "does not exist"),
+    ("udpin:127.0.0.1:70000", "outside 1-65535"),
+    ("udpin:127.0.0.1:port", "not a number"),
+    ("tcp:5760", "expected tcp:HOST:PORT"),
+    ("carrier-pigeon:1", "unknown link"),
+    ("serial:/dev/null:fast", "not a whole number"),
+])
+def test_bad_urls_are_one_clear_sentence(url, says):
+    with pytest.raises(LinkError, match=says):
+        LinkSpec.parse(url)
+
+
+def test_local_frame_round_trips_and_matches_the_meridian_arc():
+    frame = LocalFrame(*DEFAULT_HOME)
+    for enu in [(0.0, 0.0, 0.0), (1234.5, -2345.6, 300.0), (-3000.0, 3000.0, 1000.0)]:
+        back = frame.to_enu(*frame.to_geodetic(*enu))
+        assert back == pytest.approx(enu, abs=1e-6)
+    # independent route: 1 km north along the meridian is 1000 / M radians of
+    # latitude, M the WGS-84 meridional radius of curvature at home
+    a, f = 6378137.0, 1 / 298.257223563
+    e2 = f * (2 - f)
+    phi = math.radians(frame.lat_deg)
+    m = a * (1 - e2) / (1 - e2 * math.sin(phi) ** 2) ** 1.5
+    lat, lon, _ = frame.to_geodetic(0.0, 1000.0, 0.0)
+    assert lat - frame.lat_deg == pytest.approx(math.degrees(1000.0 / m), rel=1e-4)
+    assert lon == pytest.approx(frame.lon_deg, abs=1e-9)
+
+
+def test_home_parses_and_refuses_nonsense():
+    assert LocalFrame.parse("47.1,8.5,400") == LocalFrame(47.1, 8.5, 400.0)
+    for bad in ("47.1,8.5", "north,8.5,400", "95,8.5,400", "47,200,400", "47,8,nan"):
+        with pytest.raises(ValueError):
+            LocalFrame.parse(bad)
+
+
+def test_heading_is_sent_in_degrees_below_360_with_the_bank_limit_as_lateral_acceleration():
+    assert heading_degrees(2 * math.pi - 1e-15) < 360.0
+    assert heading_degrees(-math.pi / 2) == pytest.approx(270.0)
+    c = change_heading(math.radians(90.0), math.radians(30.0))
+    assert c.command == mav.MAV_CMD_GUIDED_CHANGE_HEADING and c.param1 == 1.0
+    assert c.param2 == pytest.approx(90.0) and c.param3 == pytest.approx(9.80665 * math.tan(math.radians(30.0)))
+    speed = change_speed(24.0)
+    assert (speed.param1, speed.param2) == (0.0, 24.0)
+
+
+def test_altitude_targets_are_never_zero_or_in_the_ground():
+    assert change_altitude(0.0, 3.3).z == 5.0
+    assert change_altitude(-40.0, 3.3).z == 5.0
+    c = change_altitude(250.0, 3.3)
+    assert c.z == 250.0 and c.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+
+
+def _climb_rate(tau_s: float, anchored: bool) -> float:
+    """Rate reached by an altitude loop the ramp does not know (first order,
+    time constant tau, climb limit 5 m/s), targets re-sent at 4 Hz for a
+    2 m/s command: the mean rate over the last 20 of 60 s."""
+    ramp, alt, target, t, dt = AltitudeRamp(lookahead_s=2.0), 100.0, 100.0, 0.0, 0.01
+    history = []
+    for k in range(6000):
+        if k % 25 == 0:
+            target = alt + 2.0 * 2.0 if anchored else ramp.target(t, alt, 2.0)
+        alt += max(-5.0, min(5.0, (target - alt) / tau_s)) * dt
+        t += dt
+        history.append(alt)
+    return (history[-1] - history[-2001]) / 20.0
+
+
+def test_the_ramp_gives_the_commanded_rate_whatever_the_autopilots_altitude_gain():
+    ramped = [_climb_rate(tau, anchored=False) for tau in (1.0, 2.0, 5.0)]
+    assert ramped == pytest.approx([2.0, 2.0, 2.0], rel=0.02)
+    # anchoring each target on the current altitude makes the rate the autopilot's business
+    anchored = [_climb_rate(tau, anchored=True) for tau in (1.0, 2.0, 5.0)]
+    assert max(anchored) - min(anchored) > 1.0
+
+
+def test_rate_check_reports_a_rate_that_is_not_followed_once():
+    check = RateCheck(window_s=4.0)
+    verdicts = [check.add(0.1 * k, 100.0, 2.0) for k in range(80)]  # commanded 2 m/s, not climbing
+    assert verdicts.count(True) == 1 and verdicts.count(False) == 0
+    verdicts = [check.add(8.0 + 0.1 * k, 100.0 + 2.0 * 0.1 * k, 2.0) for k in range(80)]
+    assert verdicts.count(False) == 1
+
+
+# -- the face ------------------------------------------------------------------
+
+class FaceRig:
+    """The face on udpin, a ground station on udpout, both in this process."""
+
+    def __init__(self) -> None:
+        sc = load_scenario(SCENARIOS / "paper-1.yaml")
+        self.sim = simulated_vehicle(sc, 0)
+        port = free_udp_port()
+        self.face = ArduPlaneFace(self.sim, [open_link(LinkSpec.parse(f"udpin:127.0.0.1:{port}"), 1, 1)],
+                                  LocalFrame(*DEFAULT_HOME))
+        self.gcs = open_link(LinkSpec.parse(f"udpout:127.0.0.1:{port}"), 255, 190)
+        self.port = port
+        self.gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+        self.pump(0.2)
+
+    def pump(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.face.poll()
+            time.sleep(0.005)
+
+    def ack(self, send, command: int, timeout_s: float = 3.0) -> int:
+        send()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.face.poll()
+            msg = self.gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.02)
+            if msg is not None and msg.command == command:
+                return int(msg.result)
+        raise AssertionError(f"no COMMAND_ACK for {command} within {timeout_s} s")
+
+    def command_int(self, command: int, p1=0.0, p2=0.0, p3=0.0, z=0.0, frame=mav.MAV_FRAME_GLOBAL) -> int:
+        return self.ack(lambda: self.gcs.mav.command_int_send(1, 1, frame, command, 0, 0, p1, p2, p3, 0, 0, 0, z),
+                        command)
+
+    def set_mode(self, name: str) -> int:
+        return self.ack(lambda: self.gcs.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODES[name]),
+                        mav.MAVLINK_MSG_ID_SET_MODE)
+
+    def close(self) -> None:
+        self.gcs.close()
+        for link in self.face.links:
+            link.close()
+
+
+@pytest.fixture
+def rig():
+    r = FaceRig()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def test_face_refuses_guided_commands_outside_guided_and_bad_values_inside(rig):
+    heading = mav.MAV_CMD_GUIDED_CHANGE_HEADING
+    assert rig.command_int(heading, 1, 90.0, 5.0) == mav.MAV_RESULT_FAILED  # CRUISE
+    assert rig.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED and rig.face.mode == MODES["GUIDED"]
+    assert rig.command_int(heading, 1, 360.0, 5.0) == mav.MAV_RESULT_DENIED
+    assert rig.command_int(heading, 7, 90.0, 5.0) == mav.MAV_RESULT_DENIED
+    assert rig.command_int(heading, 1, 90.0, 5.0) == mav.MAV_RESULT_ACCEPTED
+    assert rig.face.guided.heading_rad == pytest.approx(math.pi / 2)
+    altitude = mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    assert rig.command_int(altitude, z=0.0, frame=rel) == mav.MAV_RESULT_DENIED
+    assert rig.command_int(altitude, z=-1.0, frame=rel) == mav.MAV_RESULT_DENIED
+    assert rig.command_int(altitude, z=200.0, frame=mav.MAV_FRAME_LOCAL_NED) == mav.MAV_RESULT_DENIED
+    assert rig.command_int(altitude, z=250.0, frame=rel) == mav.MAV_RESULT_ACCEPTED
+    assert rig.face.guided.altitude_m == 250.0
+    speed = mav.MAV_CMD_GUIDED_CHANGE_SPEED
+    assert rig.command_int(speed, 1, 24.0) == mav.MAV_RESULT_DENIED  # ground speed: not supported
+    assert rig.command_int(speed, 0, rig.face.airspeed_max_mps + 1.0) == mav.MAV_RESULT_DENIED
+    assert rig.command_int(speed, 0, 24.0) == mav.MAV_RESULT_ACCEPTED
+    # a mode change clears the guided targets
+    assert rig.set_mode("LOITER") == mav.MAV_RESULT_ACCEPTED
+    assert rig.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED
+    assert rig.face.guided.heading_rad is None and rig.face.guided.altitude_m is None
+
+
+def test_face_with_zero_lateral_acceleration_hardly_turns(rig):
+    assert rig.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED
+    start = rig.sim.state.heading_rad
+
+    def turn_for(seconds: float) -> float:
+        for _ in range(round(seconds / DT_S)):
+            rig.sim.submit(rig.face.command(DT_S))
+            rig.sim.step()
+        return abs((rig.sim.state.heading_rad - start + math.pi) % (2 * math.pi) - math.pi)
+
+    target = (math.degrees(start) + 90.0) % 360.0
+    assert rig.command_int(mav.MAV_CMD_GUIDED_CHANGE_HEADING, 1, target, 0.0) == mav.MAV_RESULT_ACCEPTED
+    assert math.degrees(turn_for(10.0)) < 2.0
+    assert rig.command_int(mav.MAV_CMD_GUIDED_CHANGE_HEADING, 1, target, 9.80665 * math.tan(math.radians(30))
+                           ) == mav.MAV_RESULT_ACCEPTED
+    assert math.degrees(turn_for(20.0)) == pytest.approx(90.0, abs=3.0)
+
+
+def test_face_streams_at_requested_rates_and_counts_garbage(rig):
+    assert rig.ack(lambda: rig.gcs.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                         mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 50000, 0, 0, 0, 0, 0),
+                   mav.MAV_CMD_SET_MESSAGE_INTERVAL) == mav.MAV_RESULT_ACCEPTED
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(b"\xfd\x09garbage-that-is-not-mavlink" * 20, ("127.0.0.1", rig.port))
+    got = 0
+    for _ in range(round(2.0 / DT_S)):  # two seconds of vehicle time
+        rig.face.poll()
+        rig.sim.step()
+        rig.face.send_due()
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        msg = rig.gcs.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.05)
+        if msg is None:
+            break
+        got += 1
+    assert 38 <= got <= 42  # 20 Hz for 2 s
+    assert rig.face.counters.bad_frames > 0
+    assert rig.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED  # still answering
