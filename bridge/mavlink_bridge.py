@@ -165,6 +165,10 @@ class BridgeService(Service):
         self.sub_command = Subscriber(session, self.keys.command, Command, self._on_command, self.vehicle)
         self._queryables = [session.declare_queryable(self.keys.bridge(verb), self._make_handler(verb))
                             for verb in ("status", "engage")]
+        if self.identity is not None:
+            who = self.identity
+            self._event("autopilot_found", f"{who.autopilot} system {who.system} component {who.component}, "
+                        f"MAV_TYPE {who.mav_type} on {self.spec.device}")
 
     def teardown(self) -> None:
         if self.link is not None:

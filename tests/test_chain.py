@@ -16,9 +16,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from bridge.bus import BusConfig, Subscriber, open_session
 from bridge.keys import Keys
-from bridge.messages import Command, Event, State
 from panelnav.chain import ChainProcesses, gs_request, run_up, wait_port
 from panelnav.errors import UserError
 from panelnav.flight_io import read_flight
@@ -27,6 +25,7 @@ from panelnav.record import read_mcap_columns
 from panelnav.scenario import load_scenario
 from tests.conftest import SCENARIOS
 from tests.netutil import free_port, wait_for
+from tests.taps import Tap
 
 PAPER_1 = str(SCENARIOS / "paper-1.yaml")
 
@@ -65,25 +64,6 @@ def chain():
         procs.stop_all()
         for p in procs.procs.values():
             assert p.poll() is not None
-
-
-class Tap:
-    """A session that watches the vehicle's state, the commands and the events."""
-
-    def __init__(self, port: int) -> None:
-        self.session = open_session(BusConfig.embedded_connector(port))
-        keys = Keys("uav1")
-        self.states: list[State] = []
-        self.commands: list[Command] = []
-        self.events: list[Event] = []
-        self.subs = [Subscriber(self.session, keys.state, State, self.states.append),
-                     Subscriber(self.session, keys.command, Command, self.commands.append),
-                     Subscriber(self.session, keys.events, Event, self.events.append)]
-
-    def close(self) -> None:
-        for s in self.subs:
-            s.undeclare()
-        self.session.close()
 
 
 @pytest.fixture
