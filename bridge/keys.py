@@ -3,7 +3,7 @@
 Everything is per vehicle id, so several vehicles share one bus:
 
     panelnav/<vehicle>/state | detections | guidance | pilot | command | map | goal | events
-    panelnav/<vehicle>/alive/<role>        liveliness tokens (vehicle, planner, gs, bridge)
+    panelnav/<vehicle>/alive/<role>        liveliness tokens (vehicle, planner, gs, bridge, sensor)
     panelnav/<vehicle>/gs/<verb>           ground-station queryables (status, takeover, ...)
     panelnav/<vehicle>/bridge/<verb>       MAVLink-bridge queryables (status, engage)
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 ROOT = "panelnav"
 TOPICS = ("state", "detections", "guidance", "pilot", "command", "map", "goal", "events")
-ROLES = ("vehicle", "planner", "gs", "bridge", "recorder")
+ROLES = ("vehicle", "planner", "gs", "bridge", "sensor", "recorder")
 _VEHICLE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 

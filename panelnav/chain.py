@@ -79,7 +79,8 @@ def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: fl
 
 
 def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenario_path: str | None,
-               allow_any_type: bool, heartbeat_timeout_s: float, bus: BusConfig | None = None) -> int:
+               allow_any_type: bool, heartbeat_timeout_s: float, bus: BusConfig | None = None,
+               takeoff_m: float | None = None) -> int:
     """`panelnav bridge`: link checked and autopilot identified before the bus opens."""
     from bridge.geodesy import DEFAULT_HOME, LocalFrame
     from bridge.mavlink_bridge import BridgeParams, BridgeService, connect
@@ -100,10 +101,25 @@ def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenar
                               allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s)
     try:
         link, who = connect(spec, params)
+        if takeoff_m is not None:
+            from bridge.takeoff import takeoff
+
+            print(f"panelnav bridge: taking off to {takeoff_m:g} m", file=sys.stderr, flush=True)
+            takeoff(link, who, takeoff_m)
     except LinkError as exc:
         raise UserError(str(exc)) from None
     print(f"panelnav bridge: {who.autopilot} (system {who.system}) on {spec.device}", file=sys.stderr, flush=True)
     return BridgeService(bus or bus_for("bridge", port), vehicle, spec, params, link, who).run()
+
+
+def run_sensor(scenario_path: str, vehicle: str, port: int, seed: int | None, bus: BusConfig | None = None) -> int:
+    """The scenario's simulated range finder, fed by the bus state (a bridge's)."""
+    from sim_vehicle.range_finder import RangeFinder
+    from sim_vehicle.sensor_service import SensorService
+
+    sc = load_scenario(scenario_path)
+    sensor = RangeFinder(sc.sensor, sc.boxes(), seed=sc.seed if seed is None else seed)
+    return SensorService(sensor, bus or bus_for("sensor", port), vehicle, sc.sensor.rate_hz).run()
 
 
 def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | None = None,

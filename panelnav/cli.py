@@ -110,6 +110,12 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
                        lockstep=args.lockstep)
 
 
+def _cmd_sensor(args: argparse.Namespace) -> int:
+    from panelnav.chain import run_sensor
+
+    return run_sensor(args.scenario, args.vehicle, args.port, args.seed, _bus(args, "sensor"))
+
+
 def _cmd_planner(args: argparse.Namespace) -> int:
     from panelnav.chain import run_planner
 
@@ -148,7 +154,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
         if not args.heartbeat_timeout > 0:
             raise UserError(f"--heartbeat-timeout must be > 0, got {args.heartbeat_timeout}")
         return run_bridge(args.autopilot, args.vehicle, args.port, args.home, args.scenario, args.allow_any_type,
-                          args.heartbeat_timeout, _bus(args, "bridge"))
+                          args.heartbeat_timeout, _bus(args, "bridge"), takeoff_m=args.takeoff)
     reply = bridge_request(verb, args.vehicle, args.port, args.timeout, args.connect)
     if not reply.get("ok"):
         raise UserError(f"bridge refused: {reply.get('error', 'no reason given')}")
@@ -272,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="scenario (bank and vertical-rate limits of its aircraft)")
     p.add_argument("--allow-any-type", action="store_true", help="command a vehicle that is not a fixed wing")
     p.add_argument("--heartbeat-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    p.add_argument("--takeoff", type=float, metavar="ALT",
+                   help="ArduPlane SITL convenience: set TKOFF_ALT, TAKEOFF mode, arm, wait for ALT m, then bridge")
     _bus_args(p)
     p.set_defaults(func=_cmd_bridge, bridge_command=None)
     verbs = p.add_subparsers(dest="bridge_command", metavar="VERB")
@@ -281,6 +289,12 @@ def build_parser() -> argparse.ArgumentParser:
         _bus_args(v)
         v.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
         v.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("sensor", help="run the scenario's simulated range finder on the bus state (SITL, hardware)")
+    p.add_argument("scenario")
+    p.add_argument("--seed", type=int, default=None)
+    _bus_args(p)
+    p.set_defaults(func=_cmd_sensor)
 
     p = sub.add_parser("planner", help="run the avoidance planner on the bus")
     p.add_argument("scenario")

@@ -8,7 +8,8 @@ What it emulates (facts from ArduPlane's `GCS_MAVLink_Plane.cpp` and
   mode changes by SET_MODE (acknowledged as ArduPilot does, COMMAND_ACK with
   the message id) or MAV_CMD_DO_SET_MODE. Supported modes: MANUAL, FBWA,
   CRUISE (hold heading and altitude; the start mode), LOITER, CIRCLE, RTL
-  (loiter over home), GUIDED. Any mode change clears the guided targets.
+  (loiter over home), GUIDED, TAKEOFF (climb at the climb limit to the
+  TKOFF_ALT parameter, then LOITER). Any mode change clears the guided targets.
 - MAV_CMD_GUIDED_CHANGE_HEADING / _ALTITUDE / _SPEED as COMMAND_INT:
   FAILED outside GUIDED; heading in [0, 360) else DENIED, heading type 0/1
   (2 cancels the hold), lateral-acceleration limit ``max(param3, 0.05)``
@@ -50,7 +51,8 @@ ALTITUDE_TIME_CONSTANT_S = 2.0  # height error → climb rate, like TECS's heigh
 SYSTEM_ID, COMPONENT_ID = 1, mav.MAV_COMP_ID_AUTOPILOT1
 
 MODES = {name: number for number, name in mavutil.mode_mapping_bynumber(mav.MAV_TYPE_FIXED_WING).items()}
-SUPPORTED_MODES = frozenset(MODES[n] for n in ("MANUAL", "FBWA", "CRUISE", "LOITER", "CIRCLE", "RTL", "GUIDED"))
+SUPPORTED_MODES = frozenset(MODES[n] for n in ("MANUAL", "FBWA", "CRUISE", "LOITER", "CIRCLE", "RTL", "GUIDED",
+                                                "TAKEOFF"))
 LOITERING = frozenset(MODES[n] for n in ("LOITER", "CIRCLE", "RTL"))
 TELEMETRY = (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_VFR_HUD, mav.MAVLINK_MSG_ID_ATTITUDE,
              mav.MAVLINK_MSG_ID_SYS_STATUS)
@@ -102,6 +104,7 @@ class ArduPlaneFace:
         self.gcs_timeout_s = gcs_timeout_s
         self.mode = MODES["CRUISE"]
         self.armed = True
+        self.takeoff_alt_m = 50.0
         self.guided = GuidedTargets()
         self.counters = FaceCounters()
         self.mode_changes: list[tuple[float, str, str]] = []  # (t, mode name, why)
@@ -155,6 +158,12 @@ class ArduPlaneFace:
             name = mav.enums["MAV_CMD"][msg.command].name if msg.command in mav.enums["MAV_CMD"] else str(msg.command)
             self.counters.commands[name] = self.counters.commands.get(name, 0) + 1
             link.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            return
+        if kind == "PARAM_SET":
+            if msg.target_system == SYSTEM_ID and msg.param_id == "TKOFF_ALT" and math.isfinite(msg.param_value):
+                self.takeoff_alt_m = float(msg.param_value)
+            if msg.param_id == "TKOFF_ALT":
+                link.mav.param_value_send(b"TKOFF_ALT", self.takeoff_alt_m, mav.MAV_PARAM_TYPE_REAL32, 1, 0)
             return
         if kind == "REQUEST_DATA_STREAM":
             ids = STREAM_GROUPS.get(int(msg.req_stream_id), ())
@@ -254,6 +263,11 @@ class ArduPlaneFace:
         if (self.mode == MODES["GUIDED"] and self._last_gcs_wall is not None
                 and time.monotonic() - self._last_gcs_wall > self.gcs_timeout_s):
             self._enter(MODES["LOITER"], "GCS failsafe")
+        if self.mode == MODES["TAKEOFF"]:
+            if st.position[2] >= self.takeoff_alt_m - 1.0:  # climbed out: loiter, as ArduPlane does
+                self._enter(MODES["LOITER"], "take-off complete")
+            else:
+                return Command(self._hold[0] % (2 * math.pi), p.vrate_limit_mps, p.cruise_airspeed_mps)
         if self.mode in LOITERING or (self.mode == MODES["GUIDED"] and self.guided.heading_rad is None):
             return loiter_command(p, self._loiter_centre, self._climb_target(), st)
         if self.mode == MODES["GUIDED"]:

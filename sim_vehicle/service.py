@@ -37,9 +37,20 @@ from bridge.messages import Detections, Event, State
 from bridge.service import Service
 from sim_vehicle.autopilot import Command
 from sim_vehicle.mavlink_face import MODES, ArduPlaneFace
+from sim_vehicle.range_finder import Scan
 from sim_vehicle.simulation import DT_S, SimulatedVehicle
 
 STATE_EVERY = 2  # 25 Hz
+
+
+def detections_message(vehicle: str, seq: int, t: float, scan: Scan) -> Detections:
+    """One scan as the bus message the planner's local map reads."""
+    return Detections(
+        vehicle=vehicle, seq=seq, t=t, origin_m=scan.origin.tolist(), heading_rad=scan.heading_rad,
+        azimuth_rad=scan.azimuth_rad.tolist(), elevation_rad=scan.elevation_rad.tolist(),
+        range_m=scan.range_m.tolist(), points_m=scan.points.tolist(), max_range_m=scan.max_range_m,
+        elevation_min_rad=scan.elevation_min_rad, elevation_max_rad=scan.elevation_max_rad,
+        azimuth_min_rad=scan.azimuth_min_rad, resolution_rad=scan.resolution_rad)
 
 
 class VehicleService(Service):
@@ -150,14 +161,7 @@ class VehicleService(Service):
     def _publish(self, with_scan: bool, state: bool = True) -> None:
         sim = self.sim
         if with_scan:
-            scan = sim.scan()
-            self.pub_detections.publish(Detections(
-                vehicle=self.vehicle, seq=self._next_seq(), t=sim.t, origin_m=scan.origin.tolist(),
-                heading_rad=scan.heading_rad, azimuth_rad=scan.azimuth_rad.tolist(),
-                elevation_rad=scan.elevation_rad.tolist(), range_m=scan.range_m.tolist(),
-                points_m=scan.points.tolist(), max_range_m=scan.max_range_m,
-                elevation_min_rad=scan.elevation_min_rad, elevation_max_rad=scan.elevation_max_rad,
-                azimuth_min_rad=scan.azimuth_min_rad, resolution_rad=scan.resolution_rad))
+            self.pub_detections.publish(detections_message(self.vehicle, self._next_seq(), sim.t, sim.scan()))
             self._scan_t = sim.t
         if state:
             st = sim.state
@@ -174,8 +178,9 @@ class MavlinkVehicleService(VehicleService):
     State and commands go over MAVLink (`sim_vehicle.mavlink_face`), through
     `panelnav bridge` like a real autopilot's; the range finder still
     publishes its detections on the bus (a real sensor would too). The clock
-    starts when the bridge puts the face in GUIDED (or after the start
-    timeout); until then telemetry repeats the start state at wall-clock rates.
+    starts when a ground station changes the face's mode (GUIDED, TAKEOFF, ...)
+    or after the start timeout; until then telemetry repeats the start state
+    at wall-clock rates.
     """
 
     def __init__(self, sim: SimulatedVehicle, face: ArduPlaneFace, bus: BusConfig, vehicle: str,
@@ -202,7 +207,7 @@ class MavlinkVehicleService(VehicleService):
         face.poll()
         self._report_modes()
         if not self.started:
-            if face.mode == MODES["GUIDED"] or time.monotonic() - self._wall0 > self.start_timeout_s:
+            if face.mode != MODES["CRUISE"] or time.monotonic() - self._wall0 > self.start_timeout_s:
                 self.started = True
                 self._wall0 = time.monotonic()
             else:

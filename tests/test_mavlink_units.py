@@ -251,3 +251,36 @@ def test_face_streams_at_requested_rates_and_counts_garbage(rig):
     assert 38 <= got <= 42  # 20 Hz for 2 s
     assert rig.face.counters.bad_frames > 0
     assert rig.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED  # still answering
+
+
+def test_takeoff_sets_tkoff_alt_arms_and_waits_for_the_altitude(rig):
+    """The bridge's --takeoff sequence, each step acknowledged, against the face."""
+    import threading
+
+    from bridge.mavlink_link import Identity
+    from bridge.takeoff import takeoff
+
+    stop = threading.Event()
+
+    def autopilot() -> None:  # the vehicle process's loop, in a thread: poll, fly, stream
+        deadline = time.monotonic() + 60.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            rig.face.poll()
+            if rig.face.mode != MODES["CRUISE"]:
+                rig.sim.submit(rig.face.command(DT_S))
+                rig.sim.step()
+            rig.face.send_due(clock=None if rig.face.mode != MODES["CRUISE"] else time.monotonic())
+            time.sleep(0.0005)
+
+    worker = threading.Thread(target=autopilot, daemon=True)
+    worker.start()
+    try:
+        start_alt = float(rig.sim.state.position[2])
+        takeoff(rig.gcs, Identity(1, 1, "ardupilot", True, mav.MAV_TYPE_FIXED_WING), start_alt + 40.0, timeout_s=50.0)
+        assert rig.face.takeoff_alt_m == start_alt + 40.0 and rig.face.armed
+        assert rig.sim.state.position[2] >= start_alt + 35.0
+    finally:
+        stop.set()
+        worker.join(5.0)
+    with pytest.raises(LinkError, match="10-2000 m"):
+        takeoff(rig.gcs, Identity(1, 1, "ardupilot", True, mav.MAV_TYPE_FIXED_WING), 3.0)

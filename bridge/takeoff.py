@@ -1,0 +1,70 @@
+"""`panelnav bridge --takeoff ALT`: arm and climb out in ArduPlane's TAKEOFF
+mode before the bridge starts commanding (a SITL convenience: on a real
+aircraft take-off is the pilot's or the autopilot's AUTO mission's job).
+
+Steps, each acknowledged or it stops with a clear error: TKOFF_ALT set (its
+PARAM_VALUE echoed), GLOBAL_POSITION_INT streamed, mode TAKEOFF, arm, then
+wait until the aircraft is within 5 m of the altitude. The bridge switches
+to GUIDED afterwards, when the ground station commands.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from pymavlink import mavutil
+
+from bridge.mavlink_link import Identity, LinkError
+
+mav = mavutil.mavlink
+
+
+def _ack(link: mavutil.mavfile, command: int, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if msg is not None and msg.command == command:
+            if msg.result != mav.MAV_RESULT_ACCEPTED:
+                name = mav.enums["MAV_RESULT"][msg.result].name if msg.result in mav.enums["MAV_RESULT"] else msg.result
+                raise LinkError(f"take-off: {what} refused ({name})")
+            return
+    raise LinkError(f"take-off: no answer to {what} within {timeout_s:g} s")
+
+
+def _long(link: mavutil.mavfile, who: Identity, command: int, *params: float) -> None:
+    p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+    link.mav.command_long_send(who.system, who.component, command, 0, *p)
+
+
+def takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, timeout_s: float = 180.0,
+            progress: Any = None) -> None:
+    if who.autopilot != "ardupilot":
+        raise LinkError("--takeoff drives ArduPlane's TAKEOFF mode; with PX4 take off from QGroundControl first")
+    if not 10.0 <= altitude_m <= 2000.0:
+        raise LinkError(f"--takeoff altitude must be 10-2000 m above home, got {altitude_m:g}")
+    link.mav.param_set_send(who.system, who.component, b"TKOFF_ALT", float(altitude_m), mav.MAV_PARAM_TYPE_REAL32)
+    deadline = time.monotonic() + 5.0
+    while True:
+        msg = link.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+        if msg is not None and msg.param_id == "TKOFF_ALT":
+            break
+        if time.monotonic() > deadline:
+            raise LinkError("take-off: TKOFF_ALT was not confirmed within 5 s")
+    _long(link, who, mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 2e5)
+    _ack(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 5.0, "the position stream")
+    _long(link, who, mav.MAV_CMD_DO_SET_MODE, float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+          float(mav.PLANE_MODE_TAKEOFF))
+    _ack(link, mav.MAV_CMD_DO_SET_MODE, 5.0, "mode TAKEOFF")
+    _long(link, who, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    _ack(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 10.0, "arming")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = link.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.5)
+        if msg is None:
+            continue
+        if progress is not None:
+            progress(msg.relative_alt / 1000.0)
+        if msg.relative_alt / 1000.0 >= altitude_m - 5.0:
+            return
+    raise LinkError(f"take-off: not at {altitude_m:g} m within {timeout_s:g} s")
