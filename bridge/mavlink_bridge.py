@@ -243,7 +243,7 @@ class BridgeService(Service):
         assert self.link is not None
         for i in range(budget):
             try:
-                msg = self.link.recv_match(blocking=(i == 0), timeout=0.01)
+                msg = self.link.recv_match(blocking=(i == 0), timeout=0.002)
             except (OSError, ValueError, mav.MAVError) as exc:
                 self.counters.bad_frames += 1
                 log.debug("receive error: %s", exc)

@@ -35,13 +35,13 @@ from sim_vehicle.simulation import DT_S
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"
 
 
-def _free_port() -> int:
+def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
 
-def _stats(samples: list[float]) -> dict[str, float]:
+def latency_stats(samples: list[float]) -> dict[str, float]:
     a = np.array(samples) * 1e3
     if a.size == 0:
         return {"n": 0}
@@ -50,7 +50,7 @@ def _stats(samples: list[float]) -> dict[str, float]:
 
 
 def run_chain_bench(duration_s: float = 20.0, scenario: str | None = None) -> dict[str, Any]:
-    port = _free_port()
+    port = free_port()
     chain = ChainProcesses(str(scenario or DEFAULT_SCENARIO), "uav1", port, speedup=1.0, seed=None)
     keys = Keys("uav1")
     lock = threading.Lock()
@@ -90,8 +90,8 @@ def run_chain_bench(duration_s: float = 20.0, scenario: str | None = None) -> di
     finally:
         chain.stop_all()
     baseline = _bus_round_trip()
-    return {"duration_s": duration_s, "state_to_guidance": _stats(to_guidance),
-            "state_to_command": _stats(to_command), "bus_one_hop": baseline,
+    return {"duration_s": duration_s, "state_to_guidance": latency_stats(to_guidance),
+            "state_to_command": latency_stats(to_command), "bus_one_hop": baseline,
             "rates_hz": {k: v / duration_s for k, v in counts.items()},
             "saturation": saturation(min(5.0, duration_s), scenario)}
 
@@ -107,7 +107,7 @@ def _flood(path: str, role: str, duration_s: float) -> dict[str, float]:
     import subprocess
     import sys
 
-    port = _free_port()
+    port = free_port()
     keys = Keys("uav1")
     counts = {"in": 0, "out": 0}
     out_kind, out_key = {"planner": (Guidance, keys.guidance), "gs": (Command, keys.command),
@@ -182,7 +182,7 @@ def _feed(role: str, t: float, pub_state: Publisher, pub_guidance: Publisher, pu
 
 def _bus_round_trip(n: int = 2000) -> dict[str, float]:
     """One hop over the embedded bus between two sessions of this process."""
-    port = _free_port()
+    port = free_port()
     got: list[float] = []
     sent: dict[int, float] = {}
     with open_session(BusConfig.embedded_listener(port)) as a, open_session(BusConfig.embedded_connector(port)) as b:
@@ -198,7 +198,7 @@ def _bus_round_trip(n: int = 2000) -> dict[str, float]:
         while len(got) < n and time.monotonic() < deadline:
             time.sleep(0.01)
         sub.undeclare()
-    return _stats(got)
+    return latency_stats(got)
 
 
 def format_chain_results(r: dict[str, Any]) -> str:

@@ -217,6 +217,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         chain_results = run_chain_bench(duration_s=duration, scenario=args.scenario)
         print(json.dumps(chain_results, indent=2) if args.json else format_chain_results(chain_results))
         return 0
+    if args.target == "mavlink":
+        from panelnav.bench_mavlink import format_mavlink_results, run_mavlink_bench
+
+        mav_results = run_mavlink_bench(duration_s=args.duration or (5.0 if args.quick else 20.0))
+        print(json.dumps(mav_results, indent=2) if args.json else format_mavlink_results(mav_results))
+        return 0
     if args.target == "fly":
         from panelnav.bench_fly import format_fly_results, run_fly_bench
 
@@ -336,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_up)
 
     p = sub.add_parser("bench", help="measure speed (numbers for the README)")
-    p.add_argument("target", choices=["planner", "fly", "chain"], help="what to measure")
+    p.add_argument("target", choices=["planner", "fly", "chain", "mavlink"], help="what to measure")
     p.add_argument("--scenario", help="scenario for `bench fly` (default paper-1)")
     p.add_argument("--quick", action="store_true", help="smaller sizes and fewer repeats")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per case (best is kept)")

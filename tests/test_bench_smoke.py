@@ -27,3 +27,12 @@ def test_saturation_bench_floods_each_process_alone_and_counts_its_answers():
     assert r["planner"]["states_in_per_s"] > 0 and r["planner"]["guidance_out_per_s"] > 0
     assert r["gs"]["guidance_in_per_s"] > 0 and r["gs"]["commands_out_per_s"] > 0
     assert r["vehicle"]["states_out_per_s"] > 0 and r["vehicle"]["vehicle_time_per_wall_s"] > 0
+
+
+def test_mavlink_bench_times_both_directions_through_a_real_bridge_process():
+    from panelnav.bench_mavlink import run_mavlink_bench
+
+    r = run_mavlink_bench(duration_s=3.0)
+    assert r["telemetry_wire_to_bus"]["n"] > 20
+    assert r["command_bus_to_wire"]["n"] > 3
+    assert r["udp_one_hop"]["n"] == 2000
