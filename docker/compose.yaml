@@ -3,6 +3,11 @@
 # Through a Zenoh router instead (processes in client mode, all connecting to it):
 #   PANELNAV_MODE=client PANELNAV_CONNECT=tcp/router:7447 PANELNAV_VEHICLE_CONNECT=tcp/router:7447 \
 #     docker compose -f docker/compose.yaml --profile router up --build
+# An external autopilot (ArduPilot/PX4 SITL or hardware) instead of the simulated vehicle: the
+# MAVLink bridge takes the vehicle's place on the bus (and its name), the simulated range finder
+# scans the scenario's obstacles from the bridge's state:
+#   COMPOSE_PROFILES=mavlink PANELNAV_AUTOPILOT=udpin:0.0.0.0:14550 docker compose -f docker/compose.yaml up
+# (COMPOSE_PROFILES=sim, the simulated vehicle, is the default: docker/.env.)
 # Endpoints and scenario come from the environment (defaults below).
 name: panelnav
 
@@ -17,6 +22,7 @@ x-panelnav: &panelnav
 services:
   vehicle:
     <<: *panelnav
+    profiles: [sim]
     command: ["vehicle", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--speedup", "${PANELNAV_SPEEDUP:-1}",
               "--listen", "${PANELNAV_VEHICLE_LISTEN:-tcp/0.0.0.0:7447}",
@@ -29,14 +35,40 @@ services:
     command: ["planner", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--connect", "${PANELNAV_CONNECT:-tcp/vehicle:7447}",
               "--mode", "${PANELNAV_MODE:-peer}"]
-    depends_on: [vehicle]
+    depends_on: &bus-host
+      vehicle: {condition: service_started, required: false}
+      bridge: {condition: service_started, required: false}
 
   gs:
     <<: *panelnav
     command: ["gs", "--scenario", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--connect", "${PANELNAV_CONNECT:-tcp/vehicle:7447}",
               "--mode", "${PANELNAV_MODE:-peer}"]
-    depends_on: [vehicle]
+    depends_on: *bus-host
+
+  bridge:
+    <<: *panelnav
+    profiles: [mavlink]
+    command: ["bridge", "--autopilot", "${PANELNAV_AUTOPILOT:-udpin:0.0.0.0:14550}",
+              "--scenario", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
+              "--home=${PANELNAV_HOME:--35.363261,149.165230,584}",
+              "--vehicle", "${PANELNAV_VEHICLE:-uav1}",
+              "--listen", "${PANELNAV_VEHICLE_LISTEN:-tcp/0.0.0.0:7447}",
+              "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-peer}"]
+    networks:
+      default:
+        aliases: [vehicle]  # the bus host keeps its name: planner and gs connect unchanged
+    ports:
+      - "127.0.0.1:7447:7447"
+      - "14550:14550/udp"  # the autopilot (or MAVProxy --out) sends here; for serial add `devices:`
+
+  sensor:
+    <<: *panelnav
+    profiles: [mavlink]
+    command: ["sensor", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
+              "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--connect", "${PANELNAV_CONNECT:-tcp/vehicle:7447}",
+              "--mode", "${PANELNAV_MODE:-peer}"]
+    depends_on: *bus-host
 
   router:
     image: eclipse/zenoh:1.10.2

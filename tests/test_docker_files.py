@@ -36,6 +36,14 @@ def test_compose_v2_accepts_the_file_with_and_without_the_router_profile():
     for extra in ((), ("--profile", "router")):
         result = compose_config(*extra)
         assert result.returncode == 0, result.stderr
+
+
+def test_the_mavlink_profile_replaces_the_vehicle_by_the_bridge_and_the_sensor():
+    default = set(json.loads(compose_config().stdout)["services"])
+    mavlink = json.loads(compose_config(env={"COMPOSE_PROFILES": "mavlink"}).stdout)["services"]
+    assert default == {"vehicle", "planner", "gs"}
+    assert set(mavlink) == {"bridge", "sensor", "planner", "gs"}
+    assert "vehicle" in mavlink["bridge"]["networks"]["default"]["aliases"]  # planner and gs connect unchanged
     broken = subprocess.run([str(BINARY), "-f", "-", "config", "-q"], input="services: {x: {image: 3, ports: q}}",
                             capture_output=True, text=True, timeout=60, check=False)
     assert broken.returncode != 0  # the binary really checks
@@ -49,20 +57,22 @@ def test_compose_file_validates_against_the_compose_specification_schema():
 
 
 def test_every_compose_command_is_a_panelnav_subcommand_that_parses():
-    resolved = json.loads(compose_config("--profile", "router").stdout)
+    services = {}
+    for profiles in ("sim,router", "mavlink"):
+        services |= json.loads(compose_config(env={"COMPOSE_PROFILES": profiles}).stdout)["services"]
     parser = build_parser()
     checked = 0
-    for name, service in resolved["services"].items():
+    for name, service in services.items():
         if service.get("image", "").startswith("eclipse/zenoh"):
             continue
         command = service["command"]
         args = parser.parse_args(command)  # exits (SystemExit) on an unknown subcommand or option
         assert args.command == command[0], name
-        if "--scenario" in command or args.command in ("vehicle", "planner"):
+        if "--scenario" in command or args.command in ("vehicle", "planner", "sensor"):
             scenario = command[command.index("--scenario") + 1] if "--scenario" in command else command[1]
             assert (ROOT / scenario).exists(), scenario
         checked += 1
-    assert checked == 3
+    assert checked == 5
 
 
 def test_dockerfile_installs_with_the_steps_ci_uses():
