@@ -284,3 +284,33 @@ def test_takeoff_sets_tkoff_alt_arms_and_waits_for_the_altitude(rig):
         worker.join(5.0)
     with pytest.raises(LinkError, match="10-2000 m"):
         takeoff(rig.gcs, Identity(1, 1, "ardupilot", True, mav.MAV_TYPE_FIXED_WING), 3.0)
+
+
+def test_the_bridge_refuses_a_vehicle_that_is_not_a_fixed_wing_and_waits_a_bounded_time():
+    from bridge.mavlink_bridge import BridgeParams, connect
+
+    port = free_udp_port()
+    quad = open_link(LinkSpec.parse(f"udpout:127.0.0.1:{port}"), 1, 1)
+    params = BridgeParams(LocalFrame(*DEFAULT_HOME), heartbeat_timeout_s=3.0)
+    import threading
+
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(0.2):
+            quad.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0)
+
+    beater = threading.Thread(target=beat, daemon=True)
+    beater.start()
+    try:
+        with pytest.raises(LinkError, match="not a fixed wing"):
+            connect(LinkSpec.parse(f"udpin:127.0.0.1:{port}"), params)
+    finally:
+        stop.set()
+        beater.join(2.0)
+        quad.close()
+    t0 = time.monotonic()
+    with pytest.raises(LinkError, match="no autopilot HEARTBEAT"):
+        connect(LinkSpec.parse(f"udpin:127.0.0.1:{free_udp_port()}"),
+                BridgeParams(LocalFrame(*DEFAULT_HOME), heartbeat_timeout_s=1.0))
+    assert time.monotonic() - t0 < 3.0
