@@ -51,7 +51,7 @@ services:
     profiles: [mavlink]
     command: ["bridge", "--autopilot", "${PANELNAV_AUTOPILOT:-udpin:0.0.0.0:14550}",
               "--scenario", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
-              "--home=${PANELNAV_HOME:--35.363261,149.165230,584}",
+              "--home=${PANELNAV_HOME:-}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}",
               "--listen", "${PANELNAV_VEHICLE_LISTEN:-tcp/0.0.0.0:7447}",
               "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-peer}"]

@@ -59,7 +59,7 @@ def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, see
 def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
                         urls: list[str], home: str | None, bus: BusConfig | None = None) -> int:
     """The simulated aircraft behind a MAVLink face (one or more links), detections on the bus."""
-    from bridge.geodesy import DEFAULT_HOME, LocalFrame
+    from bridge.geodesy import LocalFrame
     from bridge.mavlink_link import LinkError, LinkSpec, open_link
     from panelnav.fly import simulated_vehicle
     from sim_vehicle.mavlink_face import COMPONENT_ID, SYSTEM_ID, ArduPlaneFace
@@ -67,7 +67,7 @@ def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: fl
 
     sc = load_scenario(scenario_path)
     try:
-        frame = LocalFrame.parse(home) if home else LocalFrame(*DEFAULT_HOME)
+        frame = LocalFrame.parse(home) if home else LocalFrame(sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m)
         links = [open_link(LinkSpec.parse(url), SYSTEM_ID, COMPONENT_ID) for url in urls]
     except (LinkError, ValueError) as exc:
         raise UserError(str(exc)) from None
@@ -86,14 +86,19 @@ def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenar
     from bridge.mavlink_bridge import BridgeParams, BridgeService, connect
     from bridge.mavlink_link import LinkError, LinkSpec
 
+    sc = load_scenario(scenario_path) if scenario_path else None
     try:
-        frame = LocalFrame.parse(home) if home else LocalFrame(*DEFAULT_HOME)
+        if home:
+            frame = LocalFrame.parse(home)
+        elif sc is not None:
+            frame = LocalFrame(sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m)
+        else:
+            frame = LocalFrame(*DEFAULT_HOME)
         spec = LinkSpec.parse(autopilot)
     except (LinkError, ValueError) as exc:
         raise UserError(str(exc)) from None
     params = BridgeParams(frame, allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s)
-    if scenario_path:
-        sc = load_scenario(scenario_path)
+    if sc is not None:
         ap = sc.aircraft_params
         assert ap is not None
         params = BridgeParams(frame, bank_limit_rad=math.radians(ap.max_bank_deg),

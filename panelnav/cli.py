@@ -273,15 +273,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink", action="append", metavar="URL",
                    help="serve MAVLink like ArduPlane on URL (udpout:HOST:PORT, udpin:, tcpin:, serial:DEV[:BAUD]);"
                         " repeat for more links; state and commands then go over MAVLink, not the bus")
-    p.add_argument("--home", help="LAT,LON,ALT of the scenario origin (default ArduPilot SITL's CMAC)")
+    p.add_argument("--home", help="LAT,LON,ALT of the ENU origin for --mavlink (default: the scenario's home)")
     _bus_args(p)
     p.set_defaults(func=_cmd_vehicle)
 
     p = sub.add_parser("bridge", help="connect a MAVLink autopilot (ArduPlane, PX4) to the bus, or ask the bridge")
     p.add_argument("--autopilot", metavar="URL",
                    help="udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, serial:/dev/ttyUSB0:57600, ...")
-    p.add_argument("--home", help="LAT,LON,ALT of the scenario origin (default ArduPilot SITL's CMAC)")
-    p.add_argument("--scenario", help="scenario (bank and vertical-rate limits of its aircraft)")
+    p.add_argument("--home", help="LAT,LON,ALT of the ENU origin (default: the scenario's home, else SITL's CMAC)")
+    p.add_argument("--scenario", help="scenario (its home, and the bank and vertical-rate limits of its aircraft)")
     p.add_argument("--allow-any-type", action="store_true", help="command a vehicle that is not a fixed wing")
     p.add_argument("--heartbeat-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
     p.add_argument("--takeoff", type=float, metavar="ALT",
