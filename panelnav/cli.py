@@ -207,6 +207,25 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh mode (client: via a router)")
 
 
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from panelnav.evaluate import DEFAULT_BASE, evaluate, format_summary
+
+    for name in ("n", "workers", "ablation_n"):
+        value = getattr(args, name)
+        if value is not None and value < (0 if name == "ablation_n" else 1):
+            raise UserError(f"--{name.replace('_', '-')} must be at least {0 if name == 'ablation_n' else 1}")
+
+    def progress(done: int, total: int) -> None:
+        if done % 10 == 0 or done == total:
+            print(f"\r  {done}/{total} flights", end="", file=sys.stderr, flush=True)
+
+    summary = evaluate(args.n, args.seed, args.workers, args.out, args.ablation_n, args.base or DEFAULT_BASE,
+                       progress=progress)
+    print(file=sys.stderr)
+    print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "chain":
         from panelnav.bench_chain import format_chain_results, run_chain_bench
@@ -340,6 +359,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", default="uav1")
     p.add_argument("--port", type=int, default=7447)
     p.set_defaults(func=_cmd_up)
+
+    p = sub.add_parser("eval", help="Monte Carlo safety evaluation on seeded random obstacle fields")
+    p.add_argument("--n", type=int, default=500, help="base runs (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--out", default="out/eval", help="output folder (default out/eval)")
+    p.add_argument("--ablation-n", type=int, default=60, help="runs per ablation, on the first seeds (default 60)")
+    p.add_argument("--base", help="scenario whose planner, map, sensor and aircraft settings every run uses "
+                                  "(default configs/scenarios/paper-1.yaml)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("bench", help="measure speed (numbers for the README)")
     p.add_argument("target", choices=["planner", "fly", "chain", "mavlink"], help="what to measure")

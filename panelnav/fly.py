@@ -46,9 +46,11 @@ class FlightResult:
         return np.array([row[index] for row in self.rows], dtype=float)
 
 
-def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float], None] | None = None) -> FlightResult:
+def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float], None] | None = None,
+        stop_on_collision: bool = False) -> FlightResult:
     """Fly ``scenario`` and return the log and summary. ``progress`` gets the
-    simulated time now and then."""
+    simulated time now and then; ``stop_on_collision`` ends the flight at the
+    first contact with a true obstacle (the evaluation's outcome is decided)."""
     seed = scenario.seed if seed is None else seed
     ap = scenario.aircraft_params
     assert ap is not None, "load scenarios with panelnav.scenario.load_scenario"
@@ -95,7 +97,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             ))
             if progress is not None and k % (guide_every * 50) == 0:
                 progress(t)
-            if reached:
+            if reached or (stop_on_collision and monitor.collisions):
                 break
         vehicle.step()
         monitor.sample(state.position, vehicle.indicated_airspeed(), state.vrate_mps)

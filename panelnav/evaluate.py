@@ -1,0 +1,223 @@
+"""`panelnav eval`: Monte Carlo safety evaluation of the avoidance.
+
+Seeded random missions (`panelnav.eval_fields`) are flown in-process
+(`panelnav.fly`) in parallel across cores. Every run gets an outcome —
+collision, stall, infeasible field, timeout or reached — the minimum
+clearance to the true obstacles, the minimum airspeed, the time and the path
+length relative to the straight line. A failed run also gets a first guess
+at its cause, from the map at the moment of the first contact:
+- ``not in map``: no known box covered the point of contact;
+- ``height underestimated``: a known box covered it, but lower than the aircraft;
+- ``known, not avoided``: the box was known at its height, and the flow or
+  the aircraft's turn radius did not get clear of it.
+Ablations fly the first seeds again with one setting changed.
+
+Outputs in ``--out``: ``runs.csv``, ``summary.json``, ``clearance.png``,
+``path_ratio.png``, and ``failures/seed-N.yaml`` for every failed base run,
+which `panelnav fly` replays as it was flown.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import yaml
+
+from panelnav.eval_fields import random_mission
+from panelnav.scenario import Scenario, load_scenario
+
+DEFAULT_BASE = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"
+VARIANTS: dict[str, dict[str, Any]] = {
+    "base": {},
+    "3x3 panels": {"planner": {"subdivide": [3, 3]}},
+    "safety ratio 0.3": {"planner": {"safety_ratio": 0.3}},
+    "safety ratio 0.5": {"planner": {"safety_ratio": 0.5}},
+    "safety ratio 0.8": {"planner": {"safety_ratio": 0.8}},
+    "unseen height = hit": {"map": {"unseen_top": "hit"}},
+}
+FIELDS = ("variant", "seed", "kind", "boxes", "outcome", "cause", "min_clearance_m", "min_airspeed_mps", "time_s",
+          "path_m", "straight_m", "path_ratio", "field_solve_failures")
+
+
+def _with(base: Scenario, overrides: dict[str, Any]) -> Scenario:
+    changes = {}
+    for section, values in overrides.items():
+        changes[section] = msgspec.structs.replace(getattr(base, section), **values)
+    return msgspec.structs.replace(base, **changes)
+
+
+def _cause(result: Any, mission: Any) -> str:
+    """First guess at why a run failed, from the known boxes at first contact."""
+    from planner import Box
+
+    clearance = result.column("clearance_m")
+    hit = np.flatnonzero(clearance <= 0.0)
+    if hit.size == 0:
+        return ""
+    k = int(hit[0])
+    t = result.column("t_s")[k]
+    point = np.array([result.column("east_m")[k], result.column("north_m")[k], result.column("up_m")[k]])
+    known = [h for h in result.box_history if h["t_s"] <= t + 1e-9]
+    boxes = known[-1]["boxes"] if known else []
+    covering = [b for b in boxes
+                if Box(tuple(b["center"]), tuple(b["size"]), 1e6, b["yaw_deg"]).contains(point[None], margin=5.0)[0]]
+    if not covering:
+        return "not in map"
+    if max(b["height"] for b in covering) < point[2]:
+        return "height underestimated"
+    return "known, not avoided"
+
+
+def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
+    """One flight (a worker's job): (variant, seed, base scenario path)."""
+    from panelnav.fly import fly
+
+    variant, seed, base_path = job
+    base = _with(load_scenario(base_path), VARIANTS[variant])
+    mission = random_mission(seed, base)
+    sc = mission.scenario
+    result = fly(sc, seed=seed, stop_on_collision=True)
+    s = result.summary
+    if s["collisions"]:
+        outcome = "collision"
+    elif s["min_airspeed_mps"] < s["stall_speed_mps"]:
+        outcome = "stall"
+    elif s["reached_goal"]:
+        outcome = "reached"
+    elif s["field_solve_failures"]:
+        outcome = "infeasible field"
+    else:
+        outcome = "timeout"
+    row = {"variant": variant, "seed": seed, "kind": mission.kind, "boxes": len(sc.obstacles), "outcome": outcome,
+           "cause": _cause(result, mission) if outcome == "collision" else "",
+           "min_clearance_m": s["min_clearance_m"] if s["min_clearance_m"] is not None else math.inf,
+           "min_airspeed_mps": s["min_airspeed_mps"], "time_s": s["time_s"], "path_m": s["path_length_m"],
+           "straight_m": round(mission.straight_m, 2),
+           "path_ratio": round(s["path_length_m"] / mission.straight_m, 4),
+           "field_solve_failures": s["field_solve_failures"]}
+    return row
+
+
+def _scenario_yaml(sc: Scenario) -> str:
+    data = msgspec.to_builtins(sc)
+    for key in ("source", "aircraft_params"):
+        data.pop(key, None)
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str | Path = "out/eval",
+             ablation_n: int = 60, base_path: str | Path = DEFAULT_BASE,
+             progress: Any = None) -> dict[str, Any]:
+    """Fly ``n`` base runs (seeds ``seed`` … ``seed + n - 1``) and every ablation on
+    the first ``ablation_n`` of them; write the files; return the summary."""
+    workers = workers or os.cpu_count() or 1
+    base_path = str(base_path)
+    jobs = [("base", seed + i, base_path) for i in range(n)]
+    jobs += [(v, seed + i, base_path) for v in VARIANTS if v != "base" for i in range(min(ablation_n, n))]
+    t0 = time.monotonic()
+    rows: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, row in enumerate(pool.map(run_one, jobs, chunksize=4)):
+            rows.append(row)
+            if progress is not None:
+                progress(i + 1, len(jobs))
+    wall = time.monotonic() - t0
+    out = Path(out)
+    (out / "failures").mkdir(parents=True, exist_ok=True)
+    with open(out / "runs.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    base = _with(load_scenario(base_path), {})
+    failures = [r for r in rows if r["variant"] == "base" and r["outcome"] != "reached"]
+    for r in failures:
+        sc = random_mission(r["seed"], base).scenario
+        (out / "failures" / f"seed-{r['seed']}.yaml").write_text(
+            f"# panelnav eval failure ({r['outcome']}{', ' + r['cause'] if r['cause'] else ''}): "
+            f"replay with `panelnav fly {out / 'failures' / ('seed-' + str(r['seed']) + '.yaml')}`\n"
+            + _scenario_yaml(sc))
+    summary = {"n": n, "seed": seed, "workers": workers, "wall_s": round(wall, 1), "flights": len(rows),
+               "variants": {v: _summarise([r for r in rows if r["variant"] == v]) for v in VARIANTS
+                            if any(r["variant"] == v for r in rows)},
+               "failures": [{k: r[k] for k in ("seed", "kind", "boxes", "outcome", "cause")} for r in failures]}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    _histograms([r for r in rows if r["variant"] == "base"], out)
+    summary["out"] = str(out)
+    return summary
+
+
+def _summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    outcomes = {k: sum(r["outcome"] == k for r in rows)
+                for k in ("reached", "collision", "stall", "timeout", "infeasible field")}
+    clearance = np.array([r["min_clearance_m"] for r in rows if math.isfinite(r["min_clearance_m"])])
+    ratio = np.array([r["path_ratio"] for r in rows if r["outcome"] == "reached"])
+    causes: dict[str, int] = {}
+    for r in rows:
+        if r["cause"]:
+            causes[r["cause"]] = causes.get(r["cause"], 0) + 1
+    by_kind = {kind: {"runs": sum(r["kind"] == kind for r in rows),
+                      "reached": sum(r["kind"] == kind and r["outcome"] == "reached" for r in rows)}
+               for kind in sorted({r["kind"] for r in rows})}
+    return {"runs": len(rows), **outcomes, "reached_pct": round(100.0 * outcomes["reached"] / max(len(rows), 1), 1),
+            "min_airspeed_mps": round(min((r["min_airspeed_mps"] for r in rows), default=math.nan), 2),
+            "clearance_p5_m": pct(clearance, 5), "clearance_p50_m": pct(clearance, 50),
+            "path_ratio_p50": pct(ratio, 50) if ratio.size else None,
+            "path_ratio_p95": pct(ratio, 95),
+            "collision_causes": causes, "by_kind": by_kind}
+
+
+def pct(a: np.ndarray, q: float) -> float | None:
+    return round(float(np.percentile(a, q)), 1) if a.size else None
+
+
+def _histograms(rows: list[dict[str, Any]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    clearance = [r["min_clearance_m"] for r in rows if math.isfinite(r["min_clearance_m"])]
+    ratio = [r["path_ratio"] for r in rows if r["outcome"] == "reached"]
+    for name, values, label in (("clearance.png", clearance, "minimum clearance to the true obstacles (m)"),
+                                ("path_ratio.png", ratio, "path length / straight line (reached runs)")):
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.hist(values, bins=40, color="#3a6ea5")
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        ax.set_title(f"panelnav eval, {len(rows)} runs")
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    lines = [f"panelnav eval: {s['flights']} flights in {s['wall_s']:.0f} s on {s['workers']} workers "
+             f"(base n={s['n']}, seeds {s['seed']}..{s['seed'] + s['n'] - 1})", "",
+             f"{'variant':<22}{'runs':>5}{'reached':>9}{'collide':>8}{'stall':>6}{'timeout':>8}{'infeas':>7}"
+             f"{'clear p5':>9}{'p50':>6}{'ratio p50':>10}{'p95':>6}"]
+    for name, v in s["variants"].items():
+        lines.append(f"{name:<22}{v['runs']:>5}{v['reached_pct']:>8.1f}%{v['collision']:>8}{v['stall']:>6}"
+                     f"{v['timeout']:>8}{v['infeasible field']:>7}{_f(v['clearance_p5_m']):>9}"
+                     f"{_f(v['clearance_p50_m']):>6}{_f(v['path_ratio_p50']):>10}{_f(v['path_ratio_p95']):>6}")
+    base = s["variants"].get("base", {})
+    if base.get("collision_causes"):
+        lines += ["", "base collisions by first-guess cause: "
+                  + ", ".join(f"{k} {v}" for k, v in base["collision_causes"].items())]
+    if s["failures"]:
+        lines += ["", f"failures ({len(s['failures'])}), each replays with `panelnav fly {s['out']}/failures/"
+                      "seed-N.yaml`: " + " ".join(str(f["seed"]) for f in s["failures"])]
+    lines.append(f"wrote {s['out']}/runs.csv, summary.json, clearance.png, path_ratio.png")
+    return "\n".join(lines)
+
+
+def _f(v: Any) -> str:
+    return "-" if v is None else f"{v:g}"
