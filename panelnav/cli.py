@@ -365,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--out", default="out/eval", help="output folder (default out/eval)")
-    p.add_argument("--ablation-n", type=int, default=60, help="runs per ablation, on the first seeds (default 60)")
+    p.add_argument("--ablation-n", type=int, default=40, help="runs per ablation, on the first seeds (default 40)")
     p.add_argument("--base", help="scenario whose planner, map, sensor and aircraft settings every run uses "
                                   "(default configs/scenarios/paper-1.yaml)")
     p.add_argument("--json", action="store_true")

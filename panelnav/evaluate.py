@@ -115,7 +115,7 @@ def _scenario_yaml(sc: Scenario) -> str:
 
 
 def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str | Path = "out/eval",
-             ablation_n: int = 60, base_path: str | Path = DEFAULT_BASE,
+             ablation_n: int = 40, base_path: str | Path = DEFAULT_BASE,
              progress: Any = None) -> dict[str, Any]:
     """Fly ``n`` base runs (seeds ``seed`` … ``seed + n - 1``) and every ablation on
     the first ``ablation_n`` of them; write the files; return the summary."""

@@ -264,5 +264,8 @@ def _upper_beam_range(scan: ScanLike) -> FloatArray:
     # beam indices on the fan's grid (offset from its first beam, so no two round alike)
     key_az = np.rint((scan.azimuth_rad - scan.azimuth_min_rad) / res).astype(np.int64)
     key_el = np.rint((scan.elevation_rad - scan.elevation_min_rad) / res).astype(np.int64)
-    lookup = {(int(a), int(e)): float(r) for a, e, r in zip(key_az, key_el, scan.range_m, strict=True)}
-    return np.array([lookup.get((int(a), int(e) + 1), math.inf) for a, e in zip(key_az, key_el, strict=True)])
+    if key_az.size == 0:
+        return np.empty(0)
+    grid = np.full((int(key_az.max()) + 1, int(key_el.max()) + 2), math.inf)
+    grid[key_az, key_el] = scan.range_m
+    return grid[key_az, key_el + 1]
