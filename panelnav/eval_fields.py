@@ -5,11 +5,12 @@ Each seed gives one scenario (and the flight's turbulence and sensor seed):
 a 1.6–2.4 km leg on a random bearing, the aircraft starting level at
 120–250 m with its heading up to ±90° off the goal, mean wind up to 8 m/s
 from anywhere, light-to-moderate Dryden turbulence, and 1–12 boxes
-(footprints 20–500 m, heights 20–1,000 m, random yaw) of three kinds:
+(footprint sides 20–500 m, heights 20–1,000 m, random yaw) of three kinds:
 - ``clutter``: boxes scattered along the leg;
-- ``gap``: two tall walls across the leg with a 80–200 m gap to thread,
-  plus some clutter;
-- ``wall``: a long low wall across the leg to overfly, plus some clutter.
+- ``gap``: two tall walls (250–500 m long, 300–1,000 m high) across the leg
+  with an 80–200 m gap to thread, plus some clutter;
+- ``wall``: a 350–500 m wall, 60–220 m high, across the leg to overfly,
+  plus some clutter.
 Boxes do not overlap (30 m apart), keep 150 m from the goal, and none is
 within the sensor's range (300 m) of the start: the aircraft starts where it
 has seen nothing yet, as in the paper's sets (150 m, tried first, put boxes
@@ -84,7 +85,7 @@ def random_mission(seed: int, base: Scenario) -> Mission:
         at = rng.uniform(0.35, 0.65) * length
         thick = rng.uniform(30.0, 80.0)
         for side in (-1.0, 1.0):
-            wall_len = rng.uniform(250.0, 600.0)
+            wall_len = rng.uniform(250.0, 500.0)
             centre = at * along + (offset + side * (gap / 2 + wall_len / 2)) * across
             place(ObstacleSpec([float(centre[0]), float(centre[1])], [wall_len, thick],
                                float(rng.uniform(300.0, 1000.0)), -heading_deg))
@@ -92,7 +93,7 @@ def random_mission(seed: int, base: Scenario) -> Mission:
         at = rng.uniform(0.35, 0.65) * length
         centre = at * along + rng.normal(0.0, 80.0) * across
         place(ObstacleSpec([float(centre[0]), float(centre[1])],
-                           [float(rng.uniform(600.0, 1200.0)), float(rng.uniform(20.0, 60.0))],
+                           [float(rng.uniform(350.0, 500.0)), float(rng.uniform(20.0, 60.0))],
                            float(rng.uniform(60.0, 220.0)), -heading_deg))
     n_clutter = int(rng.integers(1, MAX_BOXES + 1)) if kind == "clutter" else int(rng.integers(0, 5))
     for _ in range(300):
