@@ -195,3 +195,20 @@ def test_record_cli_writes_an_mcap_with_schemas_that_plot_reads(chain, tmp_path)
     plot = run_cli("plot", str(out), "--out", str(tmp_path / "fig"))
     assert plot.returncode == 0, plot.stderr
     assert (tmp_path / "fig" / "top.png").exists()
+
+
+def test_a_planner_hung_with_sigstop_is_declared_dead_by_its_lease_and_comes_back(chain, tap):
+    """Socket open, no traffic: the 2 s liveliness lease (BusConfig.lease_ms) ends it."""
+    pid = chain.procs["planner"].pid
+    os.kill(pid, signal.SIGSTOP)
+    t_stop = time.monotonic()
+    try:
+        assert wait_for(lambda: gs_request("status", {}, "uav1", chain.port)["links"].get("planner") == "lost",
+                        10.0)
+        lost_after = time.monotonic() - t_stop
+        assert lost_after < 2.0 + 2.5  # the lease, plus one status round trip and scheduling
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    assert wait_for(lambda: gs_request("status", {}, "uav1", chain.port)["links"].get("planner") == "alive", 20.0)
+    n = len(tap.commands)
+    assert wait_for(lambda: any(c.source == "planner" for c in tap.commands[n:]), 20.0)

@@ -1,0 +1,137 @@
+"""Faults across hosts: the vehicle and the ground station on two network
+namespaces this test makes (``ip netns`` and a veth pair, addresses
+10.231.x inside them only), the cable pulled with ``ip link set … down``
+mid-flight and plugged back. Skipped, with the reason, where the machine
+does not allow namespaces. Every process is stopped by PID; every wait is
+bounded; the namespaces are deleted."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from tests.conftest import SCENARIOS
+
+PAPER_1 = str(SCENARIOS / "paper-1.yaml")
+VEH_IP, GS_IP = "10.231.0.1", "10.231.0.2"
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10, check=check)
+
+
+def _namespaces_work() -> str | None:
+    name = f"pn-probe-{secrets.token_hex(3)}"
+    try:
+        result = _ip("netns", "add", name, check=False)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"ip netns unavailable: {exc}"
+    if result.returncode != 0:
+        return f"ip netns add refused: {result.stderr.strip()}"
+    _ip("netns", "del", name, check=False)
+    return None
+
+
+REASON = _namespaces_work()
+pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
+
+
+class TwoHosts:
+    def __init__(self) -> None:
+        tag = secrets.token_hex(3)
+        self.veh, self.gs = f"pn-veh-{tag}", f"pn-gs-{tag}"
+        self.veth_veh, self.veth_gs = f"pnv{tag}", f"png{tag}"
+        _ip("netns", "add", self.veh)
+        _ip("netns", "add", self.gs)
+        _ip("link", "add", self.veth_veh, "type", "veth", "peer", "name", self.veth_gs)
+        _ip("link", "set", self.veth_veh, "netns", self.veh)
+        _ip("link", "set", self.veth_gs, "netns", self.gs)
+        for ns, dev, addr in ((self.veh, self.veth_veh, VEH_IP), (self.gs, self.veth_gs, GS_IP)):
+            _ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+        self.procs: list[subprocess.Popen] = []
+
+    def run(self, ns: str, *argv: str) -> subprocess.Popen:
+        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "panelnav.cli", *argv],
+                                stdin=subprocess.DEVNULL, start_new_session=True, env=os.environ)
+        self.procs.append(proc)
+        return proc
+
+    def cable(self, up: bool) -> None:
+        _ip("-n", self.veh, "link", "set", self.veth_veh, "up" if up else "down")
+
+    def close(self) -> None:
+        for proc in reversed(self.procs):
+            if proc.poll() is None:
+                os.kill(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.kill(proc.pid, signal.SIGKILL)
+                    proc.wait(10)
+        _ip("netns", "del", self.veh, check=False)
+        _ip("netns", "del", self.gs, check=False)
+
+
+def _messages(path) -> list[tuple[str, int, dict]]:
+    with open(path, "rb") as f:
+        return [(ch.topic.rsplit("/", 1)[-1], m.log_time, json.loads(m.data))
+                for _, ch, m in make_reader(f).iter_messages()]
+
+
+def _gaps(seqs: list[int]) -> list[int]:
+    s = sorted(set(seqs))
+    return [b for a, b in itertools.pairwise(s) if b != a + 1]
+
+
+def test_cable_cut_between_vehicle_and_ground_station_loiters_reconnects_and_loses_nothing(tmp_path):
+    hosts = TwoHosts()
+    port = "7447"
+    veh_bus, gs_bus = f"tcp/{VEH_IP}:{port}", f"tcp/{VEH_IP}:{port}"
+    try:
+        hosts.run(hosts.veh, "vehicle", PAPER_1, "--speedup", "2", "--listen", veh_bus)
+        time.sleep(2.0)
+        hosts.run(hosts.veh, "record", "--out", str(tmp_path / "vehicle-side.mcap"), "--duration", "45",
+                  "--connect", veh_bus)
+        hosts.run(hosts.gs, "planner", PAPER_1, "--connect", gs_bus)
+        hosts.run(hosts.gs, "gs", "--scenario", PAPER_1, "--connect", gs_bus)
+        gs_rec = hosts.run(hosts.gs, "record", "--out", str(tmp_path / "gs-side.mcap"), "--duration", "45",
+                           "--connect", gs_bus)
+        time.sleep(15.0)  # flying under planner guidance
+        hosts.cable(False)
+        t_down = time.time_ns()
+        time.sleep(6.0)  # 12 s of vehicle time: lost link after 3
+        hosts.cable(True)
+        t_up = time.time_ns()
+        gs_rec.wait(60)
+    finally:
+        hosts.close()
+
+    veh = _messages(tmp_path / "vehicle-side.mcap")
+    gs = _messages(tmp_path / "gs-side.mcap")
+    # the vehicle loiters 3 s of vehicle time after the last command it got before the cut
+    cmds_before = [d for k, w, d in veh if k == "command" and w < t_down]
+    assert cmds_before, "no commands reached the vehicle before the cut"
+    last_cmd_t = max(d["t"] for d in cmds_before)
+    loiter = [d["t"] for k, w, d in veh if k == "state" and d["mode"] == "loiter" and w > t_down]
+    assert loiter, "the vehicle never loitered"
+    assert 3.0 - 0.1 <= min(loiter) - last_cmd_t <= 3.0 + 0.3
+    # the bus comes back within 2 s of the cable: state reaches the ground side again
+    back = [w for k, w, d in gs if k == "state" and w > t_up]
+    assert back and (min(back) - t_up) / 1e9 < 2.0
+    # the ground station resumes per its policy: planner commands reach the vehicle again
+    assert any(k == "command" and d["source"] == "planner" and w > t_up for k, w, d in veh)
+    # nothing lost on either side: each side's own messages are all in its recording (the vehicle
+    # numbers state and detections in one sequence, the planner guidance and boxes in another)
+    assert not _gaps([d["seq"] for k, w, d in veh if k in ("state", "detections")])
+    assert not _gaps([d["seq"] for k, w, d in gs if k in ("guidance", "map")])
