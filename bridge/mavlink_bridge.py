@@ -49,7 +49,15 @@ from bridge.autopilot_commands import (
 )
 from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.geodesy import LocalFrame
-from bridge.mavlink_link import Identity, LinkError, LinkSpec, identify, open_link, wait_heartbeat
+from bridge.mavlink_link import (
+    Identity,
+    LinkError,
+    LinkSpec,
+    identify,
+    open_link,
+    signature_rejects,
+    wait_heartbeat,
+)
 from bridge.messages import Command, Event, State
 from bridge.service import Service
 
@@ -79,6 +87,7 @@ class BridgeParams:
     source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER
     ramp_lookahead_s: float = 2.0
     px4_lookahead_s: float = 10.0
+    signing_key: bytes | None = None  # MAVLink 2 signing: sign everything, accept only valid signatures
 
 
 @dataclass
@@ -108,7 +117,7 @@ def refusal(who: Identity, device: str) -> str:
 def connect(spec: LinkSpec, params: BridgeParams) -> tuple[mavutil.mavfile, Identity]:
     """Open the link and wait for the autopilot's HEARTBEAT; a wrong URL, no
     autopilot within the timeout or a non-fixed-wing one is a `LinkError`."""
-    link = open_link(spec, params.source_system, params.source_component)
+    link = open_link(spec, params.source_system, params.source_component, params.signing_key)
     try:
         who = wait_heartbeat(link, params.heartbeat_timeout_s, lambda: send_own_heartbeat(link))
     except LinkError:
@@ -218,7 +227,8 @@ class BridgeService(Service):
 
     def _open(self) -> None:
         try:
-            self.link = open_link(self.spec, self.params.source_system, self.params.source_component)
+            self.link = open_link(self.spec, self.params.source_system, self.params.source_component,
+                                  self.params.signing_key)
             self._last_hb_rx = time.monotonic()
         except LinkError as exc:
             log.warning("%s (retrying in 1 s)", exc)
@@ -505,9 +515,11 @@ class BridgeService(Service):
                 "autopilot": None if who is None else {"kind": who.autopilot, "system": who.system,
                                                        "fixed_wing": who.fixed_wing},
                 "mode": self.mode_name(self.mode), "armed": self.armed,
+                "signed": self.params.signing_key is not None,
                 "counters": {"sent": c.sent, "accepted": c.accepted, "rejected": c.rejected,
                              "ack_timeouts": c.ack_timeouts, "bad_frames": c.bad_frames, "received": c.received,
-                             "reconnects": c.reconnects}}
+                             "reconnects": c.reconnects,
+                             "signature_rejects": signature_rejects(self.link) if self.link is not None else 0}}
 
     def _q_engage(self) -> dict[str, Any]:
         self.engaged = True

@@ -9,9 +9,11 @@ before pymavlink sees it, so a typo is one clear sentence, not a traceback.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from pymavlink import mavutil
 
@@ -66,20 +68,57 @@ class LinkSpec:
         return cls(f"{scheme}:{host}:{port}")
 
 
-def open_link(spec: LinkSpec, source_system: int, source_component: int) -> mavutil.mavfile:
-    """Open the link (MAVLink 2); a failure to open is a `LinkError`."""
+def open_link(spec: LinkSpec, source_system: int, source_component: int,
+              signing_key: bytes | None = None) -> mavutil.mavfile:
+    """Open the link (MAVLink 2); a failure to open is a `LinkError`. With a
+    ``signing_key`` every frame sent is signed and every frame received must
+    carry a valid signature: unsigned or wrongly signed ones are dropped and
+    counted (`signature_rejects`)."""
     os.environ.setdefault("MAVLINK20", "1")
     try:
         if spec.serial:
-            return mavutil.mavlink_connection(spec.device, baud=spec.baud, source_system=source_system,
+            link = mavutil.mavlink_connection(spec.device, baud=spec.baud, source_system=source_system,
                                               source_component=source_component, dialect="ardupilotmega")
-        return mavutil.mavlink_connection(spec.device, source_system=source_system,
-                                          source_component=source_component, dialect="ardupilotmega",
-                                          autoreconnect=spec.device.startswith("tcp:"))
+        else:
+            link = mavutil.mavlink_connection(spec.device, source_system=source_system,
+                                              source_component=source_component, dialect="ardupilotmega",
+                                              autoreconnect=spec.device.startswith("tcp:"))
     except (OSError, ValueError) as exc:
         raise LinkError(f"cannot open {spec.device}: {exc}") from None
     except Exception as exc:  # pymavlink and pyserial raise their own kinds (SerialException, ...)
         raise LinkError(f"cannot open {spec.device}: {exc}") from None
+    if signing_key is not None:
+        link.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=_refuse_unsigned)
+    return link
+
+
+def _refuse_unsigned(_mav: object, _msg_id: int) -> bool:
+    return False  # (a callback, so that pymavlink counts each refusal in reject_count)
+
+
+def signature_rejects(link: mavutil.mavfile) -> int:
+    """Frames dropped for a missing or wrong signature (0 without signing)."""
+    signing = link.mav.signing
+    return int(signing.reject_count) if signing.secret_key is not None else 0
+
+
+def load_signing_key(path: str) -> bytes:
+    """MAVLink 2 signing key from a file: 64 hex digits (the 32-byte key), or
+    a passphrase whose SHA-256 is the key (as MAVProxy's ``signing setup``)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8").strip()
+    except OSError as exc:
+        raise LinkError(f"cannot read the signing key {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise LinkError(f"the signing key {path} is not text (64 hex digits or a passphrase)") from None
+    if not text:
+        raise LinkError(f"the signing key {path} is empty")
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    return hashlib.sha256(text.encode()).digest()
 
 
 @dataclass(frozen=True)

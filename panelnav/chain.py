@@ -57,10 +57,11 @@ def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, see
 
 
 def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
-                        urls: list[str], home: str | None, bus: BusConfig | None = None) -> int:
+                        urls: list[str], home: str | None, bus: BusConfig | None = None,
+                        signing_key: str | None = None) -> int:
     """The simulated aircraft behind a MAVLink face (one or more links), detections on the bus."""
     from bridge.geodesy import LocalFrame
-    from bridge.mavlink_link import LinkError, LinkSpec, open_link
+    from bridge.mavlink_link import LinkError, LinkSpec, load_signing_key, open_link
     from panelnav.fly import simulated_vehicle
     from sim_vehicle.mavlink_face import COMPONENT_ID, SYSTEM_ID, ArduPlaneFace
     from sim_vehicle.service import MavlinkVehicleService
@@ -68,7 +69,8 @@ def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: fl
     sc = load_scenario(scenario_path)
     try:
         frame = LocalFrame.parse(home) if home else LocalFrame(sc.home.lat_deg, sc.home.lon_deg, sc.home.alt_m)
-        links = [open_link(LinkSpec.parse(url), SYSTEM_ID, COMPONENT_ID) for url in urls]
+        key = load_signing_key(signing_key) if signing_key else None
+        links = [open_link(LinkSpec.parse(url), SYSTEM_ID, COMPONENT_ID, key) for url in urls]
     except (LinkError, ValueError) as exc:
         raise UserError(str(exc)) from None
     sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
@@ -80,11 +82,11 @@ def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: fl
 
 def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenario_path: str | None,
                allow_any_type: bool, heartbeat_timeout_s: float, bus: BusConfig | None = None,
-               takeoff_m: float | None = None) -> int:
+               takeoff_m: float | None = None, signing_key: str | None = None) -> int:
     """`panelnav bridge`: link checked and autopilot identified before the bus opens."""
     from bridge.geodesy import DEFAULT_HOME, LocalFrame
     from bridge.mavlink_bridge import BridgeParams, BridgeService, connect
-    from bridge.mavlink_link import LinkError, LinkSpec
+    from bridge.mavlink_link import LinkError, LinkSpec, load_signing_key
 
     sc = load_scenario(scenario_path) if scenario_path else None
     try:
@@ -95,15 +97,18 @@ def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenar
         else:
             frame = LocalFrame(*DEFAULT_HOME)
         spec = LinkSpec.parse(autopilot)
+        key = load_signing_key(signing_key) if signing_key else None
     except (LinkError, ValueError) as exc:
         raise UserError(str(exc)) from None
-    params = BridgeParams(frame, allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s)
+    params = BridgeParams(frame, allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s,
+                          signing_key=key)
     if sc is not None:
         ap = sc.aircraft_params
         assert ap is not None
         params = BridgeParams(frame, bank_limit_rad=math.radians(ap.max_bank_deg),
                               vrate_limit_mps=min(sc.planner.vrate_limit_mps, ap.vrate_limit_mps),
-                              allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s)
+                              allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s,
+                              signing_key=key)
     try:
         link, who = connect(spec, params)
         if takeoff_m is not None:

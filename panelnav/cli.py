@@ -105,7 +105,7 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
         if args.lockstep:
             raise UserError("--lockstep needs the bus command path; it does not combine with --mavlink")
         return run_vehicle_mavlink(args.scenario, args.vehicle, args.port, args.speedup, args.seed, args.mavlink,
-                                   args.home, _bus(args, "vehicle"))
+                                   args.home, _bus(args, "vehicle"), signing_key=args.mavlink_signing_key)
     return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, _bus(args, "vehicle"),
                        lockstep=args.lockstep)
 
@@ -154,7 +154,8 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
         if not args.heartbeat_timeout > 0:
             raise UserError(f"--heartbeat-timeout must be > 0, got {args.heartbeat_timeout}")
         return run_bridge(args.autopilot, args.vehicle, args.port, args.home, args.scenario, args.allow_any_type,
-                          args.heartbeat_timeout, _bus(args, "bridge"), takeoff_m=args.takeoff)
+                          args.heartbeat_timeout, _bus(args, "bridge"), takeoff_m=args.takeoff,
+                          signing_key=args.signing_key)
     reply = bridge_request(verb, args.vehicle, args.port, args.timeout, args.connect)
     if not reply.get("ok"):
         raise UserError(f"bridge refused: {reply.get('error', 'no reason given')}")
@@ -293,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve MAVLink like ArduPlane on URL (udpout:HOST:PORT, udpin:, tcpin:, serial:DEV[:BAUD]);"
                         " repeat for more links; state and commands then go over MAVLink, not the bus")
     p.add_argument("--home", help="LAT,LON,ALT of the ENU origin for --mavlink (default: the scenario's home)")
+    p.add_argument("--mavlink-signing-key", metavar="FILE",
+                   help="MAVLink 2 signing on the --mavlink links (64 hex digits or a passphrase)")
     _bus_args(p)
     p.set_defaults(func=_cmd_vehicle)
 
@@ -303,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="scenario (its home, and the bank and vertical-rate limits of its aircraft)")
     p.add_argument("--allow-any-type", action="store_true", help="command a vehicle that is not a fixed wing")
     p.add_argument("--heartbeat-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: sign every frame, accept only validly signed ones (64 hex or passphrase)")
     p.add_argument("--takeoff", type=float, metavar="ALT",
                    help="ArduPlane SITL convenience: set TKOFF_ALT, TAKEOFF mode, arm, wait for ALT m, then bridge")
     _bus_args(p)

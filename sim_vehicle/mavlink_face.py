@@ -84,6 +84,7 @@ class GuidedTargets:
 class FaceCounters:
     received: int = 0
     bad_frames: int = 0
+    signature_rejects: int = 0
     commands: dict[str, int] = field(default_factory=dict)
 
 
@@ -136,7 +137,10 @@ class ArduPlaneFace:
     def _handle(self, link: mavutil.mavfile, msg: object) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            self.counters.bad_frames += 1
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                self.counters.signature_rejects += 1
+            else:
+                self.counters.bad_frames += 1
             return
         self.counters.received += 1
         if kind == "HEARTBEAT":

@@ -314,3 +314,68 @@ def test_the_bridge_refuses_a_vehicle_that_is_not_a_fixed_wing_and_waits_a_bound
         connect(LinkSpec.parse(f"udpin:127.0.0.1:{free_udp_port()}"),
                 BridgeParams(LocalFrame(*DEFAULT_HOME), heartbeat_timeout_s=1.0))
     assert time.monotonic() - t0 < 3.0
+
+
+def test_signing_keys_load_from_hex_or_passphrase_and_refuse_bad_files(tmp_path):
+    import hashlib
+
+    from bridge.mavlink_link import load_signing_key
+
+    (tmp_path / "hex").write_text("ab" * 32 + "\n")
+    (tmp_path / "phrase").write_text("correct horse battery staple\n")
+    (tmp_path / "empty").write_text("  \n")
+    assert load_signing_key(str(tmp_path / "hex")) == bytes.fromhex("ab" * 32)
+    assert load_signing_key(str(tmp_path / "phrase")) == hashlib.sha256(b"correct horse battery staple").digest()
+    for bad, says in (("empty", "empty"), ("missing", "cannot read")):
+        with pytest.raises(LinkError, match=says):
+            load_signing_key(str(tmp_path / bad))
+
+
+def _signed_rig(face_key: bytes, gcs_key: bytes | None) -> FaceRig:
+    rig = FaceRig.__new__(FaceRig)
+    sc = load_scenario(SCENARIOS / "paper-1.yaml")
+    rig.sim = simulated_vehicle(sc, 0)
+    rig.port = free_udp_port()
+    rig.face = ArduPlaneFace(rig.sim, [open_link(LinkSpec.parse(f"udpin:127.0.0.1:{rig.port}"), 1, 1, face_key)],
+                             LocalFrame(*DEFAULT_HOME))
+    rig.gcs = open_link(LinkSpec.parse(f"udpout:127.0.0.1:{rig.port}"), 255, 190, gcs_key)
+    rig.gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+    rig.pump(0.2)
+    return rig
+
+
+@pytest.mark.parametrize("gcs_key", [None, bytes(32)], ids=["unsigned", "wrong key"])
+def test_a_signing_face_rejects_and_counts_unsigned_or_wrongly_signed_commands(gcs_key):
+    key = bytes(range(32))
+    good = _signed_rig(key, key)
+    try:
+        assert good.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED
+        assert good.face.counters.signature_rejects == 0
+    finally:
+        good.close()
+    bad = _signed_rig(key, gcs_key)
+    try:
+        with pytest.raises(AssertionError, match="no COMMAND_ACK"):
+            bad.ack(lambda: bad.gcs.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODES["GUIDED"]),
+                    mav.MAVLINK_MSG_ID_SET_MODE, timeout_s=1.0)
+        assert bad.face.mode == MODES["CRUISE"]
+        assert bad.face.counters.signature_rejects >= 2  # its heartbeat and the SET_MODE
+    finally:
+        bad.close()
+
+
+def test_a_signing_bridge_link_ignores_an_unsigned_autopilot_and_counts_it():
+    from bridge.mavlink_link import signature_rejects, wait_heartbeat
+
+    port = free_udp_port()
+    autopilot = open_link(LinkSpec.parse(f"udpout:127.0.0.1:{port}"), 1, 1)  # not signing
+    bridge_side = open_link(LinkSpec.parse(f"udpin:127.0.0.1:{port}"), 255, 191, bytes(range(32)))
+    try:
+        for _ in range(5):
+            autopilot.mav.heartbeat_send(mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0)
+        with pytest.raises(LinkError, match="no autopilot HEARTBEAT"):
+            wait_heartbeat(bridge_side, 1.0)
+        assert signature_rejects(bridge_side) >= 5
+    finally:
+        autopilot.close()
+        bridge_side.close()
