@@ -41,6 +41,8 @@ class BusConfig:
     lease_ms: int = 2000
     config_file: str | None = None
     overrides: dict[str, str] = field(default_factory=dict)
+    secure_dir: str | None = None  # mutual TLS with the certificates of `panelnav certs` (bridge.security)
+    role: str = "recorder"  # whose certificate, with secure_dir
 
     @classmethod
     def embedded_listener(cls, port: int = DEFAULT_PORT) -> BusConfig:
@@ -66,9 +68,28 @@ class BusConfig:
             # re-connect quickly to a restarted listener
             conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 200}))
         conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        if self.secure_dir:
+            self._secure(conf)
         for key, value in self.overrides.items():
             conf.insert_json5(key, value)
         return conf
+
+
+    def _secure(self, conf: zenoh.Config) -> None:
+        """TLS on every endpoint (tcp/ becomes tls/), gossip off so everything
+        crosses the listening host, and that host enforces the access rules."""
+        from bridge.security import access_control, tls_settings
+
+        def tls(endpoints: tuple[str, ...]) -> list[str]:
+            return [("tls/" + e[4:]) if e.startswith("tcp/") else e for e in endpoints]
+
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(tls(self.listen)))
+            conf.insert_json5("access_control", json.dumps(access_control()))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(tls(self.connect)))
+        conf.insert_json5("transport/link/tls", json.dumps(tls_settings(self.secure_dir, self.role)))
+        conf.insert_json5("scouting/gossip/enabled", "false")
 
 
 def open_session(config: BusConfig) -> zenoh.Session:

@@ -7,6 +7,7 @@ planner, the ground station, `up` and the CLI connect to it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -32,15 +33,19 @@ answer before it flies anyway: a planner on a cold kernel cache compiles first."
 
 
 def bus_for(role: str, port: int, connect: str | None = None, listen: str | None = None,
-            mode: str = "peer") -> BusConfig:
+            mode: str = "peer", secure: str | None = None) -> BusConfig:
     """The embedded default (the vehicle listens on 127.0.0.1:port, the rest
-    connect), or explicit endpoints (containers, several hosts, a router)."""
+    connect), or explicit endpoints (containers, several hosts, a router).
+    ``secure`` (a `panelnav certs` folder): mutual TLS as ``role``, and the
+    access rules at the listening host."""
     if connect or listen:
-        return BusConfig(mode=mode, connect=(connect,) if connect else (),  # type: ignore[arg-type]
-                         listen=(listen,) if listen else ())
-    if mode == "client":
-        return BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
-    return BusConfig.embedded_listener(port) if role == "vehicle" else BusConfig.embedded_connector(port)
+        config = BusConfig(mode=mode, connect=(connect,) if connect else (),  # type: ignore[arg-type]
+                           listen=(listen,) if listen else ())
+    elif mode == "client":
+        config = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
+    else:
+        config = BusConfig.embedded_listener(port) if role == "vehicle" else BusConfig.embedded_connector(port)
+    return dataclasses.replace(config, secure_dir=secure, role=role) if secure else config
 
 
 def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
@@ -162,23 +167,26 @@ def run_gs(scenario_path: str | None, vehicle: str, port: int, bus: BusConfig | 
 
 
 def gs_request(verb: str, args: dict[str, Any], vehicle: str, port: int, timeout_s: float = 3.0,
-               connect: str | None = None) -> dict[str, Any]:
-    """Ask the running ground station; a clear UserError when nobody answers."""
-    return _query(Keys(vehicle).gs(verb), args, port, timeout_s, connect, "ground station", vehicle)
+               connect: str | None = None, secure: str | None = None, role: str = "pilot") -> dict[str, Any]:
+    """Ask the running ground station; a clear UserError when nobody answers.
+    On a secured bus the CLI is the "pilot" identity (the takeover verbs are
+    refused to every other)."""
+    return _query(Keys(vehicle).gs(verb), args, port, timeout_s, connect, "ground station", vehicle, secure, role)
 
 
 def bridge_request(verb: str, vehicle: str, port: int, timeout_s: float = 3.0,
-                   connect: str | None = None) -> dict[str, Any]:
+                   connect: str | None = None, secure: str | None = None) -> dict[str, Any]:
     """Ask the running MAVLink bridge (status, engage)."""
-    return _query(Keys(vehicle).bridge(verb), {}, port, timeout_s, connect, "MAVLink bridge", vehicle)
+    return _query(Keys(vehicle).bridge(verb), {}, port, timeout_s, connect, "MAVLink bridge", vehicle, secure,
+                  "pilot")
 
 
 def _query(key: str, args: dict[str, Any], port: int, timeout_s: float, connect: str | None, who: str,
-           vehicle: str) -> dict[str, Any]:
+           vehicle: str, secure: str | None = None, role: str = "pilot") -> dict[str, Any]:
     endpoint = connect or f"tcp/127.0.0.1:{port}"
     if not connect and not _port_open(port):
         raise UserError(f"no chain is running: nothing listens on {endpoint} (start one with `panelnav up`)")
-    config = BusConfig(connect=(endpoint,))
+    config = BusConfig(connect=(endpoint,), secure_dir=secure, role=role)
     with open_session(config) as session:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -210,12 +218,14 @@ class ChainProcesses:
     """vehicle, planner and gs as child processes, stopped by PID on exit."""
 
     def __init__(self, scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
-                 lockstep: bool = False, mavlink: tuple[str | list[str], str] | None = None) -> None:
+                 lockstep: bool = False, mavlink: tuple[str | list[str], str] | None = None,
+                 secure: str | None = None) -> None:
         """``mavlink`` = (the vehicle's MAVLink URL or URLs, the bridge's): state and
         commands then go vehicle ⇄ MAVLink ⇄ bridge ⇄ bus, as with a real autopilot."""
         self.port = port
         base = [sys.executable, "-m", "panelnav.cli"]
-        common = ["--vehicle", vehicle, "--port", str(port)]
+        common = ["--vehicle", vehicle, "--port", str(port), *(["--secure", secure] if secure else [])]
+        self.secure = secure
         seed_args = [] if seed is None else ["--seed", str(seed)]
         step_args = ["--lockstep"] if lockstep else []
         face_urls = [] if not mavlink else [mavlink[0]] if isinstance(mavlink[0], str) else list(mavlink[0])
@@ -266,7 +276,7 @@ class ChainProcesses:
 
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
            seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True,
-           mavlink: tuple[str | list[str], str] | None = None) -> dict[str, Any]:
+           mavlink: tuple[str | list[str], str] | None = None, secure: str | None = None) -> dict[str, Any]:
     """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`.
 
     Lockstep by default (the vehicle waits for each answer), so `up` and `fly`
@@ -281,7 +291,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     if _port_open(port):
         raise UserError(f"tcp/127.0.0.1:{port} is in use (another chain?); pick another with --port")
     lockstep = lockstep and mavlink is None  # MAVLink has no lockstep: the aircraft flies on
-    chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed, lockstep, mavlink)
+    chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed, lockstep, mavlink, secure)
     keys = Keys(vehicle)
     result = FlightResult(sc)
     monitor = FlightMonitor(sc.boxes())
@@ -313,7 +323,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     last_status = 0.0
     last_row_t = -math.inf
     try:
-        with open_session(BusConfig.embedded_connector(port)) as session:
+        with open_session(bus_for("recorder", port, secure=secure)) as session:
             subs = [Subscriber(session, keys.state, State, on_state, vehicle),
                     Subscriber(session, keys.guidance, Guidance, on_guidance, vehicle),
                     Subscriber(session, keys.command, Command, on_command, vehicle),

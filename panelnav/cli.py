@@ -136,7 +136,7 @@ def _cmd_gs(args: argparse.Namespace) -> int:
                 payload[key] = value
     if verb == "goal":
         payload = {"east_m": args.east, "north_m": args.north, "up_m": args.up}
-    reply = gs_request(verb, payload, args.vehicle, args.port, args.timeout, args.connect)
+    reply = gs_request(verb, payload, args.vehicle, args.port, args.timeout, args.connect, args.secure)
     if not reply.get("ok"):
         raise UserError(f"ground station refused: {reply.get('error', 'no reason given')}")
     print(json.dumps(reply, indent=2) if args.json else _format_gs(verb, reply))
@@ -156,7 +156,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
         return run_bridge(args.autopilot, args.vehicle, args.port, args.home, args.scenario, args.allow_any_type,
                           args.heartbeat_timeout, _bus(args, "bridge"), takeoff_m=args.takeoff,
                           signing_key=args.signing_key)
-    reply = bridge_request(verb, args.vehicle, args.port, args.timeout, args.connect)
+    reply = bridge_request(verb, args.vehicle, args.port, args.timeout, args.connect, args.secure)
     if not reply.get("ok"):
         raise UserError(f"bridge refused: {reply.get('error', 'no reason given')}")
     print(json.dumps(reply, indent=2) if args.json or verb == "status" else "engaged: commanding again")
@@ -166,7 +166,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
 def _bus(args: argparse.Namespace, role: str):
     from panelnav.chain import bus_for
 
-    return bus_for(role, args.port, connect=args.connect, listen=args.listen, mode=args.mode)
+    return bus_for(role, args.port, connect=args.connect, listen=args.listen, mode=args.mode, secure=args.secure)
 
 
 def _format_gs(verb: str, reply: dict) -> str:
@@ -192,7 +192,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     s = run_up(args.scenario, args.speedup, args.out, args.vehicle, args.port, args.seed,
-               lockstep=not args.free_run)
+               lockstep=not args.free_run, secure=args.secure)
     outcome = "reached the goal" if s["reached_goal"] else "did NOT reach the goal"
     print(f"{s['scenario']} (up, x{args.speedup:g}): {outcome}"
           f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
@@ -206,6 +206,19 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", help="connect to this Zenoh endpoint instead (e.g. tcp/10.0.0.2:7447)")
     p.add_argument("--listen", help="listen on this Zenoh endpoint instead (e.g. tcp/0.0.0.0:7447 in a container)")
     p.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh mode (client: via a router)")
+    p.add_argument("--secure", metavar="DIR", help="mutual TLS and access rules with the certificates of "
+                                                   "`panelnav certs DIR` (every process of the chain alike)")
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from bridge.security import make_certificates
+
+    if args.days < 1:
+        raise UserError("--days must be at least 1")
+    written = make_certificates(args.dir, args.days)
+    print(f"wrote {len(written) - 1} role certificates and the CA to {args.dir}: "
+          + ", ".join(p.stem for p in written[1:]) + f"\nuse them with --secure {args.dir} on every process")
+    return 0
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -363,7 +376,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--vehicle", default="uav1")
     p.add_argument("--port", type=int, default=7447)
+    p.add_argument("--secure", metavar="DIR", help="the whole chain on mutual TLS with access rules "
+                                                   "(certificates from `panelnav certs DIR`)")
     p.set_defaults(func=_cmd_up)
+
+    p = sub.add_parser("certs", help="make a CA and one certificate per role for a secured bus (--secure DIR)")
+    p.add_argument("dir", help="folder to write ca.pem and <role>.pem / <role>-key.pem into")
+    p.add_argument("--days", type=int, default=365, help="validity (default 365)")
+    p.set_defaults(func=_cmd_certs)
 
     p = sub.add_parser("eval", help="Monte Carlo safety evaluation on seeded random obstacle fields")
     p.add_argument("--n", type=int, default=500, help="base runs (default 500)")
