@@ -49,13 +49,13 @@ def bus_for(role: str, port: int, connect: str | None = None, listen: str | None
 
 
 def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
-                bus: BusConfig | None = None, lockstep: bool = False) -> int:
+                bus: BusConfig | None = None, lockstep: bool = False, time_limit_s: float | None = None) -> int:
     from panelnav.fly import simulated_vehicle
     from sim_vehicle.service import VehicleService
 
     sc = load_scenario(scenario_path)
     sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
-    service = VehicleService(sim, bus or bus_for("vehicle", port), vehicle, speedup, sc.time_limit_s,
+    service = VehicleService(sim, bus or bus_for("vehicle", port), vehicle, speedup, time_limit_s or sc.time_limit_s,
                              sc.sensor.rate_hz, start_timeout_s=LOCKSTEP_START_S if lockstep else 30.0,
                              lockstep=lockstep, guidance_rate_hz=sc.mission.guidance_rate_hz)
     return service.run()

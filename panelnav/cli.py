@@ -106,8 +106,10 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
             raise UserError("--lockstep needs the bus command path; it does not combine with --mavlink")
         return run_vehicle_mavlink(args.scenario, args.vehicle, args.port, args.speedup, args.seed, args.mavlink,
                                    args.home, _bus(args, "vehicle"), signing_key=args.mavlink_signing_key)
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise UserError(f"--time-limit must be > 0, got {args.time_limit}")
     return run_vehicle(args.scenario, args.vehicle, args.port, args.speedup, args.seed, _bus(args, "vehicle"),
-                       lockstep=args.lockstep)
+                       lockstep=args.lockstep, time_limit_s=args.time_limit)
 
 
 def _cmd_sensor(args: argparse.Namespace) -> int:
@@ -303,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--lockstep", action="store_true",
                    help="at each guidance tick wait (at most 1 s) for the command answering the state")
+    p.add_argument("--time-limit", type=float, help="seconds of vehicle time to fly (default: the scenario's)")
     p.add_argument("--mavlink", action="append", metavar="URL",
                    help="serve MAVLink like ArduPlane on URL (udpout:HOST:PORT, udpin:, tcpin:, serial:DEV[:BAUD]);"
                         " repeat for more links; state and commands then go over MAVLink, not the bus")
