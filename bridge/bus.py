@@ -76,16 +76,20 @@ class BusConfig:
 
 
     def _secure(self, conf: zenoh.Config) -> None:
-        """TLS on every endpoint (tcp/ becomes tls/), gossip off so everything
-        crosses the listening host, and that host enforces the access rules."""
+        """TLS on every endpoint (tcp/ becomes tls/); the listening host is a
+        router and everyone else its client, so everything crosses the host,
+        and the host enforces the access rules."""
         from bridge.security import access_control, tls_settings
 
         def tls(endpoints: tuple[str, ...]) -> list[str]:
             return [("tls/" + e[4:]) if e.startswith("tcp/") else e for e in endpoints]
 
-        if self.listen:
+        if self.listen:  # the bus host routes for everyone (it is the one place the rules apply)
+            conf.insert_json5("mode", json.dumps("router"))
             conf.insert_json5("listen/endpoints", json.dumps(tls(self.listen)))
             conf.insert_json5("access_control", json.dumps(access_control()))
+        else:  # the others are its clients: no peer-to-peer links around it
+            conf.insert_json5("mode", json.dumps("client"))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(tls(self.connect)))
         conf.insert_json5("transport/link/tls", json.dumps(tls_settings(self.secure_dir, self.role)))

@@ -9,9 +9,9 @@ access-control rules match. Every process of a secured chain is started with
 ``--secure DIR``; the embedded default stays zero-configuration.
 
 Why the rules sit at the bus host (the vehicle or the bridge, the one
-process that listens): the others only connect, and gossip is off, so every
-message crosses the host, and a session without a certificate from this CA
-cannot connect at all.
+process that listens): on a secured bus it runs as a Zenoh router and every
+other process as its client, so every message crosses the host, and a
+session without a certificate from this CA cannot connect at all.
 """
 
 from __future__ import annotations
