@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from bridge.bus import DEFAULT_PORT, BusConfig, Subscriber, open_session
 from bridge.keys import Keys
@@ -186,16 +187,21 @@ def _query(key: str, args: dict[str, Any], port: int, timeout_s: float, connect:
     endpoint = connect or f"tcp/127.0.0.1:{port}"
     if not connect and not _port_open(port):
         raise UserError(f"no chain is running: nothing listens on {endpoint} (start one with `panelnav up`)")
-    config = BusConfig(connect=(endpoint,), secure_dir=secure, role=role)
-    with open_session(config) as session:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            replies = list(session.get(key, payload=json.dumps(args).encode(),
-                                       timeout=min(1.0, max(0.1, deadline - time.monotonic()))))
-            for reply in replies:
-                if reply.ok is not None:
-                    return json.loads(reply.ok.payload.to_bytes())
-            time.sleep(0.1)
+    # a client: it talks through the host it connects to and links to no other
+    # process, so a hung one (SIGSTOP) cannot hold up its closing
+    config = BusConfig(mode="client", connect=(endpoint,), secure_dir=secure, role=role)
+    try:
+        with open_session(config) as session:
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                replies = list(session.get(key, payload=json.dumps(args).encode(),
+                                           timeout=min(1.0, max(0.1, deadline - time.monotonic()))))
+                for reply in replies:
+                    if reply.ok is not None:
+                        return json.loads(reply.ok.payload.to_bytes())
+                time.sleep(0.1)
+    except zenoh.ZError as exc:
+        raise UserError(f"bus error talking to the {who} on {endpoint}: {exc}") from None
     raise UserError(f"no {who} answered for vehicle {vehicle!r} on {endpoint} within {timeout_s:.0f} s")
 
 
