@@ -14,9 +14,11 @@ Policy:
   GUIDED itself, or when told to (`panelnav bridge engage`).
 - Link: HEARTBEAT awaited with a timeout; the bridge's own HEARTBEAT (as an
   onboard controller) at 1 Hz; streams requested with SET_MESSAGE_INTERVAL
-  (REQUEST_DATA_STREAM if refused); no autopilot HEARTBEAT for
-  ``link_timeout_s`` → "link_lost", and the link is reopened until it comes
-  back ("link_restored", streams requested again).
+  (REQUEST_DATA_STREAM if refused); nothing from the autopilot for
+  ``link_timeout_s`` → "link_lost" (any of its frames counts, so a lossy
+  radio that still carries telemetry is not a lost link), and the link is
+  reopened until a HEARTBEAT comes back ("link_restored", streams requested
+  again).
 - Rates (vehicle time): heading on change (> 0.5°, at most 10 Hz) or every
   second; the altitude ramp at 4 Hz; speed on change (at most 5 Hz) or every
   5 s; and never any of them above 50 Hz of wall time. Nothing non-finite is
@@ -213,7 +215,7 @@ class BridgeService(Service):
         now = time.monotonic()
         if self.connected and now - self._last_hb_rx > self.params.link_timeout_s:
             self.connected = False
-            self._event("link_lost", f"no HEARTBEAT from the autopilot for {self.params.link_timeout_s:g} s; "
+            self._event("link_lost", f"nothing from the autopilot for {self.params.link_timeout_s:g} s; "
                         "reconnecting", "alarm")
             self._reopen()
             return True
@@ -276,6 +278,8 @@ class BridgeService(Service):
             return
         if self.identity is None or msg.get_srcSystem() != self.identity.system:
             return
+        if self.connected:
+            self._last_hb_rx = time.monotonic()  # any frame of the autopilot's shows the link alive
         if kind == "GLOBAL_POSITION_INT":
             self._on_position(msg)
         elif kind == "VFR_HUD":

@@ -22,8 +22,17 @@ class _Loop:
         return asyncio.run_coroutine_threadsafe(coro, self.loop).result(10)
 
     def stop(self) -> None:
+        async def cancel_all() -> None:
+            tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+        with contextlib.suppress(Exception):
+            self.call(cancel_all())
         self.loop.call_soon_threadsafe(self.loop.stop)
         self.thread.join(5)
+        self.loop.close()
 
 
 class DelayProxy:
@@ -38,15 +47,18 @@ class DelayProxy:
         self.rng = random.Random(seed)
         self.bytes = 0
         self.stalls = 0
+        self._writers: list[asyncio.StreamWriter] = []
         self._loop = _Loop()
         self._server = self._loop.call(asyncio.start_server(self._client, "127.0.0.1", listen_port))
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writers.append(writer)
         try:
             up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.target_port)
         except OSError:
             writer.close()
             return
+        self._writers.append(up_writer)
         await asyncio.gather(self._pipe(reader, up_writer), self._pipe(up_reader, writer), return_exceptions=True)
 
     async def _pipe(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
@@ -81,7 +93,13 @@ class DelayProxy:
         writer.close()
 
     def close(self) -> None:
-        self._server.close()
+        async def shut() -> None:
+            self._server.close()
+            for writer in list(self._writers):
+                writer.close()
+
+        with contextlib.suppress(Exception):
+            self._loop.call(shut())
         self._loop.stop()
 
 
@@ -139,6 +157,10 @@ class LossyUdpProxy:
         return front, back
 
     def close(self) -> None:
-        self._front.transport.close()
-        self._back.transport.close()
+        async def shut() -> None:
+            self._front.transport.close()
+            self._back.transport.close()
+
+        with contextlib.suppress(Exception):
+            self._loop.call(shut())
         self._loop.stop()
