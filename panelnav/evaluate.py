@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -125,7 +126,8 @@ def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str |
     jobs += [(v, seed + i, base_path) for v in VARIANTS if v != "base" for i in range(min(ablation_n, n))]
     t0 = time.monotonic()
     rows: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # spawn, not fork: the caller may hold Zenoh's (Rust) runtime threads, which a fork does not survive
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         for i, row in enumerate(pool.map(run_one, jobs, chunksize=4)):
             rows.append(row)
             if progress is not None:

@@ -8,6 +8,7 @@ at reception; publish time is the message's vehicle time ``t``.
 
 from __future__ import annotations
 
+import collections
 import json
 import threading
 import time
@@ -27,7 +28,13 @@ from panelnav.errors import UserError
 
 
 class McapRecorder:
-    """Thread-safe MCAP writer for bus messages."""
+    """Thread-safe MCAP writer for bus messages.
+
+    The Zenoh callback only queues the payload with its arrival time; a
+    writer thread decodes and writes. A recorder that decoded in the callback
+    fell behind under load, its link's queue filled at the publisher, and
+    state (sent with congestion control DROP) was dropped for it.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -43,6 +50,11 @@ class McapRecorder:
         self._lock = threading.Lock()
         self.written = 0
         self.rejected = 0
+        self._queue: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        self._ready = threading.Event()
+        self._closing = False
+        self._worker = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+        self._worker.start()
 
     def write(self, key: str, message: Message, wall_ns: int | None = None) -> None:
         kind = type(message)
@@ -59,16 +71,31 @@ class McapRecorder:
             self.written += 1
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """A Zenoh callback: decode, validate, write (rejects are counted, not written)."""
-        try:
-            message = decode(sample.payload.to_bytes())
-        except MessageError:
-            with self._lock:
-                self.rejected += 1
-            return
-        self.write(str(sample.key_expr), message)
+        """A Zenoh callback: queue the payload (decoded, validated and written
+        by the writer thread; rejects are counted, not written)."""
+        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        self._ready.set()
+
+    def _drain(self) -> None:
+        while True:
+            self._ready.wait(0.2)
+            self._ready.clear()
+            while self._queue:
+                key, payload, wall_ns = self._queue.popleft()
+                try:
+                    message = decode(payload)
+                except MessageError:
+                    with self._lock:
+                        self.rejected += 1
+                    continue
+                self.write(key, message, wall_ns)
+            if self._closing:
+                return
 
     def close(self) -> None:
+        self._closing = True
+        self._ready.set()
+        self._worker.join(30.0)
         with self._lock:
             self._writer.finish()
             self._file.close()

@@ -133,7 +133,9 @@ def test_cable_cut_between_vehicle_and_ground_station_loiters_reconnects_and_los
     assert any(k == "command" and d["source"] == "planner" and w > t_up for k, w, d in veh)
     # nothing lost on either side: each side's own messages are all in its recording (the vehicle
     # numbers state and detections in one sequence, the planner guidance and boxes in another)
-    assert not _gaps([d["seq"] for k, w, d in veh if k in ("state", "detections")])
+    veh_seqs = [d["seq"] for k, w, d in veh if k in ("state", "detections")]
+    assert not _gaps(veh_seqs), [(k, d["seq"], (w - t_down) / 1e9) for k, w, d in veh
+                                 if k in ("state", "detections", "events") and abs(d["seq"] - _gaps(veh_seqs)[0]) < 3]
     assert not _gaps([d["seq"] for k, w, d in gs if k in ("guidance", "map")])
     print(f"netns cut: loiter {min(loiter) - last_cmd_t:.2f} s of vehicle time after the last command; "
           f"bus back {(min(back) - t_up) / 1e9:.2f} s after the cable; recorded {len(veh)} / {len(gs)} messages")
