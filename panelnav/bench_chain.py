@@ -29,7 +29,7 @@ import numpy as np
 from bridge.bus import BusConfig, Publisher, Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Guidance, State
-from panelnav.chain import ChainProcesses, wait_port
+from panelnav.chain import ChainProcesses, stop_process, wait_port
 from sim_vehicle.simulation import DT_S
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"
@@ -153,12 +153,7 @@ def _flood(path: str, role: str, duration_s: float) -> dict[str, float]:
             out = counts["out"]
             sub.undeclare()
         finally:
-            proc.send_signal(2)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+            stop_process(proc)
     if role == "vehicle":
         return {"states_out_per_s": out / elapsed, "vehicle_time_per_wall_s": 2 * DT_S * out / elapsed}
     name = {"planner": ("states_in_per_s", "guidance_out_per_s"), "gs": ("guidance_in_per_s", "commands_out_per_s")}

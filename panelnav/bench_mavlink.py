@@ -28,7 +28,7 @@ from bridge.keys import Keys
 from bridge.mavlink_link import LinkSpec, open_link
 from bridge.messages import Command, State
 from panelnav.bench_chain import free_port, latency_stats
-from panelnav.chain import wait_port
+from panelnav.chain import stop_process, wait_port
 from panelnav.fly import simulated_vehicle
 from panelnav.scenario import load_scenario
 from sim_vehicle.mavlink_face import ArduPlaneFace
@@ -110,12 +110,7 @@ def run_mavlink_bench(duration_s: float = 20.0) -> dict[str, Any]:
                 time.sleep(0.0002)
         finally:
             sub.undeclare()
-            bridge.send_signal(2)
-            try:
-                bridge.wait(10)
-            except subprocess.TimeoutExpired:
-                bridge.kill()
-                bridge.wait(10)
+            stop_process(bridge)
             for link in face.links:
                 link.close()
     seen = {round(deg, 2): wall for wall, deg in face.heading_seen}

@@ -220,6 +220,19 @@ def wait_port(port: int, timeout_s: float) -> bool:
     return False
 
 
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """SIGINT (a clean stop: files closed, tokens undeclared), then SIGKILL
+    if it is still there after ``timeout_s``; by PID, bounded."""
+    if proc.poll() is not None:
+        return
+    os.kill(proc.pid, signal.SIGINT)
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout_s)
+
+
 class ChainProcesses:
     """vehicle, planner and gs as child processes, stopped by PID on exit."""
 
@@ -263,14 +276,8 @@ class ChainProcesses:
 
     def stop(self, role: str, timeout_s: float = 5.0) -> None:
         proc = self.procs.get(role)
-        if proc is None or proc.poll() is not None:
-            return
-        os.kill(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout_s)
+        if proc is not None:
+            stop_process(proc, timeout_s)
 
     def stop_all(self) -> None:
         for role in ("bridge", "gs", "planner", "vehicle"):

@@ -15,7 +15,7 @@ import numpy as np
 from bridge.bus import Subscriber
 from bridge.keys import Keys
 from bridge.messages import Guidance
-from panelnav.chain import wait_port
+from panelnav.chain import stop_process, wait_port
 from panelnav.scenario import load_scenario
 from sim_vehicle.simulation import FlightMonitor
 from tests.conftest import SCENARIOS
@@ -62,13 +62,7 @@ def test_paper_1_flies_through_a_slow_bus_and_a_lossy_mavlink_link_without_false
         if tap is not None:
             tap.close()
         for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(2)
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(10)
+            stop_process(p)
         delay.close()
         loss.close()
     assert any(g.complete for g in guidance), "the goal was not reached within 240 s"

@@ -11,7 +11,6 @@ import itertools
 import json
 import os
 import secrets
-import signal
 import subprocess
 import sys
 import time
@@ -19,6 +18,7 @@ import time
 import pytest
 from mcap.reader import make_reader
 
+from panelnav.chain import stop_process
 from tests.conftest import SCENARIOS
 
 PAPER_1 = str(SCENARIOS / "paper-1.yaml")
@@ -72,13 +72,7 @@ class TwoHosts:
 
     def close(self) -> None:
         for proc in reversed(self.procs):
-            if proc.poll() is None:
-                os.kill(proc.pid, signal.SIGINT)
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    os.kill(proc.pid, signal.SIGKILL)
-                    proc.wait(10)
+            stop_process(proc)
         _ip("netns", "del", self.veh, check=False)
         _ip("netns", "del", self.gs, check=False)
 

@@ -14,6 +14,7 @@ import time
 import zenoh
 
 from bridge.bus import BusConfig, open_session
+from panelnav.chain import stop_process, wait_port
 from tests.conftest import SCENARIOS
 from tests.netutil import free_port
 
@@ -81,7 +82,6 @@ def test_soak_with_corrupted_messages_no_process_dies_and_memory_stays_flat(tmp_
     try:
         procs["vehicle"] = subprocess.Popen(argv["vehicle"], stdin=subprocess.DEVNULL, stderr=logs["vehicle"],
                                             start_new_session=True)
-        from panelnav.chain import wait_port
 
         assert wait_port(port, 60.0)
         for role in ("planner", "gs"):
@@ -103,13 +103,7 @@ def test_soak_with_corrupted_messages_no_process_dies_and_memory_stays_flat(tmp_
         if corrupter is not None:
             corrupter.close()
         for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(2)
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(10)
+            stop_process(p)
         for f in logs.values():
             f.close()
     assert corrupter.injected > 0.03 * corrupter.seen
