@@ -20,6 +20,7 @@ which `panelnav fly` replays as it was flown.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import multiprocessing
@@ -56,7 +57,7 @@ def _with(base: Scenario, overrides: dict[str, Any]) -> Scenario:
     return msgspec.structs.replace(base, **changes)
 
 
-def _cause(result: Any, mission: Any) -> str:
+def _cause(result: Any) -> str:
     """First guess at why a run failed, from the known boxes at first contact."""
     from planner import Box
 
@@ -78,12 +79,18 @@ def _cause(result: Any, mission: Any) -> str:
     return "known, not avoided"
 
 
+@functools.lru_cache(maxsize=16)
+def _base(base_path: str, variant: str) -> Scenario:
+    """The variant's base scenario, read once per worker (not once per flight)."""
+    return _with(load_scenario(base_path), VARIANTS[variant])
+
+
 def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
     """One flight (a worker's job): (variant, seed, base scenario path)."""
     from panelnav.fly import fly
 
     variant, seed, base_path = job
-    base = _with(load_scenario(base_path), VARIANTS[variant])
+    base = _base(base_path, variant)
     mission = random_mission(seed, base)
     sc = mission.scenario
     result = fly(sc, seed=seed, stop_on_collision=True)
@@ -99,7 +106,7 @@ def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
     else:
         outcome = "timeout"
     row = {"variant": variant, "seed": seed, "kind": mission.kind, "boxes": len(sc.obstacles), "outcome": outcome,
-           "cause": _cause(result, mission) if outcome == "collision" else "",
+           "cause": _cause(result) if outcome == "collision" else "",
            "min_clearance_m": s["min_clearance_m"] if s["min_clearance_m"] is not None else math.inf,
            "min_airspeed_mps": s["min_airspeed_mps"], "time_s": s["time_s"], "path_m": s["path_length_m"],
            "straight_m": round(mission.straight_m, 2),
@@ -139,7 +146,7 @@ def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str |
         writer = csv.DictWriter(f, fieldnames=FIELDS)
         writer.writeheader()
         writer.writerows(rows)
-    base = _with(load_scenario(base_path), {})
+    base = load_scenario(base_path)
     failures = [r for r in rows if r["variant"] == "base" and r["outcome"] != "reached"]
     for r in failures:
         sc = random_mission(r["seed"], base).scenario

@@ -263,7 +263,7 @@ class ArduPlaneFace:
     # -- flying ---------------------------------------------------------------
     def command(self, dt_s: float) -> Command:
         """What the autopilot emulator tracks for the next step of ``dt_s``."""
-        sim, st, p = self.sim, self.sim.state, self.sim.params
+        st, p = self.sim.state, self.sim.params
         if (self.mode == MODES["GUIDED"] and self._last_gcs_wall is not None
                 and time.monotonic() - self._last_gcs_wall > self.gcs_timeout_s):
             self._enter(MODES["LOITER"], "GCS failsafe")
@@ -286,7 +286,6 @@ class ArduPlaneFace:
         error_m = self._climb_target() - float(st.position[2])
         vrate = max(-p.vrate_limit_mps, min(p.vrate_limit_mps, error_m / ALTITUDE_TIME_CONSTANT_S))
         airspeed = self.guided.airspeed_mps if self.guided.airspeed_mps is not None else p.cruise_airspeed_mps
-        del sim
         return Command(heading, vrate, airspeed)
 
     def _climb_target(self) -> float:
