@@ -1,9 +1,19 @@
 """The bus: Zenoh sessions from configuration, typed publishers and
 subscribers that count what they reject.
 
-The embedded default needs no router: one process listens on
-``tcp/127.0.0.1:<port>``, the others connect to it, multicast scouting is
-off. A config file (Zenoh's JSON5) can be given, and targeted overrides are
+Topology (the embedded default, and every chain unless told otherwise): a
+star. The bus host — the simulated vehicle, or the MAVLink bridge — is a
+Zenoh *router* listening on exactly the endpoint it is given
+(``tcp/127.0.0.1:<port>`` by default); every other process is a Zenoh
+*client* that opens no listening socket at all and connects to the host
+only. Multicast scouting and gossip are off everywhere, so a chain never
+discovers, meshes with or accepts peers it was not pointed at, and it works
+on a host whose only interface is loopback. Going beyond one host is an
+explicit ``--listen`` / ``--connect`` (or ``--secure``, which adds TLS and
+access rules to the same star). ``mode="peer"`` is Zenoh's own mesh, for
+users who ask for it by name.
+
+A config file (Zenoh's JSON5) can be given, and targeted overrides are
 inserted on top, as zenoh-python's examples do.
 
 Reliability: commands, guidance and events are published reliable with
@@ -16,6 +26,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,13 +39,28 @@ from bridge.messages import Message, MessageError, decode, encode
 log = logging.getLogger("panelnav.bus")
 
 DEFAULT_PORT = 7447
+LOOPBACK = "127.0.0.1"
+OPEN_ATTEMPT_MS = 1000
+"""A client's one attempt to reach its host; `open_session` retries it."""
+
+Mode = Literal["auto", "router", "client", "peer"]
+
+
+class BusOpenError(RuntimeError):
+    """The session cannot be opened: the endpoint is taken, malformed, or the
+    host never answered. The message says which and what to do."""
+
+
+def loopback(port: int) -> str:
+    """The embedded default endpoint."""
+    return f"tcp/{LOOPBACK}:{port}"
 
 
 @dataclass(frozen=True)
 class BusConfig:
     """How a process joins the bus."""
 
-    mode: Literal["peer", "client"] = "peer"
+    mode: Mode = "auto"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
@@ -44,29 +70,54 @@ class BusConfig:
     secure_dir: str | None = None  # mutual TLS with the certificates of `panelnav certs` (bridge.security)
     role: str = "recorder"  # whose certificate, with secure_dir
 
+    def __post_init__(self) -> None:
+        if self.mode == "client" and self.listen:
+            raise BusOpenError(f"a Zenoh client opens no listening socket: drop --listen {self.listen[0]} "
+                               "or choose --mode router")
+        if self.zenoh_mode == "client" and not self.connect:
+            raise BusOpenError("a Zenoh client needs an endpoint to connect to (--connect or --port)")
+
     @classmethod
     def embedded_listener(cls, port: int = DEFAULT_PORT) -> BusConfig:
-        return cls(listen=(f"tcp/127.0.0.1:{port}",))
+        """The bus host of a loopback chain: a router on 127.0.0.1:port only."""
+        return cls(listen=(loopback(port),))
 
     @classmethod
     def embedded_connector(cls, port: int = DEFAULT_PORT) -> BusConfig:
-        return cls(connect=(f"tcp/127.0.0.1:{port}",))
+        """Any other process of a loopback chain: a client of 127.0.0.1:port, no socket of its own."""
+        return cls(connect=(loopback(port),))
+
+    @property
+    def zenoh_mode(self) -> str:
+        """``auto``: a router where the process listens (the bus host), a client elsewhere."""
+        if self.secure_dir and self.mode in ("auto", "peer"):
+            return "router" if self.listen else "client"
+        if self.mode == "auto":
+            return "router" if self.listen else "client"
+        return self.mode
 
     def zenoh_config(self) -> zenoh.Config:
         if self.config_file:
             if not Path(self.config_file).exists():
-                raise FileNotFoundError(f"zenoh config file {self.config_file} does not exist")
+                raise BusOpenError(f"zenoh config file {self.config_file} does not exist")
             conf = zenoh.Config.from_file(self.config_file)
         else:
             conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
+        mode = self.zenoh_mode
+        conf.insert_json5("mode", json.dumps(mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        if self.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        # gossip would hand out every locator a process has (all interfaces):
+        # only Zenoh's own peer mesh, asked for by name, keeps it
+        conf.insert_json5("scouting/gossip/enabled", json.dumps(mode == "peer" and not self.secure_dir))
+        listen = list(self.listen) or ([f"tcp/{LOOPBACK}:0"] if mode == "peer" else [])
+        conf.insert_json5("listen/endpoints", json.dumps(listen))  # never Zenoh's "every interface" default
+        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.connect:
-            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-            # re-connect quickly to a restarted listener
+            # re-connect quickly to a restarted host; a client's first attempt is bounded
+            # and `open_session` repeats it, so a host that starts later is found
             conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 200}))
+            conf.insert_json5("connect/timeout_ms", json.dumps(OPEN_ATTEMPT_MS if mode == "client" else -1))
+            conf.insert_json5("connect/exit_on_failure", json.dumps(mode == "client"))
         conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
         if self.secure_dir:
             self._secure(conf)
@@ -76,29 +127,55 @@ class BusConfig:
 
 
     def _secure(self, conf: zenoh.Config) -> None:
-        """TLS on every endpoint (tcp/ becomes tls/); the listening host is a
-        router and everyone else its client, so everything crosses the host,
-        and the host enforces the access rules."""
+        """TLS on every endpoint (tcp/ becomes tls/) of the same star: the
+        listening host is the router, so everything crosses it, and it
+        enforces the access rules."""
         from bridge.security import access_control, tls_settings
 
         def tls(endpoints: tuple[str, ...]) -> list[str]:
             return [("tls/" + e[4:]) if e.startswith("tcp/") else e for e in endpoints]
 
         if self.listen:  # the bus host routes for everyone (it is the one place the rules apply)
-            conf.insert_json5("mode", json.dumps("router"))
             conf.insert_json5("listen/endpoints", json.dumps(tls(self.listen)))
             conf.insert_json5("access_control", json.dumps(access_control()))
-        else:  # the others are its clients: no peer-to-peer links around it
-            conf.insert_json5("mode", json.dumps("client"))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(tls(self.connect)))
         conf.insert_json5("transport/link/tls", json.dumps(tls_settings(self.secure_dir, self.role)))
-        conf.insert_json5("scouting/gossip/enabled", "false")
 
 
-def open_session(config: BusConfig) -> zenoh.Session:
-    """Open a Zenoh session (use it as a context manager: ``with open_session(c) as s``)."""
-    return zenoh.open(config.zenoh_config())
+def open_session(config: BusConfig, wait_s: float = 60.0, stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a Zenoh session (use it as a context manager: ``with open_session(c) as s``).
+
+    A client waits up to ``wait_s`` (or until ``stop`` is set) for its host,
+    one bounded attempt at a time, so processes may start in any order. A
+    listener that cannot bind (another chain holds the port) fails at once.
+    Every failure is a `BusOpenError` that says what to do."""
+    conf = config.zenoh_config()
+    client = config.zenoh_mode == "client"
+    deadline = time.monotonic() + wait_s
+    announced = False
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as exc:
+            text = str(exc)
+            if "Address already in use" in text:
+                endpoint = next((e for e in config.listen if e.rsplit(":", 1)[-1] in text), ", ".join(config.listen))
+                raise BusOpenError(f"cannot listen on {endpoint}: the address is in use (another chain holds "
+                                   "this port?); pick another with --port or --listen") from None
+            if not client or "Unable to connect" not in text:
+                raise BusOpenError(f"cannot open the bus ({config.zenoh_mode} "
+                                   f"{', '.join(config.listen or config.connect)}): {text.split(' at /')[0]}") from None
+            if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+                raise BusOpenError(f"no bus host answered on {', '.join(config.connect)} within {wait_s:.0f} s "
+                                   "(is the vehicle or the bridge running there?)") from None
+            if not announced:
+                log.info("waiting for the bus host on %s", ", ".join(config.connect))
+                announced = True
+            if stop is not None:
+                stop.wait(0.1)
+            else:
+                time.sleep(0.1)
 
 
 class BusClosedError(RuntimeError):

@@ -46,7 +46,7 @@ class Service:
             signal.signal(signal.SIGINT, self.stop)
             signal.signal(signal.SIGTERM, self.stop)
         deadline = None if max_wall_s is None else time.monotonic() + max_wall_s
-        with open_session(self.bus) as session:
+        with open_session(self.bus, stop=self.stopping) as session:
             self.session = session
             token = session.liveliness().declare_token(self.keys.alive(self.role))
             self.setup(session)

@@ -1,7 +1,9 @@
-# The chain in containers. Embedded default: the vehicle listens, the others connect to it.
+# The chain in containers. Default: the vehicle hosts the bus (a Zenoh router on the container's
+# port 7447, published on the host's 127.0.0.1 only), the others are its clients.
 #   docker compose -f docker/compose.yaml up --build
-# Through a Zenoh router instead (processes in client mode, all connecting to it):
-#   PANELNAV_MODE=client PANELNAV_CONNECT=tcp/router:7447 PANELNAV_VEHICLE_CONNECT=tcp/router:7447 \
+# Through an external Zenoh router instead (the vehicle links to it as a router too, the others
+# are its clients):
+#   PANELNAV_CONNECT=tcp/router:7447 PANELNAV_VEHICLE_CONNECT=tcp/router:7447 \
 #     docker compose -f docker/compose.yaml --profile router up --build
 # An external autopilot (ArduPilot/PX4 SITL or hardware) instead of the simulated vehicle: the
 # MAVLink bridge takes the vehicle's place on the bus (and its name), the simulated range finder
@@ -26,7 +28,7 @@ services:
     command: ["vehicle", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--speedup", "${PANELNAV_SPEEDUP:-1}",
               "--listen", "${PANELNAV_VEHICLE_LISTEN:-tcp/0.0.0.0:7447}",
-              "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-peer}"]
+              "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-auto}"]
     ports:
       - "127.0.0.1:7447:7447"
 
@@ -34,7 +36,7 @@ services:
     <<: *panelnav
     command: ["planner", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--connect", "${PANELNAV_CONNECT:-tcp/vehicle:7447}",
-              "--mode", "${PANELNAV_MODE:-peer}"]
+              "--mode", "${PANELNAV_MODE:-auto}"]
     depends_on: &bus-host
       vehicle: {condition: service_started, required: false}
       bridge: {condition: service_started, required: false}
@@ -43,7 +45,7 @@ services:
     <<: *panelnav
     command: ["gs", "--scenario", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--connect", "${PANELNAV_CONNECT:-tcp/vehicle:7447}",
-              "--mode", "${PANELNAV_MODE:-peer}"]
+              "--mode", "${PANELNAV_MODE:-auto}"]
     depends_on: *bus-host
 
   bridge:
@@ -54,7 +56,7 @@ services:
               "--home=${PANELNAV_HOME:-}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}",
               "--listen", "${PANELNAV_VEHICLE_LISTEN:-tcp/0.0.0.0:7447}",
-              "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-peer}"]
+              "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-auto}"]
     networks:
       default:
         aliases: [vehicle]  # the bus host keeps its name: planner and gs connect unchanged
@@ -67,7 +69,7 @@ services:
     profiles: [mavlink]
     command: ["sensor", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--connect", "${PANELNAV_CONNECT:-tcp/vehicle:7447}",
-              "--mode", "${PANELNAV_MODE:-peer}"]
+              "--mode", "${PANELNAV_MODE:-auto}"]
     depends_on: *bus-host
 
   router:

@@ -1,8 +1,9 @@
 """The chain as separate processes: how each one is built from a scenario,
 how `panelnav up` starts and stops them, and the ground-station CLI client.
 
-Embedded default (no router): the vehicle listens on tcp/127.0.0.1:PORT, the
-planner, the ground station, `up` and the CLI connect to it.
+Embedded default (no external router): the vehicle (or the bridge) hosts the
+bus on tcp/127.0.0.1:PORT, the planner, the ground station, `up` and the CLI
+are its clients.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from bridge.bus import DEFAULT_PORT, BusConfig, Subscriber, open_session
+from bridge.bus import DEFAULT_PORT, BusConfig, BusOpenError, Subscriber, loopback, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Guidance, KnownBoxes, State
 from panelnav.errors import UserError
@@ -33,19 +34,31 @@ LOCKSTEP_START_S = 120.0
 answer before it flies anyway: a planner on a cold kernel cache compiles first."""
 
 
+HOST_ROLES = ("vehicle", "bridge")
+"""Who hosts the bus by default: the process that owns the aircraft's state."""
+
+
 def bus_for(role: str, port: int, connect: str | None = None, listen: str | None = None,
-            mode: str = "peer", secure: str | None = None) -> BusConfig:
-    """The embedded default (the vehicle listens on 127.0.0.1:port, the rest
-    connect), or explicit endpoints (containers, several hosts, a router).
-    ``secure`` (a `panelnav certs` folder): mutual TLS as ``role``, and the
-    access rules at the listening host."""
-    if connect or listen:
+            mode: str = "auto", secure: str | None = None) -> BusConfig:
+    """How ``role`` joins the bus (see `bridge.bus` for the topology).
+
+    Embedded default: the vehicle or the bridge is the host, a router on
+    tcp/127.0.0.1:port only; every other role is its client (no socket of
+    its own). ``listen`` / ``connect`` replace the default endpoints
+    (containers, several hosts, an external router); a host given only
+    ``connect`` becomes a client of that endpoint. ``secure`` (a `panelnav
+    certs` folder): mutual TLS as ``role``, and the access rules at the host."""
+    listen, connect = listen or None, connect or None  # compose passes "" for "not set"
+    if listen is None and connect is None:
+        if role in HOST_ROLES and mode != "client":
+            listen = loopback(port)
+        else:
+            connect = loopback(port)
+    try:
         config = BusConfig(mode=mode, connect=(connect,) if connect else (),  # type: ignore[arg-type]
                            listen=(listen,) if listen else ())
-    elif mode == "client":
-        config = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
-    else:
-        config = BusConfig.embedded_listener(port) if role == "vehicle" else BusConfig.embedded_connector(port)
+    except BusOpenError as exc:
+        raise UserError(str(exc)) from None
     return dataclasses.replace(config, secure_dir=secure, role=role) if secure else config
 
 
@@ -256,8 +269,9 @@ class ChainProcesses:
             "gs": [*base, "gs", "--scenario", scenario_path, *common],
         }
         if mavlink:
+            # the simulated vehicle hosts this bus (it owns the clock): the bridge joins it
             self.commands["bridge"] = [*base, "bridge", "--autopilot", mavlink[1], "--scenario", scenario_path,
-                                       *common]
+                                       *common, "--connect", loopback(port)]
         self.procs: dict[str, subprocess.Popen] = {}
 
     def start(self, role: str) -> subprocess.Popen:

@@ -206,8 +206,10 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", default="uav1", help="vehicle id (default uav1)")
     p.add_argument("--port", type=int, default=7447, help="embedded bus port on 127.0.0.1 (default 7447)")
     p.add_argument("--connect", help="connect to this Zenoh endpoint instead (e.g. tcp/10.0.0.2:7447)")
-    p.add_argument("--listen", help="listen on this Zenoh endpoint instead (e.g. tcp/0.0.0.0:7447 in a container)")
-    p.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh mode (client: via a router)")
+    p.add_argument("--listen", help="listen on this Zenoh endpoint instead (e.g. tcp/0.0.0.0:7447 in a container); "
+                                    "the process then hosts the bus")
+    p.add_argument("--mode", choices=["auto", "router", "client", "peer"], default="auto",
+                   help="Zenoh mode (auto: a router where it listens, a client elsewhere; peer: Zenoh's own mesh)")
     p.add_argument("--secure", metavar="DIR", help="mutual TLS and access rules with the certificates of "
                                                    "`panelnav certs DIR` (every process of the chain alike)")
 
@@ -299,7 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="where to write the PNGs (default: beside the log)")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("vehicle", help="run the simulated vehicle on the bus (it listens; it owns the clock)")
+    p = sub.add_parser("vehicle", help="run the simulated vehicle on the bus (it hosts the bus; it owns the clock)")
     p.add_argument("scenario")
     p.add_argument("--speedup", type=float, default=1.0, help="vehicle time per wall time (default 1)")
     p.add_argument("--seed", type=int, default=None)
@@ -315,7 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(p)
     p.set_defaults(func=_cmd_vehicle)
 
-    p = sub.add_parser("bridge", help="connect a MAVLink autopilot (ArduPlane, PX4) to the bus, or ask the bridge")
+    p = sub.add_parser("bridge", help="connect a MAVLink autopilot (ArduPlane, PX4) to the bus"
+                                      " (it hosts the bus), or ask the bridge")
     p.add_argument("--autopilot", metavar="URL",
                    help="udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, serial:/dev/ttyUSB0:57600, ...")
     p.add_argument("--home", help="LAT,LON,ALT of the ENU origin (default: the scenario's home, else SITL's CMAC)")
@@ -411,13 +414,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from bridge.bus import BusOpenError
     from planner.errors import FieldError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except UserError as exc:
+    except (UserError, BusOpenError) as exc:
         print(f"panelnav: error: {exc}", file=sys.stderr)
         return 2
     except FieldError as exc:

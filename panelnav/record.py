@@ -108,7 +108,7 @@ def record(out: str | Path, vehicle: str, bus: BusConfig, duration_s: float | No
     stop = stop or threading.Event()
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:
-        with open_session(bus) as session:
+        with open_session(bus, stop=stop) as session:
             sub = session.declare_subscriber(Keys(vehicle).everything, recorder.on_sample)
             while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
                 stop.wait(0.1)

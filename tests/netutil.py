@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import secrets
 import socket
+import subprocess
 import time
 from collections.abc import Callable
 
@@ -29,3 +31,21 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    """`ip ARGS` (iproute2), bounded."""
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10, check=check)
+
+
+def namespaces_refused() -> str | None:
+    """Why this machine cannot make network namespaces, or None when it can."""
+    name = f"pn-probe-{secrets.token_hex(3)}"
+    try:
+        result = ip("netns", "add", name, check=False)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"ip netns unavailable: {exc}"
+    if result.returncode != 0:
+        return f"ip netns add refused: {result.stderr.strip()}"
+    ip("netns", "del", name, check=False)
+    return None

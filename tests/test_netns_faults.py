@@ -20,28 +20,13 @@ from mcap.reader import make_reader
 
 from panelnav.chain import stop_process
 from tests.conftest import SCENARIOS
+from tests.netutil import ip, namespaces_refused
 
 PAPER_1 = str(SCENARIOS / "paper-1.yaml")
 VEH_IP, GS_IP = "10.231.0.1", "10.231.0.2"
 
 
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10, check=check)
-
-
-def _namespaces_work() -> str | None:
-    name = f"pn-probe-{secrets.token_hex(3)}"
-    try:
-        result = _ip("netns", "add", name, check=False)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return f"ip netns unavailable: {exc}"
-    if result.returncode != 0:
-        return f"ip netns add refused: {result.stderr.strip()}"
-    _ip("netns", "del", name, check=False)
-    return None
-
-
-REASON = _namespaces_work()
+REASON = namespaces_refused()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 
 
@@ -50,15 +35,15 @@ class TwoHosts:
         tag = secrets.token_hex(3)
         self.veh, self.gs = f"pn-veh-{tag}", f"pn-gs-{tag}"
         self.veth_veh, self.veth_gs = f"pnv{tag}", f"png{tag}"
-        _ip("netns", "add", self.veh)
-        _ip("netns", "add", self.gs)
-        _ip("link", "add", self.veth_veh, "type", "veth", "peer", "name", self.veth_gs)
-        _ip("link", "set", self.veth_veh, "netns", self.veh)
-        _ip("link", "set", self.veth_gs, "netns", self.gs)
+        ip("netns", "add", self.veh)
+        ip("netns", "add", self.gs)
+        ip("link", "add", self.veth_veh, "type", "veth", "peer", "name", self.veth_gs)
+        ip("link", "set", self.veth_veh, "netns", self.veh)
+        ip("link", "set", self.veth_gs, "netns", self.gs)
         for ns, dev, addr in ((self.veh, self.veth_veh, VEH_IP), (self.gs, self.veth_gs, GS_IP)):
-            _ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
-            _ip("-n", ns, "link", "set", dev, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
+            ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
+            ip("-n", ns, "link", "set", dev, "up")
+            ip("-n", ns, "link", "set", "lo", "up")
         self.procs: list[subprocess.Popen] = []
 
     def run(self, ns: str, *argv: str) -> subprocess.Popen:
@@ -68,13 +53,13 @@ class TwoHosts:
         return proc
 
     def cable(self, up: bool) -> None:
-        _ip("-n", self.veh, "link", "set", self.veth_veh, "up" if up else "down")
+        ip("-n", self.veh, "link", "set", self.veth_veh, "up" if up else "down")
 
     def close(self) -> None:
         for proc in reversed(self.procs):
             stop_process(proc)
-        _ip("netns", "del", self.veh, check=False)
-        _ip("netns", "del", self.gs, check=False)
+        ip("netns", "del", self.veh, check=False)
+        ip("netns", "del", self.gs, check=False)
 
 
 def _messages(path) -> list[tuple[str, int, dict]]:

@@ -16,7 +16,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from bridge.bus import BusConfig, Publisher, Subscriber, open_session
+from bridge.bus import BusConfig, BusOpenError, Publisher, Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, State
 from bridge.security import ROLES, make_certificates
@@ -94,11 +94,11 @@ def test_unauthorised_identities_never_command_the_vehicle_or_take_over(secured_
         # a session without any certificate does not even connect
         bare: list[State] = []
         try:
-            with open_session(BusConfig(connect=(f"tcp/127.0.0.1:{port}",))) as plain:
+            with open_session(BusConfig(connect=(f"tcp/127.0.0.1:{port}",)), wait_s=3.0) as plain:
                 Subscriber(plain, keys.state, State, bare.append, "uav1")
                 time.sleep(2.0)
-        except zenoh.ZError:
-            pass  # refused at once: as good
+        except (zenoh.ZError, BusOpenError):
+            pass  # refused: as good
         assert bare == []
         # the pilot's CLI identity may take over; the next command is the pilot's
         n = len(seen_commands)
