@@ -84,7 +84,7 @@ def run_mavlink_bench(duration_s: float = 20.0) -> dict[str, Any]:
         sub = Subscriber(session, keys.state, State, on_state, "uav1")
         pub = Publisher(session, keys.command, reliable=True)
         bridge = subprocess.Popen([sys.executable, "-m", "panelnav.cli", "bridge", "--autopilot",
-                                   f"udpin:127.0.0.1:{udp}", "--port", str(bus_port), "--scenario",
+                                   f"udpin:127.0.0.1:{udp}", "--connect", f"tcp/127.0.0.1:{bus_port}", "--scenario",
                                    str(DEFAULT_SCENARIO)], stdin=subprocess.DEVNULL, start_new_session=True)
         try:
             wait_port(bus_port, 5.0)

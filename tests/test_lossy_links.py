@@ -41,8 +41,8 @@ def test_paper_1_flies_through_a_slow_bus_and_a_lossy_mavlink_link_without_false
                                       start_new_session=True))
         assert wait_port(bus, 60.0)
         procs.append(subprocess.Popen([*base, "bridge", "--autopilot", f"udpin:127.0.0.1:{bridge_udp}",
-                                       "--scenario", PAPER_1, "--port", str(bus)], stdin=subprocess.DEVNULL,
-                                      start_new_session=True))
+                                       "--scenario", PAPER_1, "--connect", f"tcp/127.0.0.1:{bus}"],
+                                      stdin=subprocess.DEVNULL, start_new_session=True))
         ground = ["--connect", f"tcp/127.0.0.1:{slow_bus}"]
         procs.append(subprocess.Popen([*base, "planner", PAPER_1, *ground], stdin=subprocess.DEVNULL,
                                       start_new_session=True))

@@ -53,8 +53,8 @@ def test_arduplane_sitl_takes_off_and_follows_the_planners_heading_in_guided(tmp
                                       stderr=subprocess.DEVNULL))
         assert wait_port(5760, 60.0), "SITL did not open tcp:127.0.0.1:5760"
         procs.append(subprocess.Popen([*base, "bridge", "--autopilot", "tcp:127.0.0.1:5760", "--takeoff", "120",
-                                       "--scenario", scenario, f"--home={lat},{lon},{alt}", "--port", str(port),
-                                       "--listen", f"tcp/127.0.0.1:{port}"], start_new_session=True))
+                                       "--scenario", scenario, f"--home={lat},{lon},{alt}", "--port", str(port)],
+                                      start_new_session=True))  # the bridge hosts the bus
         assert wait_port(port, 240.0), "the bridge did not get past take-off"
         for role in (["sensor", scenario], ["planner", scenario], ["gs", "--scenario", scenario]):
             procs.append(subprocess.Popen([*base, *role, "--port", str(port)], start_new_session=True))
