@@ -9,9 +9,11 @@ ArduPlane, in GUIDED (facts from `ArduPlane/GCS_MAVLink_Plane.cpp`,
   limit in m/s² (bank limit = atan(param3 / g); 0 is clamped to 0.05 and the
   aircraft hardly turns), so we send g·tan(bank limit).
 - MAV_CMD_GUIDED_CHANGE_ALTITUDE: target altitude in z (0 and -1 DENIED),
-  frame relative to home here; the climb-rate limit (param3) is not honoured
-  by current ArduPlane, so a vertical rate becomes a client-side ramp
-  (`AltitudeRamp`).
+  frame relative to home here. param3 is sent as 0: measured on ArduPlane
+  SITL V4.7.0-dev, a non-zero param3 re-slews the target from the current
+  altitude at every loop (a climb of 113–312 m asked gave 8–14 m), while 0
+  takes the target at once. A vertical rate therefore becomes a client-side
+  ramp (`AltitudeRamp`): the bridge moves the target at the commanded rate.
 - MAV_CMD_GUIDED_CHANGE_SPEED: param1 0 = airspeed, param2 m/s (outside
   AIRSPEED_MIN..MAX DENIED).
 All three only in GUIDED (FAILED otherwise); a mode change clears them.
@@ -66,21 +68,22 @@ def change_heading(heading_rad: float, bank_limit_rad: float) -> CommandInt:
                       G * math.tan(bank_limit_rad))
 
 
-def change_altitude(up_m: float, vrate_limit_mps: float) -> CommandInt:
-    """Target ``up_m`` above home (never below `MIN_TARGET_ALTITUDE_M`)."""
+def change_altitude(up_m: float) -> CommandInt:
+    """Target ``up_m`` above home (never below `MIN_TARGET_ALTITUDE_M`), taken at once (param3 = 0)."""
     z = max(up_m, MIN_TARGET_ALTITUDE_M)
-    return CommandInt(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, 0.0, 0.0,
-                      abs(vrate_limit_mps), z=z)
+    return CommandInt(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, 0.0, 0.0, 0.0, z=z)
 
 
 def change_speed(airspeed_mps: float) -> CommandInt:
     return CommandInt(mav.MAV_CMD_GUIDED_CHANGE_SPEED, mav.MAV_FRAME_GLOBAL, 0.0, airspeed_mps, 0.0)
 
 
-def reposition_ahead(lat_deg: float, lon_deg: float, alt_amsl_m: float) -> CommandInt:
-    """PX4: DO_REPOSITION to a point (switching to Hold), ground speed and yaw unchanged."""
-    return CommandInt(mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL, -1.0,
-                      float(mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), 0.0, math.nan,
+def reposition_ahead(lat_deg: float, lon_deg: float, alt_amsl_m: float, change_mode: bool = True) -> CommandInt:
+    """PX4: DO_REPOSITION to a point, ground speed and yaw unchanged; ``change_mode``
+    lets PX4 switch to Hold for it (without it, PX4 moves its Hold point but
+    leaves any other mode alone). z is AMSL: PX4 1.15 reads it so whatever the frame."""
+    flags = float(mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) if change_mode else 0.0
+    return CommandInt(mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL, -1.0, flags, 0.0, math.nan,
                       round(lat_deg * 1e7), round(lon_deg * 1e7), alt_amsl_m)
 
 

@@ -12,16 +12,30 @@ Policy:
   GCS) is reported as an alarm and the bridge stops commanding: a human on
   the autopilot side always wins. It commands again when that side selects
   GUIDED itself, or when told to (`panelnav bridge engage`).
-- Link: HEARTBEAT awaited with a timeout; the bridge's own HEARTBEAT (as an
-  onboard controller) at 1 Hz; streams requested with SET_MESSAGE_INTERVAL
-  (REQUEST_DATA_STREAM if refused); nothing from the autopilot for
+- Lost commands: once it has commanded, commands older than
+  ``command_timeout_s`` of vehicle time (3 s, as the simulator's lost link;
+  the ground station and the planner gone, or the bus cut) → the bridge puts
+  the autopilot in LOITER (ArduPlane) or holds it where it is (PX4, a
+  DO_REPOSITION to its own position), raises a `command_lost` alarm and stops
+  commanding. It engages again by itself only when commands have been fresh
+  for ``resume_after_s`` and the autopilot is still in the loiter it chose
+  (so nobody on the autopilot side has decided otherwise meanwhile); else
+  `panelnav bridge engage`.
+- Identity: the bridge is an onboard computer of the aircraft — the
+  autopilot's own system id, component MAV_COMP_ID_ONBOARD_COMPUTER, HEARTBEAT
+  type ONBOARD_CONTROLLER — not a ground station, so its heartbeats do not
+  stand in for a GCS in the autopilot's GCS failsafe.
+- Link: HEARTBEAT awaited with a timeout; the bridge's own HEARTBEAT at 1 Hz;
+  streams requested with SET_MESSAGE_INTERVAL (REQUEST_DATA_STREAM if refused); nothing from the autopilot for
   ``link_timeout_s`` → "link_lost" (any of its frames counts, so a lossy
   radio that still carries telemetry is not a lost link), and the link is
   reopened until a HEARTBEAT comes back ("link_restored", streams requested
   again).
-- Rates (vehicle time): heading on change (> 0.5°, at most 10 Hz) or every
-  second; the altitude ramp at 4 Hz; speed on change (at most 5 Hz) or every
-  5 s; and never any of them above 50 Hz of wall time. Nothing non-finite is
+- Rates (vehicle time), so a shared radio carries few commands and ACKs:
+  heading on change (> 0.5°, at most 10 Hz) or every 5 s; the altitude
+  target on change (> 0.5 m, at most 4 Hz) or every 5 s; speed on change (at
+  most 5 Hz) or every 10 s; PX4's reposition at 2 Hz (its point moves with
+  the aircraft); never any of them above 50 Hz of wall time. Nothing non-finite is
   sent. A rejected or
   unanswered command is an event and a counter.
 """
@@ -85,8 +99,10 @@ class BridgeParams:
     link_timeout_s: float = 3.0
     ack_timeout_s: float = 1.5
     allow_any_type: bool = False
-    source_system: int = 255
+    source_system: int | None = None  # None: the autopilot's own, learned from its HEARTBEAT
     source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER
+    command_timeout_s: float = 3.0  # vehicle time without a fresh command → loiter, alarm, stop commanding
+    resume_after_s: float = 1.0  # fresh commands for this long (vehicle time) re-engage after a command loss
     ramp_lookahead_s: float = 2.0
     px4_lookahead_s: float = 10.0
     signing_key: bytes | None = None  # MAVLink 2 signing: sign everything, accept only valid signatures
@@ -116,10 +132,20 @@ def refusal(who: Identity, device: str) -> str:
             "fixed-wing aircraft (--allow-any-type to insist)")
 
 
+PRE_IDENTITY_SYSTEM = 1
+"""The system id the bridge speaks with before it has heard the autopilot's."""
+
+
+def adopt_system(link: mavutil.mavfile, params: BridgeParams, who: Identity) -> None:
+    """Speak as part of ``who``'s aircraft from now on (unless told otherwise)."""
+    link.mav.srcSystem = params.source_system if params.source_system is not None else who.system
+
+
 def connect(spec: LinkSpec, params: BridgeParams) -> tuple[mavutil.mavfile, Identity]:
     """Open the link and wait for the autopilot's HEARTBEAT; a wrong URL, no
     autopilot within the timeout or a non-fixed-wing one is a `LinkError`."""
-    link = open_link(spec, params.source_system, params.source_component, params.signing_key)
+    link = open_link(spec, params.source_system or PRE_IDENTITY_SYSTEM, params.source_component,
+                     params.signing_key)
     try:
         who = wait_heartbeat(link, params.heartbeat_timeout_s, lambda: send_own_heartbeat(link))
     except LinkError:
@@ -128,6 +154,7 @@ def connect(spec: LinkSpec, params: BridgeParams) -> tuple[mavutil.mavfile, Iden
     if not who.fixed_wing and not params.allow_any_type:
         link.close()
         raise LinkError(refusal(who, spec.device))
+    adopt_system(link, params, who)
     return link, who
 
 
@@ -167,10 +194,16 @@ class BridgeService(Service):
         self._ramp = AltitudeRamp(params.ramp_lookahead_s)
         self._rate_check = RateCheck()
         self._sent: dict[int, tuple[float, float, tuple[float, ...]]] = {}  # command → (wall, vehicle t, values)
+        self._commanded = False  # it has sent the autopilot a command since it last engaged
+        self._lost: int | None = None  # the loiter mode it chose when commands were lost
+        self._lost_seen = False  # ... and the autopilot has been seen in it
+        self._fresh_since: float | None = None  # vehicle time since which commands are fresh again
+        self._px4_mode_flag = True  # the next reposition may switch PX4 to Hold (only when engaging)
         self.wire_log: list[tuple[str, float, float]] | None = None  # (kind, wall, vehicle t), for the benchmark
 
     # -- wiring ---------------------------------------------------------------
     def setup(self, session: zenoh.Session) -> None:
+        self._last_hb_rx = time.monotonic()  # the link `connect` opened is alive now
         self.pub_state = Publisher(session, self.keys.state, reliable=False)
         self.pub_events = Publisher(session, self.keys.events, reliable=True)
         self.sub_command = Subscriber(session, self.keys.command, Command, self._on_command, self.vehicle)
@@ -229,8 +262,10 @@ class BridgeService(Service):
 
     def _open(self) -> None:
         try:
-            self.link = open_link(self.spec, self.params.source_system, self.params.source_component,
-                                  self.params.signing_key)
+            self.link = open_link(self.spec, self.params.source_system or PRE_IDENTITY_SYSTEM,
+                                  self.params.source_component, self.params.signing_key)
+            if self.identity is not None:
+                adopt_system(self.link, self.params, self.identity)
             self._last_hb_rx = time.monotonic()
         except LinkError as exc:
             log.warning("%s (retrying in 1 s)", exc)
@@ -299,6 +334,8 @@ class BridgeService(Service):
                 self.stopping.set()
                 return
             self.identity = who
+            assert self.link is not None
+            adopt_system(self.link, self.params, who)
             self._event("autopilot_found", f"{who.autopilot} system {who.system} component {who.component}, "
                         f"MAV_TYPE {who.mav_type}")
         self._last_hb_rx = time.monotonic()
@@ -310,6 +347,8 @@ class BridgeService(Service):
             self._request_streams()
         self.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         previous, self.mode = self.mode, int(msg.custom_mode)
+        if self._lost is not None and self.mode == self._lost:
+            self._lost_seen = True
         if previous != self.mode and previous is not None:
             self._on_mode_change(previous, self.mode)
 
@@ -384,10 +423,13 @@ class BridgeService(Service):
         with self._lock:
             cmd = self._command
         st = self._state
-        if cmd is None or st is None or not self.engaged or self.identity is None:
+        if cmd is None or st is None or self.identity is None:
+            return
+        if self._lost_commands(cmd, st) or not self.engaged:
             return
         if not all(math.isfinite(v) for v in (cmd.heading_rad, cmd.vrate_mps, cmd.airspeed_mps)):
             return
+        self._commanded = True
         target_mode = self._commanding_mode()
         if self.mode != target_mode:
             if self.identity.autopilot == "px4":
@@ -403,17 +445,21 @@ class BridgeService(Service):
             self._command_px4(cmd, st, now)
             return
         heading_deg = math.degrees(cmd.heading_rad)
-        if self._due(mav.MAV_CMD_GUIDED_CHANGE_HEADING, now, st.t, min_s=0.1, every_s=1.0,
+        if self._due(mav.MAV_CMD_GUIDED_CHANGE_HEADING, now, st.t, min_s=0.1, every_s=5.0,
                      changed=lambda old: abs((heading_deg - old[0] + 180.0) % 360.0 - 180.0) > 0.5):
             self._send_int(change_heading(cmd.heading_rad, self.params.bank_limit_rad), st.t, (heading_deg,))
-        if self._due(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, now, st.t, min_s=0.25, every_s=0.25):
-            target = self._ramp.target(st.t, st.position_m[2], cmd.vrate_mps)
-            self._send_int(change_altitude(target, self.params.vrate_limit_mps), st.t, (target,))
-        if self._due(mav.MAV_CMD_GUIDED_CHANGE_SPEED, now, st.t, min_s=0.2, every_s=5.0,
+        target = self._ramp.target(st.t, st.position_m[2], cmd.vrate_mps)
+        if self._due(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, now, st.t, min_s=0.25, every_s=5.0,
+                     changed=lambda old: abs(old[0] - target) > 0.5):
+            self._send_int(change_altitude(target), st.t, (target,))
+        if self._due(mav.MAV_CMD_GUIDED_CHANGE_SPEED, now, st.t, min_s=0.2, every_s=10.0,
                      changed=lambda old: abs(old[0] - cmd.airspeed_mps) > 0.2):
             self._send_int(change_speed(cmd.airspeed_mps), st.t, (cmd.airspeed_mps,))
 
     def _command_px4(self, cmd: Command, st: State, now: float) -> None:
+        if self._due(mav.MAV_CMD_DO_CHANGE_SPEED, now, st.t, min_s=0.2, every_s=10.0,
+                     changed=lambda old: abs(old[0] - cmd.airspeed_mps) > 0.2):
+            self._send_long(mav.MAV_CMD_DO_CHANGE_SPEED, 0.0, cmd.airspeed_mps, -1.0, values=(cmd.airspeed_mps,))
         if not self._due(mav.MAV_CMD_DO_REPOSITION, now, st.t, min_s=0.5, every_s=0.5):
             return
         ahead = cmd.airspeed_mps * self.params.px4_lookahead_s
@@ -421,7 +467,67 @@ class BridgeService(Service):
         n = st.position_m[1] + ahead * math.cos(cmd.heading_rad)
         u = max(st.position_m[2] + cmd.vrate_mps * self.params.px4_lookahead_s, 5.0)
         lat, lon, alt = self.params.home.to_geodetic(e, n, u)
-        self._send_int(reposition_ahead(lat, lon, alt), st.t, ())
+        # Only the first reposition after engaging may switch PX4 into Hold: re-sending the
+        # switch every 0.5 s would undo, within half a second, a mode a pilot chose there
+        if self.mode == PX4_HOLD:
+            self._in_control = True
+        change_mode = self._px4_mode_flag or (self.mode != PX4_HOLD and not self._in_control)
+        self._px4_mode_flag = False
+        self._send_int(reposition_ahead(lat, lon, alt, change_mode=change_mode), st.t, ())
+
+    # -- lost commands ------------------------------------------------------------
+    def _lost_commands(self, cmd: Command, st: State) -> bool:
+        """The lost-command failsafe; True while it holds the autopilot."""
+        stale = st.t - cmd.t > self.params.command_timeout_s
+        if self._lost is None:
+            if stale and self.engaged and self._commanded:
+                self._enter_lost(st, st.t - cmd.t)
+                return True
+            return False
+        if stale:
+            self._fresh_since = None
+            return True
+        if self._fresh_since is None:
+            self._fresh_since = st.t
+        if st.t - self._fresh_since < self.params.resume_after_s:
+            return True
+        if not self._lost_seen:
+            return True  # the loiter it asked for has not shown yet
+        if self.mode == self._lost:  # nobody on the autopilot side has chosen otherwise meanwhile
+            self._lost = None
+            self._lost_seen = False
+            self._fresh_since = None
+            self._engage("commands fresh again after the command loss: commanding")
+            return False
+        return True  # not there yet, or someone chose another mode there: theirs until `panelnav bridge engage`
+
+    def _enter_lost(self, st: State, age_s: float) -> None:
+        assert self.identity is not None
+        self.engaged = False
+        self._in_control = False
+        self._ramp.reset()
+        if self.identity.autopilot == "px4":
+            self._lost = PX4_HOLD
+            lat, lon, alt = self.params.home.to_geodetic(*st.position_m)
+            self._send_int(reposition_ahead(lat, lon, alt, change_mode=True), st.t, ())
+            action = "holding it where it is (Hold)"
+        else:
+            self._lost = mav.PLANE_MODE_LOITER
+            self._requested_mode_wall = time.monotonic()
+            self._send_long(mav.MAV_CMD_DO_SET_MODE, float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                            float(mav.PLANE_MODE_LOITER))
+            action = "switching the autopilot to LOITER"
+        self._event("command_lost", f"no fresh command for {age_s:.1f} s (limit {self.params.command_timeout_s:g} s):"
+                    f" {action}; not commanding until the ground station commands again", "alarm")
+
+    def _engage(self, why: str) -> None:
+        self.engaged = True
+        self._commanded = False
+        self._in_control = self.mode == self._commanding_mode()
+        self._mode_accepted = False
+        self._requested_mode_wall = -math.inf
+        self._px4_mode_flag = True
+        self._event("engaged", why)
 
     def _due(self, command: int, now: float, t: float, min_s: float, every_s: float, changed: Any = None) -> bool:
         """Rate limits in vehicle time (``min_s`` between two, ``every_s`` at
@@ -451,7 +557,7 @@ class BridgeService(Service):
             return
         self._note_sent(c.command, t, values)
 
-    def _send_long(self, command: int, *params: float) -> None:
+    def _send_long(self, command: int, *params: float, values: tuple[float, ...] = ()) -> None:
         assert self.link is not None and self.identity is not None
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
         try:
@@ -459,7 +565,7 @@ class BridgeService(Service):
         except OSError as exc:
             log.debug("send failed: %s", exc)
             return
-        self._note_sent(command, self._state.t if self._state else 0.0, ())
+        self._note_sent(command, self._state.t if self._state else 0.0, values)
 
     def _note_sent(self, command: int, t: float, values: tuple[float, ...]) -> None:
         now = time.monotonic()
@@ -516,6 +622,7 @@ class BridgeService(Service):
         c = self.counters
         who = self.identity
         return {"ok": True, "link": self.spec.device, "connected": self.connected, "engaged": self.engaged,
+                "command_lost": self._lost is not None,
                 "autopilot": None if who is None else {"kind": who.autopilot, "system": who.system,
                                                        "fixed_wing": who.fixed_wing},
                 "mode": self.mode_name(self.mode), "armed": self.armed,
@@ -526,9 +633,8 @@ class BridgeService(Service):
                              "signature_rejects": signature_rejects(self.link) if self.link is not None else 0}}
 
     def _q_engage(self) -> dict[str, Any]:
-        self.engaged = True
-        self._in_control = self.mode == self._commanding_mode()
-        self._mode_accepted = False
-        self._requested_mode_wall = -math.inf
-        self._event("engaged", "told to command again (panelnav bridge engage)")
+        self._lost = None
+        self._lost_seen = False
+        self._fresh_since = None
+        self._engage("told to command again (panelnav bridge engage)")
         return {"ok": True, "engaged": True}

@@ -15,8 +15,10 @@ What it emulates (facts from ArduPlane's `GCS_MAVLink_Plane.cpp` and
   (2 cancels the hold), lateral-acceleration limit ``max(param3, 0.05)``
   m/s² bounds the turn rate to a/V (so 0 hardly turns); altitude 0 or -1
   DENIED, frames GLOBAL (AMSL) / RELATIVE_ALT / TERRAIN_ALT (flat ground at
-  home); the climb-rate parameter is ignored, as current ArduPlane does
-  (the target is approached at up to the aircraft's climb limit); speed type
+  home); param3 = 0 takes the target at once (approached at up to the
+  aircraft's climb limit), param3 > 0 re-slews the target from the current
+  altitude at that rate at every step, as ArduPlane V4.7.0-dev does (so a
+  climb crawls: measured on SITL); speed type
   other than airspeed or airspeed outside AIRSPEED_MIN..AIRSPEED_MAX DENIED.
 - GUIDED without a heading target loiters about where it entered GUIDED.
 - Streams: SET_MESSAGE_INTERVAL, REQUEST_MESSAGE and REQUEST_DATA_STREAM for
@@ -77,6 +79,7 @@ class GuidedTargets:
     heading_rad: float | None = None
     accel_limit_mps2: float = 0.05
     altitude_m: float | None = None  # ENU up
+    slew_mps: float = 0.0  # CHANGE_ALTITUDE's param3: > 0 re-slews from the current altitude every step
     airspeed_mps: float | None = None
 
 
@@ -228,6 +231,7 @@ class ArduPlaneFace:
                 self.guided.altitude_m = z
             else:
                 return mav.MAV_RESULT_DENIED
+            self.guided.slew_mps = float(msg.param3) if math.isfinite(msg.param3) and msg.param3 > 0 else 0.0
             return mav.MAV_RESULT_ACCEPTED
         if int(msg.param1) != 0:  # only SPEED_TYPE_AIRSPEED
             return mav.MAV_RESULT_DENIED
@@ -273,7 +277,7 @@ class ArduPlaneFace:
             else:
                 return Command(self._hold[0] % (2 * math.pi), p.vrate_limit_mps, p.cruise_airspeed_mps)
         if self.mode in LOITERING or (self.mode == MODES["GUIDED"] and self.guided.heading_rad is None):
-            return loiter_command(p, self._loiter_centre, self._climb_target(), st)
+            return loiter_command(p, self._loiter_centre, self._climb_target(dt_s), st)
         if self.mode == MODES["GUIDED"]:
             assert self.guided.heading_rad is not None
             # the lateral-acceleration limit bounds the turn rate to a / V
@@ -283,13 +287,17 @@ class ArduPlaneFace:
             heading = self._cmd_heading
         else:
             heading = self._hold[0] % (2 * math.pi)
-        error_m = self._climb_target() - float(st.position[2])
+        error_m = self._climb_target(dt_s) - float(st.position[2])
         vrate = max(-p.vrate_limit_mps, min(p.vrate_limit_mps, error_m / ALTITUDE_TIME_CONSTANT_S))
         airspeed = self.guided.airspeed_mps if self.guided.airspeed_mps is not None else p.cruise_airspeed_mps
         return Command(heading, vrate, airspeed)
 
-    def _climb_target(self) -> float:
+    def _climb_target(self, dt_s: float) -> float:
         if self.mode == MODES["GUIDED"] and self.guided.altitude_m is not None:
+            if self.guided.slew_mps > 0.0:  # re-slewed from where the aircraft is: one step of the rate away
+                here = float(self.sim.state.position[2])
+                step = self.guided.slew_mps * dt_s
+                return here + max(-step, min(step, self.guided.altitude_m - here))
             return self.guided.altitude_m
         return self._loiter_alt if self.mode in LOITERING or self.mode == MODES["GUIDED"] else self._hold[1]
 

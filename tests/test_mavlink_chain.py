@@ -171,3 +171,65 @@ def test_refused_command_pilot_mode_change_and_link_cut_are_reported_and_respect
     assert reply.returncode == 0, reply.stderr
     assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states[-5:]), 15.0)
     assert not chain.dead()
+
+
+def test_the_bridge_loiters_when_the_ground_station_and_planner_die_though_a_gcs_is_connected():
+    """Issue 14: a GCS (as MAVProxy: system 255, 1 Hz heartbeats) on a second link keeps the
+    autopilot's own GCS failsafe quiet, so the bridge's lost-command failsafe must act:
+    LOITER within 4 s of vehicle time after the last command, an alarm, and commanding
+    again by itself once a ground station and a planner are back."""
+    bridge_udp, gcs_udp = free_udp_port(), free_udp_port()
+    gcs = open_link(LinkSpec.parse(f"udpin:127.0.0.1:{gcs_udp}"), 255, 190)
+    stop = threading.Event()
+
+    def heartbeats() -> None:
+        deadline = time.monotonic() + 240.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            with contextlib.suppress(OSError):  # udpin: silent until the face has spoken
+                gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+            with contextlib.suppress(OSError, ValueError, mav.MAVError):
+                gcs.recv_match(blocking=False)
+            stop.wait(0.2 if gcs.last_address is None else 1.0)
+
+    beating = threading.Thread(target=heartbeats, daemon=True)
+    beating.start()
+    chain = ChainProcesses(PAPER_1, "uav1", free_port(), speedup=2.0, seed=None,
+                           mavlink=([f"udpout:127.0.0.1:{bridge_udp}", f"udpout:127.0.0.1:{gcs_udp}"],
+                                    f"udpin:127.0.0.1:{bridge_udp}"))
+    tap = None
+    try:
+        chain.start_all(timeout_s=60.0)
+        tap = Tap(chain.port)
+        assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states), 60.0), "the bridge never got GUIDED"
+        assert wait_for(lambda: sum(c.source == "planner" for c in tap.commands) > 20, 30.0)
+        for role in ("gs", "planner"):
+            os.kill(chain.procs[role].pid, 9)
+            chain.procs[role].wait(10)
+        last_command_t = max(c.t for c in tap.commands)
+
+        def loitering() -> list:  # the autopilot's own report (telemetry shows modes at 1 Hz of wall time)
+            return [e for e in tap.events if e.kind == "autopilot_mode" and e.detail.startswith("LOITER")
+                    and e.t > last_command_t]
+
+        assert wait_for(loitering, 20.0)
+        loiter_t = loitering()[0].t
+        assert wait_for(lambda: any(s.mode == "LOITER" and s.t > last_command_t for s in tap.states), 20.0)
+        lost = _event(tap, "command_lost")
+        assert lost is not None and lost.level == "alarm"
+        assert 3.0 <= loiter_t - last_command_t <= 4.0, loiter_t - last_command_t
+        assert bridge_request("status", "uav1", chain.port)["command_lost"] is True
+        # the chain comes back: fresh commands re-engage the bridge, the autopilot is GUIDED again
+        n_states = len(tap.states)
+        chain.start("planner")
+        chain.start("gs")
+        assert wait_for(lambda: _event(tap, "engaged") is not None, 60.0)
+        assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states[n_states:]), 20.0)
+        print(f"lost-command failsafe: LOITER {loiter_t - last_command_t:.2f} s of vehicle time after the last "
+              "command, with a GCS connected")
+    finally:
+        stop.set()
+        beating.join(5.0)
+        if tap is not None:
+            tap.close()
+        chain.stop_all()
+        gcs.close()

@@ -96,9 +96,9 @@ def test_heading_is_sent_in_degrees_below_360_with_the_bank_limit_as_lateral_acc
 
 
 def test_altitude_targets_are_never_zero_or_in_the_ground():
-    assert change_altitude(0.0, 3.3).z == 5.0
-    assert change_altitude(-40.0, 3.3).z == 5.0
-    c = change_altitude(250.0, 3.3)
+    assert change_altitude(0.0).z == 5.0
+    assert change_altitude(-40.0).z == 5.0
+    c = change_altitude(250.0)
     assert c.z == 250.0 and c.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
 
 
@@ -229,6 +229,30 @@ def test_face_with_zero_lateral_acceleration_hardly_turns(rig):
     assert rig.command_int(mav.MAV_CMD_GUIDED_CHANGE_HEADING, 1, target, 9.80665 * math.tan(math.radians(30))
                            ) == mav.MAV_RESULT_ACCEPTED
     assert math.degrees(turn_for(20.0)) == pytest.approx(90.0, abs=3.0)
+
+
+def test_face_climbs_at_once_to_an_altitude_target_with_param3_zero_and_crawls_with_a_slew_rate(rig):
+    """ArduPlane V4.7.0-dev on SITL: param3 > 0 re-slews from the current altitude every loop."""
+    assert rig.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+
+    def climb_for(seconds: float) -> float:
+        start = float(rig.sim.state.position[2])
+        for _ in range(round(seconds / DT_S)):
+            rig.sim.submit(rig.face.command(DT_S))
+            rig.sim.step()
+        return float(rig.sim.state.position[2]) - start
+
+    up = float(rig.sim.state.position[2])
+    assert rig.command_int(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, p3=3.3, z=up + 200.0, frame=rel) == 0
+    assert climb_for(20.0) < 5.0  # crawls: the bridge must not send a slew rate
+    up = float(rig.sim.state.position[2])
+    assert rig.command_int(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, p3=0.0, z=up + 200.0, frame=rel) == 0
+    assert climb_for(20.0) > 0.8 * rig.sim.params.vrate_limit_mps * 20.0 - 10.0
+
+
+def test_the_bridge_asks_for_altitude_targets_without_a_slew_rate():
+    assert change_altitude(300.0).param3 == 0.0
 
 
 def test_face_streams_at_requested_rates_and_counts_garbage(rig):
