@@ -6,6 +6,11 @@ Steps, each acknowledged or it stops with a clear error: TKOFF_ALT set (its
 PARAM_VALUE echoed), GLOBAL_POSITION_INT streamed, mode TAKEOFF, arm, then
 wait until the aircraft is within 5 m of the altitude. The bridge switches
 to GUIDED afterwards, when the ground station commands.
+
+An autopilot just started is not armable yet (GPS lock, EKF alignment: 10–30 s
+on ArduPlane SITL): a refused mode change or arming is retried every
+``retry_s`` until ``armable_timeout_s`` passes, and the error then quotes the
+autopilot's last "PreArm:" / "Arm:" STATUSTEXT, which says why.
 """
 
 from __future__ import annotations
@@ -20,16 +25,45 @@ from bridge.mavlink_link import Identity, LinkError
 mav = mavutil.mavlink
 
 
-def _ack(link: mavutil.mavfile, command: int, timeout_s: float, what: str) -> None:
+def _result_name(result: int) -> str:
+    return mav.enums["MAV_RESULT"][result].name if result in mav.enums["MAV_RESULT"] else str(result)
+
+
+def _wait_ack(link: mavutil.mavfile, command: int, timeout_s: float, what: str, said: list[str]) -> int:
+    """The COMMAND_ACK's result for ``command``; STATUSTEXT seen meanwhile goes to ``said``."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        msg = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
-        if msg is not None and msg.command == command:
-            if msg.result != mav.MAV_RESULT_ACCEPTED:
-                name = mav.enums["MAV_RESULT"][msg.result].name if msg.result in mav.enums["MAV_RESULT"] else msg.result
-                raise LinkError(f"take-off: {what} refused ({name})")
-            return
+        msg = link.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
+        if msg is None:
+            continue
+        if msg.get_type() == "STATUSTEXT":
+            said.append(str(msg.text))
+        elif msg.command == command:
+            return int(msg.result)
     raise LinkError(f"take-off: no answer to {what} within {timeout_s:g} s")
+
+
+def _ack(link: mavutil.mavfile, command: int, timeout_s: float, what: str) -> None:
+    result = _wait_ack(link, command, timeout_s, what, [])
+    if result != mav.MAV_RESULT_ACCEPTED:
+        raise LinkError(f"take-off: {what} refused ({_result_name(result)})")
+
+
+def _until_accepted(link: mavutil.mavfile, who: Identity, command: int, params: tuple[float, ...], what: str,
+                    deadline: float, retry_s: float) -> None:
+    """Send ``command`` until it is ACCEPTED; refusals are retried until ``deadline``."""
+    said: list[str] = []
+    while True:
+        _long(link, who, command, *params)
+        result = _wait_ack(link, command, 5.0, what, said)
+        if result == mav.MAV_RESULT_ACCEPTED:
+            return
+        if time.monotonic() + retry_s > deadline:
+            reasons = [t for t in said if t.startswith(("PreArm", "Arm"))] or said
+            why = f"; the autopilot said: {reasons[-1]!r}" if reasons else ""
+            raise LinkError(f"take-off: {what} refused ({_result_name(result)}) until the autopilot's "
+                            f"armable wait ran out{why}")
+        time.sleep(retry_s)
 
 
 def _long(link: mavutil.mavfile, who: Identity, command: int, *params: float) -> None:
@@ -38,7 +72,7 @@ def _long(link: mavutil.mavfile, who: Identity, command: int, *params: float) ->
 
 
 def takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, timeout_s: float = 180.0,
-            progress: Any = None) -> None:
+            progress: Any = None, armable_timeout_s: float = 120.0, retry_s: float = 2.0) -> None:
     if who.autopilot != "ardupilot":
         raise LinkError("--takeoff drives ArduPlane's TAKEOFF mode; with PX4 take off from QGroundControl first")
     if not 10.0 <= altitude_m <= 2000.0:
@@ -53,11 +87,11 @@ def takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, timeout_s: 
             raise LinkError("take-off: TKOFF_ALT was not confirmed within 5 s")
     _long(link, who, mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 2e5)
     _ack(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 5.0, "the position stream")
-    _long(link, who, mav.MAV_CMD_DO_SET_MODE, float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-          float(mav.PLANE_MODE_TAKEOFF))
-    _ack(link, mav.MAV_CMD_DO_SET_MODE, 5.0, "mode TAKEOFF")
-    _long(link, who, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-    _ack(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 10.0, "arming")
+    armable_by = time.monotonic() + armable_timeout_s
+    _until_accepted(link, who, mav.MAV_CMD_DO_SET_MODE,
+                    (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mav.PLANE_MODE_TAKEOFF)), "mode TAKEOFF",
+                    armable_by, retry_s)
+    _until_accepted(link, who, mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arming", armable_by, retry_s)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         msg = link.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.5)

@@ -51,6 +51,7 @@ mav = mavutil.mavlink
 G = 9.80665
 ALTITUDE_TIME_CONSTANT_S = 2.0  # height error → climb rate, like TECS's height loop
 SYSTEM_ID, COMPONENT_ID = 1, mav.MAV_COMP_ID_AUTOPILOT1
+FORCE_ARM_DISARM = 21196  # ArduPilot's magic param2: arm or disarm whatever the checks
 
 MODES = {name: number for number, name in mavutil.mode_mapping_bynumber(mav.MAV_TYPE_FIXED_WING).items()}
 SUPPORTED_MODES = frozenset(MODES[n] for n in ("MANUAL", "FBWA", "CRUISE", "LOITER", "CIRCLE", "RTL", "GUIDED",
@@ -108,6 +109,7 @@ class ArduPlaneFace:
         self.gcs_timeout_s = gcs_timeout_s
         self.mode = MODES["CRUISE"]
         self.armed = True
+        self.prearm_until = -math.inf  # wall-clock time before which arming is refused (pre-arm checks)
         self.takeoff_alt_m = 50.0
         self.guided = GuidedTargets()
         self.counters = FaceCounters()
@@ -198,12 +200,31 @@ class ArduPlaneFace:
             self._send(link, msg_id)
             return mav.MAV_RESULT_ACCEPTED
         if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            self.armed = bool(int(msg.param1))
-            return mav.MAV_RESULT_ACCEPTED
+            return self._arm_disarm(link, bool(int(msg.param1)), int(msg.param2) == FORCE_ARM_DISARM)
         if kind == "COMMAND_INT" and c in (mav.MAV_CMD_GUIDED_CHANGE_HEADING, mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
                                            mav.MAV_CMD_GUIDED_CHANGE_SPEED):
             return self._guided_slew(msg)
         return mav.MAV_RESULT_UNSUPPORTED
+
+    def _arm_disarm(self, link: mavutil.mavfile, arm: bool, force: bool) -> int:
+        """ArduPlane: arming waits for its pre-arm checks (``prearm_until``, a
+        wall-clock time a test may set); disarming in flight is refused unless forced."""
+        if arm and not self.armed and time.monotonic() < self.prearm_until and not force:
+            self._statustext(link, "PreArm: GPS 1: Bad fix", mav.MAV_SEVERITY_CRITICAL)
+            return mav.MAV_RESULT_FAILED
+        if not arm and self.armed and self.flying and not force:
+            self._statustext(link, "Disarm: not while flying", mav.MAV_SEVERITY_WARNING)
+            return mav.MAV_RESULT_FAILED
+        self.armed = arm
+        return mav.MAV_RESULT_ACCEPTED
+
+    @property
+    def flying(self) -> bool:
+        return self.sim.indicated_airspeed() > self.airspeed_min_mps * 0.5 and float(self.sim.state.position[2]) > 2.0
+
+    def _statustext(self, link: mavutil.mavfile, text: str, severity: int) -> None:
+        with contextlib.suppress(OSError):
+            link.mav.statustext_send(severity, text.encode()[:50])
 
     def _guided_slew(self, msg: object) -> int:
         if self.mode != MODES["GUIDED"]:

@@ -298,16 +298,35 @@ def test_takeoff_sets_tkoff_alt_arms_and_waits_for_the_altitude(rig):
 
     worker = threading.Thread(target=autopilot, daemon=True)
     worker.start()
+    plane = Identity(1, 1, "ardupilot", True, mav.MAV_TYPE_FIXED_WING)
     try:
+        # not armable for the first 2 s (pre-arm checks): refusals are retried, not fatal
+        rig.face.armed = False
+        rig.face.prearm_until = time.monotonic() + 2.0
         start_alt = float(rig.sim.state.position[2])
-        takeoff(rig.gcs, Identity(1, 1, "ardupilot", True, mav.MAV_TYPE_FIXED_WING), start_alt + 40.0, timeout_s=50.0)
+        takeoff(rig.gcs, plane, start_alt + 40.0, timeout_s=50.0, retry_s=0.5)
         assert rig.face.takeoff_alt_m == start_alt + 40.0 and rig.face.armed
         assert rig.sim.state.position[2] >= start_alt + 35.0
+        # never armable: a bounded wait, and the error quotes the autopilot's reason
+        rig.face.armed = False
+        rig.face.prearm_until = math.inf
+        began = time.monotonic()
+        with pytest.raises(LinkError, match=r"arming refused .*PreArm: GPS 1: Bad fix"):
+            takeoff(rig.gcs, plane, start_alt + 40.0, armable_timeout_s=2.0, retry_s=0.5)
+        assert time.monotonic() - began < 10.0
     finally:
         stop.set()
         worker.join(5.0)
     with pytest.raises(LinkError, match="10-2000 m"):
-        takeoff(rig.gcs, Identity(1, 1, "ardupilot", True, mav.MAV_TYPE_FIXED_WING), 3.0)
+        takeoff(rig.gcs, plane, 3.0)
+
+
+def test_face_refuses_to_disarm_in_flight_unless_forced(rig):
+    arm = mav.MAV_CMD_COMPONENT_ARM_DISARM
+    disarm = lambda p2: rig.ack(lambda: rig.gcs.mav.command_long_send(1, 1, arm, 0, 0, p2, 0, 0, 0, 0, 0), arm)  # noqa: E731
+    assert rig.face.flying
+    assert disarm(0) == mav.MAV_RESULT_FAILED and rig.face.armed
+    assert disarm(21196) == mav.MAV_RESULT_ACCEPTED and not rig.face.armed
 
 
 def test_the_bridge_refuses_a_vehicle_that_is_not_a_fixed_wing_and_waits_a_bounded_time():
