@@ -52,10 +52,14 @@ def test_arduplane_sitl_takes_off_and_follows_the_planners_heading_in_guided(tmp
         procs.append(subprocess.Popen(sitl_cmd, cwd=tmp_path, start_new_session=True, stdout=subprocess.DEVNULL,
                                       stderr=subprocess.DEVNULL))
         assert wait_port(5760, 60.0), "SITL did not open tcp:127.0.0.1:5760"
-        procs.append(subprocess.Popen([*base, "bridge", "--autopilot", "tcp:127.0.0.1:5760", "--takeoff", "120",
-                                       "--scenario", scenario, f"--home={lat},{lon},{alt}", "--port", str(port)],
-                                      start_new_session=True))  # the bridge hosts the bus
-        assert wait_port(port, 240.0), "the bridge did not get past take-off"
+        bridge = subprocess.Popen([*base, "bridge", "--autopilot", "tcp:127.0.0.1:5760", "--takeoff", "120",
+                                   "--scenario", scenario, f"--home={lat},{lon},{alt}", "--port", str(port)],
+                                  start_new_session=True)  # the bridge hosts the bus
+        procs.append(bridge)
+        # bounded by the take-off, and over at once if the bridge gives up
+        assert wait_for(lambda: wait_port(port, 0.1) or bridge.poll() is not None, 240.0)
+        assert bridge.poll() is None, "the bridge exited during take-off (its error is above)"
+        assert wait_port(port, 1.0), "the bridge did not get past take-off"
         for role in (["sensor", scenario], ["planner", scenario], ["gs", "--scenario", scenario]):
             procs.append(subprocess.Popen([*base, *role, "--port", str(port)], start_new_session=True))
         tap = Tap(port)
