@@ -173,26 +173,15 @@ def test_refused_command_pilot_mode_change_and_link_cut_are_reported_and_respect
     assert not chain.dead()
 
 
-def test_the_bridge_loiters_when_the_ground_station_and_planner_die_though_a_gcs_is_connected():
-    """Issue 14: a GCS (as MAVProxy: system 255, 1 Hz heartbeats) on a second link keeps the
-    autopilot's own GCS failsafe quiet, so the bridge's lost-command failsafe must act:
+def test_the_bridge_loiters_when_the_ground_station_and_planner_die_though_mavproxy_is_connected(tmp_path):
+    """Issue 14: MAVProxy on a second link of the autopilot (system 255, 1 Hz heartbeats)
+    keeps its own GCS failsafe quiet, so the bridge's lost-command failsafe must act:
     LOITER within 4 s of vehicle time after the last command, an alarm, and commanding
     again by itself once a ground station and a planner are back."""
+    from tests.test_mavproxy_face import Console
+
     bridge_udp, gcs_udp = free_udp_port(), free_udp_port()
-    gcs = open_link(LinkSpec.parse(f"udpin:127.0.0.1:{gcs_udp}"), 255, 190)
-    stop = threading.Event()
-
-    def heartbeats() -> None:
-        deadline = time.monotonic() + 240.0
-        while not stop.is_set() and time.monotonic() < deadline:
-            with contextlib.suppress(OSError):  # udpin: silent until the face has spoken
-                gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
-            with contextlib.suppress(OSError, ValueError, mav.MAVError):
-                gcs.recv_match(blocking=False)
-            stop.wait(0.2 if gcs.last_address is None else 1.0)
-
-    beating = threading.Thread(target=heartbeats, daemon=True)
-    beating.start()
+    mavproxy = Console(f"udpin:127.0.0.1:{gcs_udp}", tmp_path)
     chain = ChainProcesses(PAPER_1, "uav1", free_port(), speedup=2.0, seed=None,
                            mavlink=([f"udpout:127.0.0.1:{bridge_udp}", f"udpout:127.0.0.1:{gcs_udp}"],
                                     f"udpin:127.0.0.1:{bridge_udp}"))
@@ -200,7 +189,9 @@ def test_the_bridge_loiters_when_the_ground_station_and_planner_die_though_a_gcs
     try:
         chain.start_all(timeout_s=60.0)
         tap = Tap(chain.port)
+        mavproxy.expect(r"Detected vehicle 1:1", 60.0)
         assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states), 60.0), "the bridge never got GUIDED"
+        assert bridge_request("status", "uav1", chain.port)["counters"]["reconnects"] == 0
         assert wait_for(lambda: sum(c.source == "planner" for c in tap.commands) > 20, 30.0)
         for role in ("gs", "planner"):
             os.kill(chain.procs[role].pid, 9)
@@ -225,11 +216,9 @@ def test_the_bridge_loiters_when_the_ground_station_and_planner_die_though_a_gcs
         assert wait_for(lambda: _event(tap, "engaged") is not None, 60.0)
         assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states[n_states:]), 20.0)
         print(f"lost-command failsafe: LOITER {loiter_t - last_command_t:.2f} s of vehicle time after the last "
-              "command, with a GCS connected")
+              "command, with MAVProxy connected")
     finally:
-        stop.set()
-        beating.join(5.0)
         if tap is not None:
             tap.close()
         chain.stop_all()
-        gcs.close()
+        mavproxy.close()

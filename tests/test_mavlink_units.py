@@ -422,3 +422,51 @@ def test_a_signing_bridge_link_ignores_an_unsigned_autopilot_and_counts_it():
     finally:
         autopilot.close()
         bridge_side.close()
+
+
+def test_face_stream_rates_are_per_link_so_a_gcs_asking_4_hz_does_not_slow_the_bridge():
+    sc = load_scenario(SCENARIOS / "paper-1.yaml")
+    sim = simulated_vehicle(sc, 0)
+    ports = [free_udp_port(), free_udp_port()]
+    face = ArduPlaneFace(sim, [open_link(LinkSpec.parse(f"udpin:127.0.0.1:{p}"), 1, 1) for p in ports],
+                         LocalFrame(*DEFAULT_HOME))
+    gcs, bridge = (open_link(LinkSpec.parse(f"udpout:127.0.0.1:{p}"), s, 190) for p, s in zip(ports, (255, 1),
+                                                                                               strict=True))
+    try:
+        for link in (gcs, bridge):
+            link.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+        gcs.mav.request_data_stream_send(1, 1, mav.MAV_DATA_STREAM_ALL, 4, 1)  # MAVProxy's streamrate
+        bridge.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 50000, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            face.poll()
+            time.sleep(0.01)
+        for _ in range(round(2.0 / DT_S)):  # two seconds of vehicle time
+            face.poll()
+            sim.step()
+            face.send_due()
+
+        def positions(link) -> int:
+            n, until = 0, time.monotonic() + 2.0
+            while time.monotonic() < until:
+                msg = link.recv_match(blocking=True, timeout=0.05)
+                if msg is None:
+                    break
+                n += msg.get_type() == "GLOBAL_POSITION_INT"
+            return n
+
+        assert 7 <= positions(gcs) <= 9  # 4 Hz
+        assert 38 <= positions(bridge) <= 42  # 20 Hz
+        # and the identity a GCS asks for at connection
+        bridge.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                     0, 0, 0, 0, 0, 0)
+        version = None
+        until = time.monotonic() + 3.0
+        while version is None and time.monotonic() < until:
+            face.poll()
+            version = bridge.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=0.05)
+        assert version is not None and version.flight_sw_version >> 24 == 4
+    finally:
+        for link in (gcs, bridge, *face.links):
+            link.close()
