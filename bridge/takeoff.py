@@ -8,8 +8,12 @@ wait until the aircraft is within 5 m of the altitude. The bridge switches
 to GUIDED afterwards, when the ground station commands.
 
 An autopilot just started is not armable yet (GPS lock, EKF alignment: 10–30 s
-on ArduPlane SITL): a refused mode change or arming is retried every
-``retry_s`` until ``armable_timeout_s`` passes, and the error then quotes the
+on ArduPlane SITL). First the take-off waits for a position estimate — the
+autopilot's HOME_POSITION, which it sets once it knows where it is (asked for
+every ``retry_s``): measured on ArduPlane SITL, with its arming checks off,
+arming and TAKEOFF were accepted 4 s after boot and the aircraft never left
+the runway. Then a refused mode change or arming is retried every
+``retry_s`` until ``armable_timeout_s`` passes, and the error quotes the
 autopilot's last "PreArm:" / "Arm:" STATUSTEXT, which says why.
 """
 
@@ -71,6 +75,18 @@ def _long(link: mavutil.mavfile, who: Identity, command: int, *params: float) ->
     link.mav.command_long_send(who.system, who.component, command, 0, *p)
 
 
+def _wait_home(link: mavutil.mavfile, who: Identity, deadline: float, retry_s: float) -> None:
+    """Until the autopilot reports its home (it has a position estimate), bounded."""
+    while time.monotonic() < deadline:
+        _long(link, who, mav.MAV_CMD_REQUEST_MESSAGE, float(mav.MAVLINK_MSG_ID_HOME_POSITION))
+        until = min(deadline, time.monotonic() + retry_s)
+        while time.monotonic() < until:
+            if link.recv_match(type="HOME_POSITION", blocking=True, timeout=0.2) is not None:
+                return
+    raise LinkError("take-off: the autopilot reported no home position (no position estimate) within the "
+                    "armable wait")
+
+
 def takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, timeout_s: float = 180.0,
             progress: Any = None, armable_timeout_s: float = 120.0, retry_s: float = 2.0) -> None:
     if who.autopilot != "ardupilot":
@@ -88,6 +104,7 @@ def takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, timeout_s: 
     _long(link, who, mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 2e5)
     _ack(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 5.0, "the position stream")
     armable_by = time.monotonic() + armable_timeout_s
+    _wait_home(link, who, armable_by, retry_s)
     _until_accepted(link, who, mav.MAV_CMD_DO_SET_MODE,
                     (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mav.PLANE_MODE_TAKEOFF)), "mode TAKEOFF",
                     armable_by, retry_s)
