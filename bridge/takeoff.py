@@ -1,5 +1,5 @@
-"""`panelnav bridge --takeoff ALT`: arm and climb out in ArduPlane's TAKEOFF
-mode before the bridge starts commanding (a SITL convenience: on a real
+"""`panelnav bridge --takeoff ALT`: arm and climb out (ArduPlane's TAKEOFF
+mode, PX4's NAV_TAKEOFF) before the bridge starts commanding (a SITL convenience: on a real
 aircraft take-off is the pilot's or the autopilot's AUTO mission's job).
 
 Steps, each acknowledged or it stops with a clear error: TKOFF_ALT set (its
@@ -59,7 +59,12 @@ def _until_accepted(link: mavutil.mavfile, who: Identity, command: int, params: 
     said: list[str] = []
     while True:
         _long(link, who, command, *params)
-        result = _wait_ack(link, command, 5.0, what, said)
+        try:
+            result = _wait_ack(link, command, 5.0, what, said)
+        except LinkError:
+            if time.monotonic() + retry_s > deadline:
+                raise
+            continue  # unanswered (a busy autopilot, a lost frame): ask again
         if result == mav.MAV_RESULT_ACCEPTED:
             return
         if time.monotonic() + retry_s > deadline:
@@ -87,12 +92,33 @@ def _wait_home(link: mavutil.mavfile, who: Identity, deadline: float, retry_s: f
                     "armable wait")
 
 
+def _px4_takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, armable_by: float,
+                 retry_s: float) -> None:
+    """PX4: arm (retried until armable), then MAV_CMD_NAV_TAKEOFF to the altitude (AMSL, from its home)."""
+    home = None
+    while home is None and time.monotonic() < armable_by:
+        _long(link, who, mav.MAV_CMD_REQUEST_MESSAGE, float(mav.MAVLINK_MSG_ID_HOME_POSITION))
+        home = link.recv_match(type="HOME_POSITION", blocking=True, timeout=retry_s)
+    if home is None:
+        raise LinkError("take-off: PX4 reported no home position (no position estimate) within the armable wait")
+    _until_accepted(link, who, mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arming", armable_by, retry_s)
+    nan = float("nan")
+    _until_accepted(link, who, mav.MAV_CMD_NAV_TAKEOFF, (-1.0, 0.0, 0.0, nan, nan, nan,
+                                                        home.altitude / 1000.0 + altitude_m), "take-off",
+                    armable_by, retry_s)
+
+
 def takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, timeout_s: float = 180.0,
             progress: Any = None, armable_timeout_s: float = 120.0, retry_s: float = 2.0) -> None:
-    if who.autopilot != "ardupilot":
-        raise LinkError("--takeoff drives ArduPlane's TAKEOFF mode; with PX4 take off from QGroundControl first")
+    """Climb out to ``altitude_m`` above home: ArduPlane's TAKEOFF mode, PX4's NAV_TAKEOFF."""
+    if who.autopilot not in ("ardupilot", "px4"):
+        raise LinkError(f"--takeoff knows ArduPlane and PX4, not {who.autopilot}: take off by hand first")
     if not 10.0 <= altitude_m <= 2000.0:
         raise LinkError(f"--takeoff altitude must be 10-2000 m above home, got {altitude_m:g}")
+    if who.autopilot == "px4":
+        _px4_takeoff(link, who, altitude_m, time.monotonic() + armable_timeout_s, retry_s)
+        _climb_to(link, altitude_m, timeout_s, progress)
+        return
     link.mav.param_set_send(who.system, who.component, b"TKOFF_ALT", float(altitude_m), mav.MAV_PARAM_TYPE_REAL32)
     deadline = time.monotonic() + 5.0
     while True:
@@ -109,6 +135,10 @@ def takeoff(link: mavutil.mavfile, who: Identity, altitude_m: float, timeout_s: 
                     (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mav.PLANE_MODE_TAKEOFF)), "mode TAKEOFF",
                     armable_by, retry_s)
     _until_accepted(link, who, mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arming", armable_by, retry_s)
+    _climb_to(link, altitude_m, timeout_s, progress)
+
+
+def _climb_to(link: mavutil.mavfile, altitude_m: float, timeout_s: float, progress: Any) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         msg = link.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.5)
