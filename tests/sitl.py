@@ -117,6 +117,7 @@ class SitlChain:
     def _start_px4(self) -> str:
         assert PX4 is not None
         root = self.workdir / "px4-rootfs"
+        shutil.rmtree(root, ignore_errors=True)
         shutil.copytree(Path(PX4).resolve().parents[1] / "rootfs", root, dirs_exist_ok=True, symlinks=True)
         for stale in ("parameters.bson", "parameters_backup.bson", "dataman"):
             (root / stale).unlink(missing_ok=True)
