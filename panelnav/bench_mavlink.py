@@ -59,10 +59,10 @@ class _TimedFace(ArduPlaneFace):
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             self.position_sent[round(self.sim.t * 1000.0)] = time.monotonic()
 
-    def _guided_slew(self, msg: Any) -> int:
+    def _guided_slew(self, msg: Any, kind: str = "COMMAND_INT") -> int:
         if msg.command == mav.MAV_CMD_GUIDED_CHANGE_HEADING:
             self.heading_seen.append((time.monotonic(), float(msg.param2)))
-        return super()._guided_slew(msg)
+        return super()._guided_slew(msg, kind)
 
 
 def run_mavlink_bench(duration_s: float = 20.0) -> dict[str, Any]:
