@@ -36,6 +36,8 @@ from tests.taps import Tap
 
 ARDUPLANE = os.environ.get("PANELNAV_SITL_ARDUPLANE")
 PX4 = os.environ.get("PANELNAV_SITL_PX4")
+PX4_GROUND_AMSL_M = 32.34
+"""SIH's ground altitude (SIH_LOC_H0's default): the bridge's frame stands on it."""
 TAKEOFF_RUN_M = 1500.0
 """SITL's home is this far behind the scenario's start, on its heading: the
 take-off climbs out towards the start, and the planner takes over before it."""
@@ -121,9 +123,10 @@ class SitlChain:
         shutil.copytree(Path(PX4).resolve().parents[1] / "rootfs", root, dirs_exist_ok=True, symlinks=True)
         for stale in ("parameters.bson", "parameters_backup.bson", "dataman"):
             (root / stale).unlink(missing_ok=True)
-        lat, lon, alt, _ = sitl_home(self.sc)
+        lat, lon, _, _ = sitl_home(self.sc)
+        # SIH takes its home as SIH_LOC_LAT0/LON0 in 1e-7 degrees; its ground stays at SIH_LOC_H0
         env = {**os.environ, "PX4_SIM_MODEL": "sihsim_airplane", "PX4_SIMULATOR": "sihsim",
-               "PX4_HOME_LAT": f"{lat:.7f}", "PX4_HOME_LON": f"{lon:.7f}", "PX4_HOME_ALT": f"{alt:.2f}"}
+               "PX4_HOME_LAT": str(round(lat * 1e7)), "PX4_HOME_LON": str(round(lon * 1e7))}
         self.procs["autopilot"] = subprocess.Popen([str(Path(PX4).resolve()), "-d"], cwd=root, env=env,
                                                    start_new_session=True, stdout=subprocess.DEVNULL,
                                                    stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
@@ -135,6 +138,8 @@ class SitlChain:
         base = [sys.executable, "-m", "panelnav.cli"]
         common = ["--port", str(self.port)]
         take = ["--takeoff", f"{self.sc.start.position_m[2]:g}"] if takeoff else []
+        if self.kind == "px4":  # the scenario's home on SIH's ground
+            take.append(f"--home={self.sc.home.lat_deg},{self.sc.home.lon_deg},{PX4_GROUND_AMSL_M}")
         # the README's recipe: the bridge hosts the bus, the others connect to it
         bridge = subprocess.Popen([*base, "bridge", "--autopilot", url, *take, "--scenario", self.scenario_path,
                                    "--heartbeat-timeout", "60", *common], start_new_session=True)

@@ -32,6 +32,7 @@ from bridge.messages import (
 from panelnav.cli import build_parser
 from panelnav.errors import ConfigError
 from panelnav.scenario import load_scenario
+from sim_vehicle.mavlink_face import MODES
 from tests.conftest import SCENARIOS
 
 KINDS = (State, Detections, Guidance, Command, PilotCommand, KnownBoxes, Goal, Event)
@@ -149,15 +150,19 @@ def test_the_mavlink_receive_path_counts_garbage_and_keeps_answering(face_rig, d
 def test_after_the_garbage_the_face_still_answers(face_rig):
     """A frame may be swallowed by the tail of a garbage "frame" still being
     parsed (the stream parser does not stop at datagram ends, like the
-    autopilot's): a ground station retries, and is answered."""
+    autopilot's): a garbage header can claim up to 280 bytes, so a ground
+    station that retries (a SET_MODE is 20 bytes) is answered within 15 tries."""
     from pymavlink import mavutil
 
+    mav = mavutil.mavlink
     results = []
-    for _ in range(5):
+    for _ in range(20):
         try:
-            results.append(face_rig.set_mode("GUIDED"))
+            results.append(face_rig.ack(lambda: face_rig.gcs.mav.set_mode_send(
+                1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODES["GUIDED"]), mav.MAVLINK_MSG_ID_SET_MODE,
+                timeout_s=0.3))
             break
         except AssertionError:
             continue
-    assert results == [mavutil.mavlink.MAV_RESULT_ACCEPTED]
+    assert results == [mav.MAV_RESULT_ACCEPTED]
     assert face_rig.face.counters.bad_frames > 0
