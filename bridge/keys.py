@@ -16,6 +16,17 @@ from dataclasses import dataclass
 ROOT = "panelnav"
 TOPICS = ("state", "detections", "guidance", "pilot", "command", "map", "goal", "events")
 ROLES = ("vehicle", "planner", "gs", "bridge", "sensor", "recorder")
+"""Who holds a session (and a liveliness token) on the bus."""
+IDENTITIES = (*ROLES, "pilot")
+"""Who may hold a certificate on a secured bus: every role and the ground station's CLI ("pilot")."""
+GS_VERBS = ("status", "takeover", "pilot", "release", "goal")
+"""The ground station's queryables."""
+PILOT_VERBS = ("takeover", "pilot", "release", "goal")
+"""The ground-station verbs only the pilot's identity may call."""
+BRIDGE_VERBS = ("status", "engage")
+"""The MAVLink bridge's queryables."""
+PUBLISHERS = {"command": ("gs",), "guidance": ("planner",)}
+"""Topics only these roles may publish (enforced on a secured bus)."""
 _VEHICLE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -24,6 +35,12 @@ def check_vehicle_id(vehicle: str) -> str:
     if not isinstance(vehicle, str) or not _VEHICLE_ID.match(vehicle):
         raise ValueError(f"vehicle id must be 1-64 of [A-Za-z0-9_-], got {vehicle!r}")
     return vehicle
+
+
+def key_pattern(vehicle: str, *parts: str) -> str:
+    """``panelnav/<vehicle>/<parts...>`` for a vehicle id or a wildcard (``*``): the
+    access-control rules of `bridge.security` match every vehicle this way."""
+    return "/".join((ROOT, vehicle, *parts))
 
 
 @dataclass(frozen=True)
@@ -37,7 +54,7 @@ class Keys:
 
     @property
     def prefix(self) -> str:
-        return f"{ROOT}/{self.vehicle}"
+        return key_pattern(self.vehicle)
 
     def topic(self, name: str) -> str:
         if name not in TOPICS:
@@ -54,9 +71,13 @@ class Keys:
         return f"{self.prefix}/alive/*"
 
     def gs(self, verb: str) -> str:
+        if verb not in GS_VERBS:
+            raise ValueError(f"unknown ground-station verb {verb!r}; expected one of {GS_VERBS}")
         return f"{self.prefix}/gs/{verb}"
 
     def bridge(self, verb: str) -> str:
+        if verb not in BRIDGE_VERBS:
+            raise ValueError(f"unknown bridge verb {verb!r}; expected one of {BRIDGE_VERBS}")
         return f"{self.prefix}/bridge/{verb}"
 
     @property

@@ -65,6 +65,7 @@ from bridge.autopilot_commands import (
 )
 from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.geodesy import LocalFrame
+from bridge.keys import BRIDGE_VERBS
 from bridge.mavlink_link import (
     Identity,
     LinkError,
@@ -208,7 +209,7 @@ class BridgeService(Service):
         self.pub_events = Publisher(session, self.keys.events, reliable=True)
         self.sub_command = Subscriber(session, self.keys.command, Command, self._on_command, self.vehicle)
         self._queryables = [session.declare_queryable(self.keys.bridge(verb), self._make_handler(verb))
-                            for verb in ("status", "engage")]
+                            for verb in BRIDGE_VERBS]
         if self.identity is not None:
             who = self.identity
             self._event("autopilot_found", f"{who.autopilot} system {who.system} component {who.component}, "

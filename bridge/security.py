@@ -26,9 +26,9 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-ROLES = ("vehicle", "planner", "gs", "bridge", "sensor", "recorder", "pilot")
-COMMANDERS = {"command": ("gs",), "guidance": ("planner",)}
-PILOT_VERBS = ("takeover", "pilot", "release", "goal")
+from bridge.keys import IDENTITIES, PILOT_VERBS, PUBLISHERS, key_pattern
+
+ROLES = IDENTITIES
 HOST_NAMES = ("localhost", "vehicle", "bridge")  # names the bus host answers to (compose services)
 
 
@@ -100,13 +100,13 @@ def access_control(vehicle_pattern: str = "*") -> dict[str, Any]:
     identity but the ground station's, ``guidance`` to every one but the
     planner's, and the pilot queryables to every one but the CLI's ("pilot")."""
     rules, policies, subjects = [], [], [{"id": role, "cert_common_names": [role]} for role in ROLES]
-    for topic, allowed in COMMANDERS.items():
+    for topic, allowed in PUBLISHERS.items():
         rule = f"no {topic}"
         rules.append({"id": rule, "permission": "deny", "flows": ["ingress"], "messages": ["put", "delete"],
-                      "key_exprs": [f"panelnav/{vehicle_pattern}/{topic}"]})
+                      "key_exprs": [key_pattern(vehicle_pattern, topic)]})
         policies.append({"rules": [rule], "subjects": [r for r in ROLES if r not in allowed]})
     rules.append({"id": "no takeover", "permission": "deny", "flows": ["ingress"], "messages": ["query"],
-                  "key_exprs": [f"panelnav/{vehicle_pattern}/gs/{verb}" for verb in PILOT_VERBS]})
+                  "key_exprs": [key_pattern(vehicle_pattern, "gs", verb) for verb in PILOT_VERBS]})
     policies.append({"rules": ["no takeover"], "subjects": [r for r in ROLES if r not in ("pilot",)]})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
             "policies": policies}

@@ -1,16 +1,10 @@
-"""`panelnav gs`: the ground station between planner and autopilot.
+"""`panelnav gs`: the ground station between planner and autopilot, on the bus.
 
-- AUTO: each fresh planner `Guidance` becomes a `Command` (checked first).
-- MANUAL: the pilot's command is sent at 10 Hz of vehicle time; guidance is
-  dropped. Takeover and release take effect on the very next command (it is
-  sent at once) and are events on the bus.
-- Watchdog: in AUTO, when the planner's guidance is more than 1 s older than
-  the vehicle's state, or its liveliness token is gone, the station sends a
-  safe hold (current heading, level, cruise airspeed) at 10 Hz and raises an
-  alarm. Policy back: guidance resumes automatically once the planner is alive
-  and its guidance is fresh again (an "info" event says so).
-- Queryables under ``panelnav/<vehicle>/gs/``: status, takeover, pilot,
-  release, goal; JSON in, JSON out.
+The decisions (AUTO, HOLD, MANUAL, EMERGENCY, the watchdog and its timings)
+are `ground_station.station.Station`'s; this module only wires it to Zenoh:
+state, guidance, liveliness and the bridge's events in; commands and events
+out; queryables under ``panelnav/<vehicle>/gs/``: status, takeover, pilot,
+release, goal (JSON in, JSON out).
 """
 
 from __future__ import annotations
@@ -23,31 +17,25 @@ from typing import Any
 import zenoh
 
 from bridge.bus import BusConfig, Publisher, Subscriber
+from bridge.keys import GS_VERBS
 from bridge.messages import Command, Event, Goal, Guidance, MessageError, State, encode
 from bridge.service import Service
-from ground_station.relay import Limits, Mode, Relay
-
-STALE_S = 1.0
-FRESH_S = 0.5
-COMMAND_PERIOD_S = 0.1
+from ground_station.station import Limits, Output, Station, StationParams
 
 
 class GroundStationService(Service):
     role = "gs"
 
-    def __init__(self, bus: BusConfig, vehicle: str, limits: Limits, cruise_airspeed_mps: float = 22.0) -> None:
+    def __init__(self, bus: BusConfig, vehicle: str, limits: Limits, cruise_airspeed_mps: float = 22.0,
+                 params: StationParams | None = None) -> None:
         super().__init__(bus, vehicle)
-        self.relay = Relay(limits)
-        self.cruise = cruise_airspeed_mps
+        params = params or StationParams()
+        if params.cruise_airspeed_mps != cruise_airspeed_mps:
+            params = StationParams(params.watchdog_s, params.command_period_s, cruise_airspeed_mps)
+        self.station = Station(limits, params)
         self._lock = threading.RLock()
         self.state: State | None = None
-        self.guidance: Guidance | None = None
-        self.pilot = (0.0, 0.0, cruise_airspeed_mps)
-        self.alive: dict[str, bool] = {}
-        self.holding = False
-        self.alarms: list[str] = []
         self.last_command: Command | None = None
-        self._last_command_t = -math.inf
         self._seq = 0
 
     # -- wiring ---------------------------------------------------------------
@@ -58,87 +46,51 @@ class GroundStationService(Service):
         self.subs = [
             Subscriber(session, self.keys.state, State, self._on_state, self.vehicle),
             Subscriber(session, self.keys.guidance, Guidance, self._on_guidance, self.vehicle),
+            Subscriber(session, self.keys.events, Event, self._on_event, self.vehicle),
         ]
         self._alive_sub = session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True)
         self._queryables = [session.declare_queryable(self.keys.gs(verb), self._make_handler(verb))
-                            for verb in ("status", "takeover", "pilot", "release", "goal")]
+                            for verb in GS_VERBS]
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = str(sample.key_expr).rsplit("/", 1)[-1]
         with self._lock:
-            self.alive[role] = sample.kind == zenoh.SampleKind.PUT
+            self.station.on_liveliness(role, sample.kind == zenoh.SampleKind.PUT)
 
     def _on_state(self, m: State) -> None:
         with self._lock:
             self.state = m
+            self.station.observe(m.t, m.heading_rad)
 
     def _on_guidance(self, m: Guidance) -> None:
         with self._lock:
-            self.guidance = m
-            if self.relay.mode is Mode.AUTO and self.state is not None and not self._stale():
-                if self.holding:
-                    self.holding = False
-                    self._event("planner_resumed", "guidance fresh again: back to planner guidance", "info")
-                out = self.relay.from_planner(m.heading_rad, m.vrate_mps, m.airspeed_mps)
-                if out is None:
-                    self._event("guidance_dropped", "guidance out of range", "warning")
-                else:
-                    self._send(out.heading_rad, out.vrate_mps, out.airspeed_mps, "planner", m.t)
+            self._emit(self.station.on_guidance(m.t, m.heading_rad, m.vrate_mps, m.airspeed_mps))
 
-    # -- logic ----------------------------------------------------------------
-    def _stale(self) -> bool:
-        if self.state is None:
-            return False
-        if self.alive.get("planner") is False:
-            return True
-        return self.guidance is None or self.state.t - self.guidance.t > STALE_S
+    def _on_event(self, m: Event) -> None:
+        with self._lock:
+            self._emit(self.station.on_autopilot_event(m.kind))
+
+    def tick(self) -> bool:
+        self.stopping.wait(0.02)
+        with self._lock:
+            self._emit(self.station.tick())
+        return True
 
     def _next_seq(self) -> int:
         self._seq += 1
         return self._seq
 
-    def _event(self, kind: str, detail: str, level: str) -> None:
-        t = self.state.t if self.state else 0.0
-        if level == "alarm":
-            self.alarms.append(f"t={t:.1f}s {kind}: {detail}")
-        self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind=kind, detail=detail,
-                                      level=level))
-
-    def _send(self, heading: float, vrate: float, airspeed: float, source: str, t: float | None = None) -> None:
-        """Publish a checked command stamped ``t`` (the guidance's time for
-        planner commands, so latency and freshness trace back to the state
-        it answers; the latest state's time otherwise)."""
-        if self.state is None:
-            return
-        if not self.relay.valid(heading, vrate, airspeed):
-            self.relay.dropped += 1
-            return
-        cmd = Command(vehicle=self.vehicle, seq=self._next_seq(), t=self.state.t if t is None else t,
-                      heading_rad=heading,
-                      vrate_mps=vrate, airspeed_mps=airspeed, source=source)
-        self.pub_command.publish(cmd)
-        self.last_command = cmd
-        self._last_command_t = self.state.t
-
-    def tick(self) -> bool:
-        self.stopping.wait(0.02)
-        with self._lock:
-            st = self.state
-            if st is None or st.t - self._last_command_t < COMMAND_PERIOD_S:
-                return True
-            if self.relay.mode is Mode.MANUAL:
-                self._send(*self.pilot, "pilot")
-            elif self._stale():
-                if not self.holding:
-                    self.holding = True
-                    if self.guidance is None:  # start-up: nothing lost yet
-                        self._event("waiting_for_planner", "no guidance yet: holding heading and altitude", "info")
-                    else:
-                        why = ("planner liveliness lost" if self.alive.get("planner") is False
-                               else "guidance stale > 1 s")
-                        self._event("planner_lost", f"{why}: holding heading and altitude", "alarm")
-                self._send(st.heading_rad % (2 * math.pi), 0.0, self.cruise, "hold")
-        return True
+    def _emit(self, out: Output) -> None:
+        """Publish what the station decided: its events in order, then its command."""
+        for ev in out.events:
+            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=ev.t, kind=ev.kind,
+                                          detail=ev.detail, level=ev.level))
+        c = out.command
+        if c is not None:
+            cmd = Command(vehicle=self.vehicle, seq=self._next_seq(), t=c.t, heading_rad=c.heading_rad,
+                          vrate_mps=c.vrate_mps, airspeed_mps=c.airspeed_mps, source=c.source)
+            self.pub_command.publish(cmd)
+            self.last_command = cmd
 
     # -- queryables -----------------------------------------------------------
     def _make_handler(self, verb: str):
@@ -153,29 +105,26 @@ class GroundStationService(Service):
             query.reply(query.key_expr, json.dumps(reply).encode())
         return handler
 
-    def _pilot_values(self, args: dict[str, Any]) -> tuple[float, float, float]:
-        heading, vrate, airspeed = self.pilot
-        if self.state is not None and "heading_deg" not in args and self.relay.mode is Mode.AUTO:
-            heading = self.state.heading_rad
+    @staticmethod
+    def _pilot_args(args: dict[str, Any]) -> dict[str, float]:
+        """The CLI's JSON (degrees) as the station's pilot fields (radians)."""
+        values: dict[str, float] = {}
         if "heading_deg" in args:
-            heading = math.radians(float(args["heading_deg"])) % (2 * math.pi)
+            values["heading_rad"] = math.radians(float(args["heading_deg"])) % (2 * math.pi)
         if "vrate_mps" in args:
-            vrate = float(args["vrate_mps"])
+            values["vrate_mps"] = float(args["vrate_mps"])
         if "airspeed_mps" in args:
-            airspeed = float(args["airspeed_mps"])
-        if not self.relay.valid(heading, vrate, airspeed):
-            lim = self.relay.limits
-            raise ValueError(f"pilot command out of range: |vrate| <= {lim.vrate_limit_mps} m/s, airspeed in "
-                             f"[{lim.min_airspeed_mps}, {lim.max_airspeed_mps}] m/s, all finite")
-        return heading, vrate, airspeed
+            values["airspeed_mps"] = float(args["airspeed_mps"])
+        return values
 
     def _q_status(self, _: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
-            st, cmd = self.state, self.last_command
+            st, cmd, station = self.state, self.last_command, self.station
+            age = station.guidance_age_s()
             return {
-                "ok": True, "mode": self.relay.mode.value, "holding": self.holding,
-                "links": {role: ("alive" if up else "lost") for role, up in sorted(self.alive.items())},
-                "guidance_age_s": None if (st is None or self.guidance is None) else round(st.t - self.guidance.t, 2),
+                "ok": True, "mode": station.authority.value, "holding": station.holding,
+                "links": {role: ("alive" if up else "lost") for role, up in sorted(station.alive.items())},
+                "guidance_age_s": None if (st is None or age is None) else round(age, 2),
                 "last_command": None if cmd is None else {
                     "source": cmd.source, "heading_deg": round(math.degrees(cmd.heading_rad), 1),
                     "vrate_mps": round(cmd.vrate_mps, 2), "airspeed_mps": round(cmd.airspeed_mps, 1),
@@ -184,31 +133,24 @@ class GroundStationService(Service):
                     "t_s": round(st.t, 2), "position_m": [round(v, 1) for v in st.position_m],
                     "altitude_m": round(st.position_m[2], 1), "airspeed_mps": round(st.airspeed_mps, 1),
                     "heading_deg": round(math.degrees(st.heading_rad), 1)},
-                "alarms": self.alarms[-10:],
+                "alarms": station.alarms[-10:],
             }
 
     def _q_takeover(self, args: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
-            self.pilot = self._pilot_values(args)
-            self.relay.mode = Mode.MANUAL
-            self._event("takeover", f"pilot has control: {self._describe()}", "warning")
-            self._send(*self.pilot, "pilot")  # the very next command is the pilot's
+            self._emit(self.station.takeover(**self._pilot_args(args)))  # the very next command is the pilot's
             seq = self.last_command.seq if self.last_command else None
-            return {"ok": True, "mode": "MANUAL", "pilot": self._describe(), "command_seq": seq}
+            return {"ok": True, "mode": "MANUAL", "pilot": self.station.describe_pilot(), "command_seq": seq}
 
     def _q_pilot(self, args: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
-            if self.relay.mode is not Mode.MANUAL:
-                raise ValueError("not in MANUAL: take over first (panelnav gs takeover)")
-            self.pilot = self._pilot_values(args)
-            self._send(*self.pilot, "pilot")
-            return {"ok": True, "mode": "MANUAL", "pilot": self._describe()}
+            values = self._pilot_args(args) if self.station.manual else {}  # "not in MANUAL" comes first
+            self._emit(self.station.pilot_command(**values))
+            return {"ok": True, "mode": "MANUAL", "pilot": self.station.describe_pilot()}
 
     def _q_release(self, _: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
-            self.relay.mode = Mode.AUTO
-            self._last_command_t = -math.inf
-            self._event("release", "planner guidance passes again", "info")
+            self._emit(self.station.release())
             return {"ok": True, "mode": "AUTO"}
 
     def _q_goal(self, args: dict[str, Any]) -> dict[str, Any]:
@@ -218,7 +160,3 @@ class GroundStationService(Service):
         encode(goal)  # validates (finite)
         self.pub_goal.publish(goal)
         return {"ok": True, "goal_m": position}
-
-    def _describe(self) -> str:
-        h, v, a = self.pilot
-        return f"heading {math.degrees(h):.0f} deg, vrate {v:+.1f} m/s, airspeed {a:.1f} m/s"

@@ -167,8 +167,8 @@ def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | No
 
 
 def run_gs(scenario_path: str | None, vehicle: str, port: int, bus: BusConfig | None = None) -> int:
-    from ground_station.relay import Limits
     from ground_station.service import GroundStationService
+    from ground_station.station import Limits
 
     limits, cruise = Limits(), 22.0
     if scenario_path:

@@ -1,9 +1,9 @@
 """`panelnav fly`: the whole chain in one process, deterministically.
 
 Aircraft + autopilot emulator + turbulence + range finder (sim_vehicle), the
-avoidance planner (planner) and the ground station's relay logic in AUTO
-(ground_station), stepped on one clock as fast as the machine allows. The
-same seed gives the same flight.
+avoidance planner (planner) and the ground station's state machine
+(ground_station, the one `panelnav gs` runs), stepped on one clock as fast
+as the machine allows. The same seed gives the same flight.
 
 Clock: dynamics at 50 Hz; scans at the sensor rate and guidance at the
 mission's guidance rate (10 Hz by default), both on that clock.
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ground_station.relay import Limits, Relay
+from ground_station.station import Limits, Station, StationParams
 from panelnav.scenario import Scenario
 from planner import Box
 from planner.mission import AvoidancePlanner
@@ -59,7 +59,8 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
     vrate_limit = min(scenario.planner.vrate_limit_mps, ap.vrate_limit_mps)
     planner = AvoidancePlanner(scenario.goals, scenario.planner.field_params(), scenario.map, scenario.mission,
                                airspeed_mps=scenario.start.airspeed_mps, vrate_limit_mps=vrate_limit)
-    relay = Relay(Limits(vrate_limit, ap.min_airspeed_mps, ap.max_speed_mps))
+    station = Station(Limits(vrate_limit, ap.min_airspeed_mps, ap.max_speed_mps),
+                      StationParams(cruise_airspeed_mps=scenario.start.airspeed_mps))
     monitor = FlightMonitor(scenario.boxes())
     result = FlightResult(scenario)
 
@@ -79,7 +80,8 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
         if k % guide_every == 0:
             g = planner.guidance(t, pos, vehicle.ground_velocity())
             reached = g.complete
-            out = relay.from_planner(g.heading_rad, g.vrate_mps, g.airspeed_mps)
+            station.observe(t, state.heading_rad)
+            out = station.on_guidance(t, g.heading_rad, g.vrate_mps, g.airspeed_mps).command
             if out is not None:
                 vehicle.submit(Command(out.heading_rad, out.vrate_mps, out.airspeed_mps))
             cmd = vehicle.autopilot.command
@@ -106,7 +108,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
         "field_solves": planner.solves,
         "field_solve_failures": planner.solve_failures,
         "commands_rejected": vehicle.autopilot.rejected,
-        "commands_dropped_by_relay": relay.dropped,
+        "commands_dropped_by_relay": station.dropped,
         "final_position_m": [round(float(v), 2) for v in state.position],
     }
     return result
