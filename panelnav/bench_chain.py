@@ -29,7 +29,7 @@ import numpy as np
 from bridge.bus import BusConfig, Publisher, Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Guidance, State
-from panelnav.chain import ChainProcesses, stop_process, wait_port
+from panelnav.supervisor import ChainProcesses, stop_process, wait_port
 from sim_vehicle.simulation import DT_S
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"

@@ -28,9 +28,9 @@ from bridge.keys import Keys
 from bridge.mavlink_link import LinkSpec, open_link
 from bridge.messages import Command, State
 from panelnav.bench_chain import free_port, latency_stats
-from panelnav.chain import stop_process, wait_port
 from panelnav.fly import simulated_vehicle
 from panelnav.scenario import load_scenario
+from panelnav.supervisor import stop_process, wait_port
 from sim_vehicle.mavlink_face import ArduPlaneFace
 from sim_vehicle.simulation import DT_S
 

@@ -95,12 +95,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_vehicle(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_vehicle
+    from panelnav.processes import run_vehicle
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     if args.mavlink:
-        from panelnav.chain import run_vehicle_mavlink
+        from panelnav.processes import run_vehicle_mavlink
 
         if args.lockstep:
             raise UserError("--lockstep needs the bus command path; it does not combine with --mavlink")
@@ -113,19 +113,20 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
 
 
 def _cmd_sensor(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_sensor
+    from panelnav.processes import run_sensor
 
     return run_sensor(args.scenario, args.vehicle, args.port, args.seed, _bus(args, "sensor"))
 
 
 def _cmd_planner(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_planner
+    from panelnav.processes import run_planner
 
     return run_planner(args.scenario, args.vehicle, args.port, _bus(args, "planner"), lockstep=args.lockstep)
 
 
 def _cmd_gs(args: argparse.Namespace) -> int:
-    from panelnav.chain import gs_request, run_gs
+    from panelnav.bus_client import gs_request
+    from panelnav.processes import run_gs
 
     verb = getattr(args, "gs_command", None)
     if verb is None:
@@ -146,7 +147,8 @@ def _cmd_gs(args: argparse.Namespace) -> int:
 
 
 def _cmd_bridge(args: argparse.Namespace) -> int:
-    from panelnav.chain import bridge_request, run_bridge
+    from panelnav.bus_client import bridge_request
+    from panelnav.processes import run_bridge
 
     verb = getattr(args, "bridge_command", None)
     if verb is None:
@@ -166,7 +168,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
 
 
 def _bus(args: argparse.Namespace, role: str):
-    from panelnav.chain import bus_for
+    from panelnav.bus_roles import bus_for
 
     return bus_for(role, args.port, connect=args.connect, listen=args.listen, mode=args.mode, secure=args.secure)
 
@@ -189,7 +191,7 @@ def _format_gs(verb: str, reply: dict) -> str:
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_up
+    from panelnav.up import run_up
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")

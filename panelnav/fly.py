@@ -46,6 +46,42 @@ class FlightResult:
         return np.array([row[index] for row in self.rows], dtype=float)
 
 
+class FlightLog:
+    """The one flight-log builder, `fly`'s and `up`'s: a row of `LOG_COLUMNS`
+    per guidance step, the time the reference's vertical rate sat at the
+    limit, and the known boxes each time they change."""
+
+    def __init__(self, result: FlightResult, vrate_limit_mps: float, step_s: float) -> None:
+        self.result = result
+        self.vrate_limit_mps = vrate_limit_mps
+        self.step_s = step_s
+        self.vrate_saturated_s = 0.0
+        self._last_boxes: list[Box] | None = None
+
+    def row(self, t: float, position: Any, heading_rad: float, airspeed_mps: float, vrate_mps: float,
+            bank_rad: float, ref: tuple[float, float, float], cmd: tuple[float, float, float], scan_hits: int,
+            known_boxes: int, goal_index: int, clearance_m: float, autopilot_mode: str) -> None:
+        """One step: the aircraft, the reference ``ref`` and the command ``cmd``
+        (each heading rad, vertical rate, airspeed), the newest scan's hits."""
+        if abs(ref[1]) >= self.vrate_limit_mps - 1e-9:
+            self.vrate_saturated_s += self.step_s
+        self.result.rows.append((
+            round(t, 3), position[0], position[1], position[2], math.degrees(heading_rad), airspeed_mps, vrate_mps,
+            math.degrees(bank_rad), math.degrees(ref[0]), ref[1], ref[2], math.degrees(cmd[0]), cmd[1], cmd[2],
+            scan_hits, known_boxes, goal_index, clearance_m, autopilot_mode,
+        ))
+
+    def boxes(self, t: float, boxes: list[Box]) -> None:
+        if boxes != self._last_boxes:
+            self.result.box_history.append({"t_s": round(t, 3), "boxes": [_box_dict(b) for b in boxes]})
+            self._last_boxes = boxes
+
+
+def guidance_step_s(scenario: Scenario) -> float:
+    """The log's step: the mission's guidance period on the dynamics clock."""
+    return max(1, round(1.0 / (scenario.mission.guidance_rate_hz * DT_S))) * DT_S
+
+
 def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float], None] | None = None,
         stop_on_collision: bool = False) -> FlightResult:
     """Fly ``scenario`` and return the log and summary. ``progress`` gets the
@@ -56,19 +92,16 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
     assert ap is not None, "load scenarios with panelnav.scenario.load_scenario"
     vehicle = simulated_vehicle(scenario, seed)
     state = vehicle.state
-    vrate_limit = min(scenario.planner.vrate_limit_mps, ap.vrate_limit_mps)
-    planner = AvoidancePlanner(scenario.goals, scenario.planner.field_params(), scenario.map, scenario.mission,
-                               airspeed_mps=scenario.start.airspeed_mps, vrate_limit_mps=vrate_limit)
-    station = Station(Limits(vrate_limit, ap.min_airspeed_mps, ap.max_speed_mps),
-                      StationParams(cruise_airspeed_mps=scenario.start.airspeed_mps))
+    planner = avoidance_planner(scenario)
+    station = Station(station_limits(scenario), StationParams(cruise_airspeed_mps=scenario.start.airspeed_mps))
     monitor = FlightMonitor(scenario.boxes())
     result = FlightResult(scenario)
+    log = FlightLog(result, scenario.vrate_limit_mps(), guidance_step_s(scenario))
 
     scan_every = max(1, round(1.0 / (scenario.sensor.rate_hz * DT_S)))
     guide_every = max(1, round(1.0 / (scenario.mission.guidance_rate_hz * DT_S)))
     n_steps = math.ceil(scenario.time_limit_s / DT_S)
-    saturated_s, last_hits, reached = 0.0, 0, False
-    last_boxes: list[Box] | None = None
+    last_hits, reached = 0, False
     monitor.sample(state.position, vehicle.indicated_airspeed(), state.vrate_mps)
     for k in range(n_steps + 1):
         t = state.t
@@ -85,18 +118,10 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             if out is not None:
                 vehicle.submit(Command(out.heading_rad, out.vrate_mps, out.airspeed_mps))
             cmd = vehicle.autopilot.command
-            if abs(g.vrate_mps) >= vrate_limit - 1e-9:
-                saturated_s += guide_every * DT_S
-            boxes = planner.known_boxes
-            if boxes != last_boxes:
-                result.box_history.append({"t_s": round(t, 3), "boxes": [_box_dict(b) for b in boxes]})
-                last_boxes = boxes
-            result.rows.append((
-                round(t, 3), pos[0], pos[1], pos[2], math.degrees(state.heading_rad), state.airspeed_mps,
-                state.vrate_mps, math.degrees(state.bank_rad), math.degrees(g.heading_rad), g.vrate_mps,
-                g.airspeed_mps, math.degrees(cmd.heading_rad), cmd.vrate_mps, cmd.airspeed_mps, last_hits,
-                g.known_boxes, g.goal_index, monitor.clearance(pos), vehicle.autopilot.mode.value,
-            ))
+            log.boxes(t, planner.known_boxes)
+            log.row(t, pos, state.heading_rad, state.airspeed_mps, state.vrate_mps, state.bank_rad,
+                    (g.heading_rad, g.vrate_mps, g.airspeed_mps), (cmd.heading_rad, cmd.vrate_mps, cmd.airspeed_mps),
+                    last_hits, g.known_boxes, g.goal_index, monitor.clearance(pos), vehicle.autopilot.mode.value)
             if progress is not None and k % (guide_every * 50) == 0:
                 progress(t)
             if reached or (stop_on_collision and monitor.collisions):
@@ -104,7 +129,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
         vehicle.step()
         monitor.sample(state.position, vehicle.indicated_airspeed(), state.vrate_mps)
 
-    result.summary = flight_summary(scenario, seed, reached, state.t, monitor, saturated_s) | {
+    result.summary = flight_summary(scenario, seed, reached, state.t, monitor, log.vrate_saturated_s) | {
         "field_solves": planner.solves,
         "field_solve_failures": planner.solve_failures,
         "commands_rejected": vehicle.autopilot.rejected,
@@ -122,6 +147,19 @@ def simulated_vehicle(scenario: Scenario, seed: int) -> SimulatedVehicle:
         scenario.start.airspeed_mps, scenario.boxes(), scenario.sensor, scenario.wind.mean_mps,
         scenario.turbulence.w20_mps, seed,
     )
+
+
+def avoidance_planner(scenario: Scenario) -> AvoidancePlanner:
+    """The scenario's planner (`fly`'s, and `panelnav planner`'s)."""
+    return AvoidancePlanner(scenario.goals, scenario.planner.field_params(), scenario.map, scenario.mission,
+                            airspeed_mps=scenario.start.airspeed_mps, vrate_limit_mps=scenario.vrate_limit_mps())
+
+
+def station_limits(scenario: Scenario) -> Limits:
+    """What the ground station lets through for the scenario's aircraft (`fly`'s and `panelnav gs`'s)."""
+    ap = scenario.aircraft_params
+    assert ap is not None
+    return Limits(scenario.vrate_limit_mps(), ap.min_airspeed_mps, ap.max_speed_mps)
 
 
 def flight_summary(scenario: Scenario, seed: int, reached: bool, time_s: float, monitor: FlightMonitor,

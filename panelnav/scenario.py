@@ -106,6 +106,12 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True):
     def boxes(self) -> list[Box]:
         return [Box(tuple(o.center), tuple(o.size), o.height, o.yaw_deg) for o in self.obstacles]
 
+    def vrate_limit_mps(self) -> float:
+        """The vertical-rate limit references and commands are held to: the
+        planner's or the aircraft's, whichever is lower."""
+        assert self.aircraft_params is not None, "load scenarios with panelnav.scenario.load_scenario"
+        return min(self.planner.vrate_limit_mps, self.aircraft_params.vrate_limit_mps)
+
 
 AIRCRAFT_DIR = Path(__file__).resolve().parents[1] / "configs" / "aircraft"
 

@@ -165,7 +165,7 @@ def _recorded(path: Path) -> list[tuple[str, dict]]:
 
 def _port_or_free(port: int) -> int:
     """The issue's ports when free here, else any free ones (another chain may run on this machine)."""
-    from panelnav.chain import _port_open
+    from panelnav.supervisor import port_open as _port_open
 
     return free_port() if _port_open(port) else port
 

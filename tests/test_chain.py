@@ -51,6 +51,9 @@ def test_up_in_lockstep_flies_each_paper_set_like_fly(tmp_path, name):
     assert len(mcap_columns["t_s"]) > 100 and np.all(np.isfinite(mcap_columns["up_m"]))
     columns, _, _ = read_flight(tmp_path / "up")
     assert np.all(np.diff(columns["t_s"]) > 0)
+    # one log builder (panelnav.fly.FlightLog): saturation against the scenario's limit, the scans' hits
+    assert summary["vrate_saturated_s"] == pytest.approx(reference["vrate_saturated_s"], rel=0.1, abs=2.0)
+    assert columns["scan_hits"].max() > 0
 
 
 @pytest.fixture
