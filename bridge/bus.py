@@ -13,9 +13,6 @@ explicit ``--listen`` / ``--connect`` (or ``--secure``, which adds TLS and
 access rules to the same star). ``mode="peer"`` is Zenoh's own mesh, for
 users who ask for it by name.
 
-A config file (Zenoh's JSON5) can be given, and targeted overrides are
-inserted on top, as zenoh-python's examples do.
-
 Reliability: commands, guidance and events are published reliable with
 congestion control BLOCK (never silently dropped); state and detections use
 DROP, since only the freshest matters.
@@ -28,8 +25,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Literal
 
 import zenoh
@@ -63,10 +59,7 @@ class BusConfig:
     mode: Mode = "auto"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
-    multicast_scouting: bool = False
     lease_ms: int = 2000
-    config_file: str | None = None
-    overrides: dict[str, str] = field(default_factory=dict)
     secure_dir: str | None = None  # mutual TLS with the certificates of `panelnav certs` (bridge.security)
     role: str = "recorder"  # whose certificate, with secure_dir
 
@@ -97,15 +90,10 @@ class BusConfig:
         return self.mode
 
     def zenoh_config(self) -> zenoh.Config:
-        if self.config_file:
-            if not Path(self.config_file).exists():
-                raise BusOpenError(f"zenoh config file {self.config_file} does not exist")
-            conf = zenoh.Config.from_file(self.config_file)
-        else:
-            conf = zenoh.Config()
+        conf = zenoh.Config()
         mode = self.zenoh_mode
         conf.insert_json5("mode", json.dumps(mode))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(False))
         # gossip would hand out every locator a process has (all interfaces):
         # only Zenoh's own peer mesh, asked for by name, keeps it
         conf.insert_json5("scouting/gossip/enabled", json.dumps(mode == "peer" and not self.secure_dir))
@@ -121,8 +109,6 @@ class BusConfig:
         conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
         if self.secure_dir:
             self._secure(conf)
-        for key, value in self.overrides.items():
-            conf.insert_json5(key, value)
         return conf
 
 

@@ -2,7 +2,7 @@
 
 Everything is per vehicle id, so several vehicles share one bus:
 
-    panelnav/<vehicle>/state | detections | guidance | pilot | command | map | goal | events
+    panelnav/<vehicle>/state | detections | guidance | command | map | goal | events
     panelnav/<vehicle>/alive/<role>        liveliness tokens (vehicle, planner, gs, bridge, sensor)
     panelnav/<vehicle>/gs/<verb>           ground-station queryables (status, takeover, ...)
     panelnav/<vehicle>/bridge/<verb>       MAVLink-bridge queryables (status, engage)
@@ -14,17 +14,27 @@ import re
 from dataclasses import dataclass
 
 ROOT = "panelnav"
-TOPICS = ("state", "detections", "guidance", "pilot", "command", "map", "goal", "events")
+TOPICS = ("state", "detections", "guidance", "command", "map", "goal", "events")
+"""What is published, one message type each (`bridge.messages`)."""
 ROLES = ("vehicle", "planner", "gs", "bridge", "sensor", "recorder")
 """Who holds a session (and a liveliness token) on the bus."""
 IDENTITIES = (*ROLES, "pilot")
 """Who may hold a certificate on a secured bus: every role and the ground station's CLI ("pilot")."""
-GS_VERBS = ("status", "takeover", "pilot", "release", "goal")
-"""The ground station's queryables."""
+GS_VERBS = {
+    "status": "mode, links, last command, vehicle, alarms",
+    "takeover": "pilot takes control (next command is the pilot's)",
+    "pilot": "change the manual command",
+    "release": "back to planner guidance",
+    "goal": "send a new goal to the planner",
+}
+"""The ground station's queryables, with what each does."""
 PILOT_VERBS = ("takeover", "pilot", "release", "goal")
 """The ground-station verbs only the pilot's identity may call."""
-BRIDGE_VERBS = ("status", "engage")
-"""The MAVLink bridge's queryables."""
+BRIDGE_VERBS = {
+    "status": "link, autopilot, mode, counters",
+    "engage": "command the autopilot again after a pilot took it",
+}
+"""The MAVLink bridge's queryables, with what each does."""
 PUBLISHERS = {"command": ("gs",), "guidance": ("planner",)}
 """Topics only these roles may publish (enforced on a secured bus)."""
 _VEHICLE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -72,12 +82,12 @@ class Keys:
 
     def gs(self, verb: str) -> str:
         if verb not in GS_VERBS:
-            raise ValueError(f"unknown ground-station verb {verb!r}; expected one of {GS_VERBS}")
+            raise ValueError(f"unknown ground-station verb {verb!r}; expected one of {tuple(GS_VERBS)}")
         return f"{self.prefix}/gs/{verb}"
 
     def bridge(self, verb: str) -> str:
         if verb not in BRIDGE_VERBS:
-            raise ValueError(f"unknown bridge verb {verb!r}; expected one of {BRIDGE_VERBS}")
+            raise ValueError(f"unknown bridge verb {verb!r}; expected one of {tuple(BRIDGE_VERBS)}")
         return f"{self.prefix}/bridge/{verb}"
 
     @property
@@ -87,7 +97,6 @@ class Keys:
     state = property(lambda self: self.topic("state"))
     detections = property(lambda self: self.topic("detections"))
     guidance = property(lambda self: self.topic("guidance"))
-    pilot = property(lambda self: self.topic("pilot"))
     command = property(lambda self: self.topic("command"))
     map = property(lambda self: self.topic("map"))
     goal = property(lambda self: self.topic("goal"))

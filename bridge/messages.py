@@ -50,6 +50,11 @@ class State(Header, tag="state"):
     vrate_mps: float
     bank_rad: float = 0.0
     mode: str = ""
+    """The autopilot's own mode name, as it reports it: "track" / "loiter" from
+    the simulator's emulator, ArduPilot's names ("GUIDED", "LOITER", ...) or
+    PX4's from the MAVLink bridge. Not the ground station's mode and not the
+    planner's state (those are events). Free text on purpose: see the README
+    (State.mode)."""
     armed: bool = True
     scan_t: float | None = None
     """Vehicle time of the newest `Detections` sent before this state (None:
@@ -94,12 +99,6 @@ class Command(Header, tag="command"):
     source: Literal["planner", "pilot", "hold"]
 
 
-class PilotCommand(Header, tag="pilot"):
-    heading_rad: Annotated[float, msgspec.Meta(ge=0.0, lt=2 * math.pi)]
-    vrate_mps: float
-    airspeed_mps: Annotated[float, msgspec.Meta(gt=0.0)]
-
-
 class BoxSpec(msgspec.Struct, forbid_unknown_fields=True):
     center_m: Annotated[list[float], msgspec.Meta(min_length=2, max_length=2)]
     size_m: Annotated[list[Annotated[float, msgspec.Meta(gt=0.0)]], msgspec.Meta(min_length=2, max_length=2)]
@@ -123,7 +122,7 @@ class Event(Header, tag="event"):
     level: Literal["info", "warning", "alarm"] = "info"
 
 
-Message = State | Detections | Guidance | Command | PilotCommand | KnownBoxes | Goal | Event
+Message = State | Detections | Guidance | Command | KnownBoxes | Goal | Event
 
 def _enc_hook(value: object) -> object:
     """numpy scalars and arrays (what the cores compute in) encode as plain numbers and lists."""

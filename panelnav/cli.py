@@ -12,6 +12,7 @@ import json
 import sys
 from collections.abc import Sequence
 
+from bridge.keys import BRIDGE_VERBS, GS_VERBS
 from panelnav.errors import UserError
 
 
@@ -334,8 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(p)
     p.set_defaults(func=_cmd_bridge, bridge_command=None)
     verbs = p.add_subparsers(dest="bridge_command", metavar="VERB")
-    for verb, text in (("status", "link, autopilot, mode, counters"),
-                       ("engage", "command the autopilot again after a pilot took it")):
+    for verb, text in BRIDGE_VERBS.items():
         v = verbs.add_parser(verb, help=text)
         _bus_args(v)
         v.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
@@ -359,10 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(p)
     p.set_defaults(func=_cmd_gs, gs_command=None)
     verbs = p.add_subparsers(dest="gs_command", metavar="VERB")
-    for verb, text in (("status", "mode, links, last command, vehicle, alarms"),
-                       ("takeover", "pilot takes control (next command is the pilot's)"),
-                       ("pilot", "change the manual command"), ("release", "back to planner guidance"),
-                       ("goal", "send a new goal to the planner")):
+    for verb, text in GS_VERBS.items():
         v = verbs.add_parser(verb, help=text)
         _bus_args(v)
         v.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")

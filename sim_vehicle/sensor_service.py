@@ -52,8 +52,8 @@ class SensorService(Service):
             st, self._state = self._state, None
         if st is None or st.t < self._next_t:
             return True
-        if st.t < self._next_t - 10 * self.period or self._next_t == -float("inf"):
-            self._next_t = st.t  # first state, or the vehicle's clock restarted
+        if self._next_t == -float("inf"):
+            self._next_t = st.t  # the first state
         self._next_t += self.period
         scan = self.sensor.scan(st.t, np.array(st.position_m), st.heading_rad)
         self._seq += 1

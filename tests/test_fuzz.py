@@ -24,7 +24,6 @@ from bridge.messages import (
     Guidance,
     KnownBoxes,
     MessageError,
-    PilotCommand,
     State,
     decode,
     encode,
@@ -34,7 +33,7 @@ from panelnav.errors import ConfigError
 from panelnav.scenario import load_scenario
 from tests.conftest import SCENARIOS
 
-KINDS = (State, Detections, Guidance, Command, PilotCommand, KnownBoxes, Goal, Event)
+KINDS = (State, Detections, Guidance, Command, KnownBoxes, Goal, Event)
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers(-2**40, 2**40) | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=20),
