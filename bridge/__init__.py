@@ -1,9 +1,23 @@
-"""panelnav bridge: the bus (typed messages over Zenoh) and, later, the MAVLink adapter.
+"""panelnav bridge: the bus and the MAVLink adapter, the layer everyone builds on.
 
 - `bridge.messages`: what crosses the bus (msgspec structs, MessagePack, validated).
-- `bridge.keys`: key expressions per vehicle.
-- `bridge.bus`: sessions from configuration, publishers, rejecting subscribers.
-
-The processes that use it (vehicle, planner, ground station) and the MAVLink
-adapter are issues 4 and 5.
+- `bridge.keys`: topics, roles, verbs and key expressions per vehicle (the one home of each).
+- `bridge.bus`: sessions from configuration, publishers, rejecting subscribers (the star topology).
+- `bridge.service`: the lifecycle every process shares.
+- `bridge.security`: certificates and the bus host's access rules.
+- MAVLink: `mavlink_link` (URLs, opening, identity), `geodesy` (ENU ⇄ WGS-84),
+  `autopilot_commands` (what each command carries), `mavlink_bridge` (the
+  `panelnav bridge` process), `takeoff`.
 """
+
+from bridge.exports import lazy_exports
+
+__all__, __getattr__, __dir__ = lazy_exports(__name__, {
+    **dict.fromkeys(("BoxSpec", "Command", "Detections", "Event", "Goal", "Guidance", "KnownBoxes", "Message",
+                     "MessageError", "SCHEMA_VERSION", "State", "decode", "encode"), "bridge.messages"),
+    **dict.fromkeys(("BRIDGE_VERBS", "GS_VERBS", "Keys", "ROLES", "TOPICS", "key_pattern"), "bridge.keys"),
+    **dict.fromkeys(("DEFAULT_PORT", "BusConfig", "BusOpenError", "Publisher", "Subscriber", "open_session"),
+                    "bridge.bus"),
+    "Service": "bridge.service",
+    "LocalFrame": "bridge.geodesy",
+})

@@ -1,4 +1,14 @@
-"""panelnav ground_station: relay between planner and autopilot with pilot override.
+"""panelnav ground_station: between planner and autopilot, with pilot override.
 
-Not built yet: issue 4 fills this package.
+- `ground_station.station`: the pure, clock-driven state machine (AUTO, HOLD,
+  MANUAL, EMERGENCY; watchdog, takeover, release) with its limits and timings.
+- `ground_station.service`: `panelnav gs`, the machine wired to the bus.
 """
+
+from bridge.exports import lazy_exports
+
+__all__, __getattr__, __dir__ = lazy_exports(__name__, {
+    **dict.fromkeys(("Limits", "Mode", "Output", "Station", "StationCommand", "StationEvent", "StationParams"),
+                    "ground_station.station"),
+    "GroundStationService": "ground_station.service",
+})

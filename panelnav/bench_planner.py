@@ -24,9 +24,8 @@ from typing import Any
 import numpy as np
 
 from planner import Box, FieldParams, PotentialField
-from planner import _kernels_numba as kn
-from planner.field import _points, sink_velocity
-from planner.panel_integrals import normal_derivative_matrix
+from planner import _kernels_numba as kn  # the plain-Python baseline interprets the kernel's own pair function
+from planner.field import sink_velocity
 from planner.quadrature import rectangle_integrals
 
 
@@ -110,14 +109,7 @@ def _quadrature_entry_time(field: PotentialField, samples: int, rng: np.random.G
 
 
 def _numpy_velocity(field: PotentialField) -> Callable[[np.ndarray], np.ndarray]:
-    from planner import _kernels_numpy
-
-    def velocity(points: np.ndarray) -> np.ndarray:
-        pts = _points(points)
-        u = field.params.U * field.flow_direction + sink_velocity(pts, field.goal, field.lambda_g)
-        return u - _kernels_numpy.weighted_gradient(pts, field.strengths, field.geometry)
-
-    return velocity
+    return lambda points: field.velocity(points, backend="numpy")
 
 
 def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
@@ -139,7 +131,7 @@ def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
                 "boxes": n, "subdivide": f"{sub[0]}x{sub[1]}", "panels": len(field.panels),
                 "solve_s": _best(lambda b=boxes, st=start, go=goal, p=params: PotentialField.solve(b, st, go, p),
                                  repeats),
-                "matrix_s": _best(lambda f=field: normal_derivative_matrix(f.geometry, f.panels.centres), repeats),
+                "matrix_s": _best(lambda f=field: f.panel_matrix(), repeats),
                 "velocity_1pt_s": _mean(lambda f=field: f.velocity(one)),
                 "velocity_many_s": _best(lambda f=field: f.velocity(many), max(1, repeats // 2)),
                 "many_points": len(many),
@@ -148,10 +140,7 @@ def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
                 vel_np = _numpy_velocity(field)
                 case["numpy_velocity_many_s"] = _best(lambda v=vel_np: v(many), 1)
                 case["numpy_velocity_1pt_s"] = _mean(lambda v=vel_np: v(one), 0.2, 2000)
-                from planner import _kernels_numpy
-
-                case["numpy_matrix_s"] = _best(
-                    lambda f=field: _kernels_numpy.normal_derivative_matrix(f.panels.centres, f.geometry), 1)
+                case["numpy_matrix_s"] = _best(lambda f=field: f.panel_matrix("numpy"), 1)
                 case["python_matrix_s"] = _best(lambda f=field: _python_matrix(f), 1)
                 case["python_velocity_1pt_s"] = _best(lambda f=field: _python_velocity(f, one[0].tolist()), 3)
                 entry = _quadrature_entry_time(field, 10 if quick else 60, rng)

@@ -17,7 +17,7 @@ from panelnav.errors import ConfigError
 from planner import Box, FieldParams
 from planner.local_map import MapParams
 from planner.mission import MissionParams
-from sim_vehicle.aircraft import AircraftParams, load_aircraft
+from sim_vehicle.aircraft import AircraftParams
 from sim_vehicle.range_finder import SensorParams
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
@@ -122,6 +122,14 @@ def resolve_aircraft(value: str, base: Path) -> Path:
     if "/" not in value and not value.endswith((".yaml", ".yml")):
         return AIRCRAFT_DIR / f"{value}.yaml"
     return (base / value).resolve()
+
+
+def load_aircraft(path: str | Path) -> AircraftParams:
+    """Read an aircraft file (`configs/aircraft/*.yaml`); errors name the file and the key."""
+    params = decode_yaml_file(path, AircraftParams)
+    if not params.stall_speed_mps < params.cruise_airspeed_mps <= params.max_speed_mps:
+        raise ConfigError(f"{path}: key 'cruise_airspeed_mps': expected stall_speed_mps < cruise <= max_speed_mps")
+    return params
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
-    from planner.panel_integrals import PanelGeometry
+    from planner.panel_geometry import PanelGeometry
 
 FloatArray = NDArray[np.float64]
 

@@ -35,6 +35,7 @@ from planner.errors import (
 )
 from planner.obstacles import Box
 from planner.panel_integrals import (
+    Backend,
     PanelGeometry,
     flow_velocity,
     normal_derivative_matrix,
@@ -203,10 +204,16 @@ class PotentialField:
         return cls(boxes, x_s, x_g, params, panels, strengths, lambda_g, a_max, a, direction,
                    geometry)
 
-    def velocity(self, points: object) -> FloatArray:
-        """u = -grad phi at each point, shape (N, 3). Infinite at the goal itself."""
+    def velocity(self, points: object, backend: Backend | None = None) -> FloatArray:
+        """u = -grad phi at each point, shape (N, 3). Infinite at the goal itself.
+        ``backend`` picks the kernel ("numba" or "numpy"; default
+        `planner.panel_integrals.default_backend`)."""
         return flow_velocity(_points(points), self.geometry, self.strengths, self._uniform, self.goal,
-                             self.lambda_g)
+                             self.lambda_g, backend)
+
+    def panel_matrix(self, backend: Backend | None = None) -> FloatArray:
+        """P_ij = n_i · grad phi'_j(c_i) at the panel centres, shape (m, m) (Eq. 14)."""
+        return normal_derivative_matrix(self.geometry, self.panels.centres, backend)
 
     @property
     def _uniform(self) -> FloatArray:
@@ -229,7 +236,7 @@ class PotentialField:
         Equals a · A_i after a solve (the constraint Eq. 16 imposes)."""
         if len(self.panels) == 0:
             return np.zeros(0)
-        P = normal_derivative_matrix(self.geometry, self.panels.centres)
+        P = self.panel_matrix()
         W = sink_uniform_normal_velocity(
             self.panels, self.flow_direction, self.goal, self.params.U, self.lambda_g
         )

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Annotated
 
 import msgspec
@@ -56,18 +55,6 @@ class AircraftParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def min_turn_radius_m(self, airspeed_mps: float | None = None) -> float:
         v = self.cruise_airspeed_mps if airspeed_mps is None else airspeed_mps
         return v * v / (G * math.tan(math.radians(self.max_bank_deg)))
-
-
-def load_aircraft(path: str | Path) -> AircraftParams:
-    """Read an aircraft file; errors name the file and the key (see `panelnav.scenario`)."""
-    from panelnav.config_io import decode_yaml_file
-
-    params = decode_yaml_file(path, AircraftParams)
-    if not params.stall_speed_mps < params.cruise_airspeed_mps <= params.max_speed_mps:
-        from panelnav.errors import ConfigError
-
-        raise ConfigError(f"{path}: key 'cruise_airspeed_mps': expected stall_speed_mps < cruise <= max_speed_mps")
-    return params
 
 
 @dataclass

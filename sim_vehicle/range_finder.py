@@ -17,7 +17,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.obstacles import Box
+from planner import Box
 from sim_vehicle._raycast_numba import nearest_hits
 
 FloatArray = NDArray[np.float64]

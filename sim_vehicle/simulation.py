@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.obstacles import Box
+from planner import Box
 from sim_vehicle.aircraft import Aircraft, AircraftParams, AircraftState
 from sim_vehicle.autopilot import AutopilotEmulator, Command, CommandResult
 from sim_vehicle.range_finder import RangeFinder, Scan, SensorParams

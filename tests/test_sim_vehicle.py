@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from panelnav.scenario import load_aircraft
 from planner import Box
-from sim_vehicle.aircraft import Aircraft, AircraftState, G, load_aircraft
+from sim_vehicle.aircraft import Aircraft, AircraftState, G
 from sim_vehicle.autopilot import AutopilotEmulator, AutopilotMode, Command
 from sim_vehicle.range_finder import RangeFinder, SensorParams, beam_directions, ray_box_distances
 from sim_vehicle.turbulence import DrydenTurbulence, dryden_parameters
