@@ -17,6 +17,7 @@ from panelnav.errors import ConfigError
 from planner import Box, FieldParams
 from planner.local_map import MapParams
 from planner.mission import MissionParams
+from planner.params import check_bounds
 from sim_vehicle.aircraft import AircraftParams
 from sim_vehicle.range_finder import SensorParams
 
@@ -51,23 +52,21 @@ class ObstacleSpec(msgspec.Struct, forbid_unknown_fields=True):
     yaw_deg: float = 0.0
 
 
-class PlannerSpec(msgspec.Struct, forbid_unknown_fields=True):
-    """Potential-field tuning (paper Sec. 3.3); see `planner.FieldParams`."""
+class PlannerSpec(FieldParams, frozen=True, forbid_unknown_fields=True):
+    """The ``planner`` section: `planner.FieldParams` (its fields, bounds and
+    sentences), the wingspan taken from the aircraft file, and the vertical-rate limit."""
 
-    U: NonNegative = 900.0
-    alpha: Positive = 100.0
-    safety_ratio: Annotated[float, msgspec.Meta(gt=0.0, lt=1.0)] = 0.5
-    wingspan: NonNegative = 2.415
-    subdivide: Annotated[list[Annotated[int, msgspec.Meta(ge=1, le=50)]],
-                         msgspec.Meta(min_length=2, max_length=2)] = msgspec.field(
-        default_factory=lambda: [1, 1])
-    lambda_g_empty: Positive = 1000.0
-    vrate_limit_mps: NonNegative = 3.3
+    wingspan: Annotated[float, msgspec.Meta(ge=0.0)] | None = None
+    """Obstacle expansion b (m, Eq. 23); leave it out: the loader sets the aircraft's ``wingspan_m``."""
+    vrate_limit_mps: Annotated[float, msgspec.Meta(
+        ge=0.0, description="limit of the reference's vertical rate (Eq. 26; the aircraft's may be lower)")] = 3.3
+
+    def __post_init__(self) -> None:
+        if self.wingspan is not None:
+            check_bounds(self)
 
     def field_params(self) -> FieldParams:
-        return FieldParams(U=self.U, alpha=self.alpha, safety_ratio=self.safety_ratio,
-                           wingspan=self.wingspan, subdivide=(self.subdivide[0], self.subdivide[1]),
-                           lambda_g_empty=self.lambda_g_empty)
+        return FieldParams(**{name: getattr(self, name) for name in FieldParams.__struct_fields__})
 
 
 class WindSpec(msgspec.Struct, forbid_unknown_fields=True):
@@ -142,11 +141,13 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     path = Path(path)
     scenario = decode_yaml_file(path, Scenario)
+    scenario.aircraft_params = load_aircraft(resolve_aircraft(scenario.aircraft, path.parent))
+    if scenario.planner.wingspan is None:
+        scenario.planner = msgspec.structs.replace(scenario.planner, wingspan=scenario.aircraft_params.wingspan_m)
     try:
         scenario.boxes()
         scenario.planner.field_params()
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     scenario.source = str(path)
-    scenario.aircraft_params = load_aircraft(resolve_aircraft(scenario.aircraft, path.parent))
     return scenario

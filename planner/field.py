@@ -22,7 +22,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Annotated
 
+import msgspec
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
@@ -42,54 +44,34 @@ from planner.panel_integrals import (
     weighted_potential,
 )
 from planner.panels import Panels, panels_from_boxes
+from planner.params import check_bounds
 
 FloatArray = NDArray[np.float64]
 PointLike = Sequence[float] | FloatArray
 
 
-@dataclass(frozen=True)
-class FieldParams:
-    """Tuning of the potential field (paper Sec. 3.3), with the paper's defaults.
+class FieldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Tuning of the potential field (paper Sec. 3.3), with the paper's
+    defaults. Bounds and sentences are declared once, here: a scenario's
+    ``planner`` section decodes into them and `check_bounds` applies them to a
+    struct built in code."""
 
-    Attributes:
-        U: uniform-flow strength (paper: 900).
-        alpha: sink-strength factor, λ_g = alpha · Σ A_i (Eq. 24; paper: 100).
-        safety_ratio: r_a = a / a_max in (0, 1); near 1 keeps farther away (Eq. 18).
-        wingspan: obstacle expansion b in metres (Eq. 23; Antex-M X02: 2.415).
-        subdivide: (k, l) panels per face; (1, 1) is the paper's one panel per face.
-        lambda_g_empty: sink strength when no obstacle is known (paper: 1000).
-        min_rcond: reciprocal condition number of P below which P counts as singular.
-    """
-
-    U: float = 900.0
-    alpha: float = 100.0
-    safety_ratio: float = 0.5
-    wingspan: float = 2.415
-    subdivide: tuple[int, int] = (1, 1)
-    lambda_g_empty: float = 1000.0
-    min_rcond: float = 1e-12
+    U: Annotated[float, msgspec.Meta(ge=0.0, description="uniform-flow strength (paper: 900)")] = 900.0
+    alpha: Annotated[float, msgspec.Meta(
+        gt=0.0, description="sink-strength factor, λ_g = alpha · Σ A_i (Eq. 24; paper: 100)")] = 100.0
+    safety_ratio: Annotated[float, msgspec.Meta(
+        gt=0.0, lt=1.0, description="r_a = a / a_max; near 1 keeps farther from obstacles (Eq. 18)")] = 0.5
+    wingspan: Annotated[float, msgspec.Meta(
+        ge=0.0, description="obstacle expansion b in metres (Eq. 23); a scenario takes its aircraft's")] = 2.415
+    subdivide: tuple[Annotated[int, msgspec.Meta(ge=1, le=50)], Annotated[int, msgspec.Meta(ge=1, le=50)]] = (1, 1)
+    """(k, l) panels per face; (1, 1) is the paper's one panel per face."""
+    lambda_g_empty: Annotated[float, msgspec.Meta(
+        gt=0.0, description="sink strength when no obstacle is known (paper: 1000)")] = 1000.0
+    min_rcond: Annotated[float, msgspec.Meta(
+        gt=0.0, lt=1.0, description="reciprocal condition number of P below which P counts as singular")] = 1e-12
 
     def __post_init__(self) -> None:
-        checks = {
-            "U": self.U >= 0.0,
-            "alpha": self.alpha > 0.0,
-            "safety_ratio": 0.0 < self.safety_ratio < 1.0,
-            "wingspan": self.wingspan >= 0.0,
-            "lambda_g_empty": self.lambda_g_empty > 0.0,
-            "min_rcond": 0.0 < self.min_rcond < 1.0,
-        }
-        expected = {
-            "U": ">= 0", "alpha": "> 0", "safety_ratio": "in (0, 1)", "wingspan": ">= 0",
-            "lambda_g_empty": "> 0", "min_rcond": "in (0, 1)",
-        }
-        for name, ok in checks.items():
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and ok):
-                raise ValueError(f"FieldParams.{name} must be {expected[name]}, got {value!r}")
-        sub = tuple(self.subdivide)
-        if len(sub) != 2 or not all(isinstance(v, int) and v >= 1 for v in sub):
-            raise ValueError(f"FieldParams.subdivide must be two integers >= 1, got {self.subdivide!r}")
-        object.__setattr__(self, "subdivide", (int(sub[0]), int(sub[1])))
+        check_bounds(self)
 
 
 def _point3(value: PointLike, name: str) -> FloatArray:

@@ -17,4 +17,4 @@ aircraft: antex-x02
 map: {cell_m: 10.0}     # finer than the paper's 20 m: measured to keep boxes whole (README)
 wind: {mean_mps: [-3.0, -3.0, 0.0]}   # towards the south-west, 3√2 m/s
 turbulence: {w20_mps: 7.7}           # light (15 kt at 20 ft)
-planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.9, wingspan: 2.415, subdivide: [1, 1]}
+planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.9, subdivide: [1, 1]}

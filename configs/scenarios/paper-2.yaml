@@ -13,4 +13,4 @@ obstacles:
   - {center: [10.0, -1280.0], size: [600.0, 60.0], height: 300.0, yaw_deg: 2.0}
 aircraft: antex-x02
 map: {cell_m: 10.0}     # finer than the paper's 20 m: measured to keep boxes whole (README)
-planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.9, wingspan: 2.415, subdivide: [1, 1]}
+planner: {U: 900.0, alpha: 100.0, safety_ratio: 0.9, subdivide: [1, 1]}

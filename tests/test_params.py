@@ -1,0 +1,39 @@
+"""Parameters declared once (planner.params): the bounds a file is decoded
+with are the bounds a struct built in code is checked against."""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+
+from panelnav.errors import ConfigError
+from panelnav.scenario import PlannerSpec, load_scenario
+from planner import FieldParams
+from planner.params import describe
+from tests.conftest import SCENARIOS
+
+
+def test_field_params_decoded_and_built_share_one_set_of_bounds():
+    with pytest.raises(msgspec.ValidationError, match="safety_ratio"):
+        msgspec.convert({"safety_ratio": 1.0}, FieldParams)
+    with pytest.raises(ValueError, match=r"FieldParams.safety_ratio must be a finite number > 0.0 and < 1.0"):
+        FieldParams(safety_ratio=1.0)
+    with pytest.raises(ValueError, match=r"subdivide must be 2 values, each an integer >= 1 and <= 50"):
+        FieldParams(subdivide=(51, 1))
+    assert msgspec.convert({"subdivide": [3, 2]}, FieldParams).subdivide == (3, 2)
+
+
+def test_every_field_parameter_has_a_sentence():
+    rows = {name: (bounds, sentence) for name, bounds, sentence, _ in describe(FieldParams)}
+    assert rows["U"] == ("a finite number >= 0.0", "uniform-flow strength (paper: 900)")
+    assert all(sentence for name, (_, sentence) in rows.items() if name != "subdivide")
+
+
+def test_the_wingspan_comes_from_the_aircraft_file(tmp_path):
+    sc = load_scenario(SCENARIOS / "paper-1.yaml")
+    assert sc.planner.wingspan == sc.aircraft_params.wingspan_m == sc.planner.field_params().wingspan
+    assert PlannerSpec().wingspan is None  # until a loader knows the aircraft
+    text = (SCENARIOS / "paper-1.yaml").read_text().replace("safety_ratio: 0.9", "safety_ratio: 1.5")
+    (tmp_path / "bad.yaml").write_text(text)
+    with pytest.raises(ConfigError, match=r"planner\.safety_ratio"):
+        load_scenario(tmp_path / "bad.yaml")
