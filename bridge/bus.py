@@ -26,8 +26,9 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
+import msgspec
 import zenoh
 
 from bridge.messages import Message, MessageError, decode, encode
@@ -50,6 +51,14 @@ class BusOpenError(RuntimeError):
 def loopback(port: int) -> str:
     """The embedded default endpoint."""
     return f"tcp/{LOOPBACK}:{port}"
+
+
+class BusParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The ``bus`` section of a scenario (every process of the chain reads it)."""
+
+    lease_s: Annotated[float, msgspec.Meta(
+        ge=0.5, le=60.0, description="a silent (hung) process's liveliness ends after this, wall time "
+                                     "(Zenoh's own default is 10 s)")] = 2.0
 
 
 @dataclass(frozen=True)

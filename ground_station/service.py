@@ -29,10 +29,7 @@ class GroundStationService(Service):
     def __init__(self, bus: BusConfig, vehicle: str, limits: Limits, cruise_airspeed_mps: float = 22.0,
                  params: StationParams | None = None) -> None:
         super().__init__(bus, vehicle)
-        params = params or StationParams()
-        if params.cruise_airspeed_mps != cruise_airspeed_mps:
-            params = StationParams(params.watchdog_s, params.command_period_s, cruise_airspeed_mps)
-        self.station = Station(limits, params)
+        self.station = Station(limits, params, cruise_airspeed_mps)
         self._lock = threading.RLock()
         self.state: State | None = None
         self.last_command: Command | None = None

@@ -40,7 +40,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Literal
+from typing import Annotated, Literal
+
+import msgspec
 
 __all__ = ["Limits", "Mode", "Output", "Station", "StationCommand", "StationEvent", "StationParams"]
 
@@ -74,16 +76,14 @@ class Limits:
         )
 
 
-@dataclass(frozen=True)
-class StationParams:
-    """The station's timings, in seconds of vehicle time."""
+class StationParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The ``gs`` section of a scenario: the station's timings, in seconds of
+    vehicle time (bounds checked when a file is decoded)."""
 
-    watchdog_s: float = 1.0
-    """Guidance older than this (against the vehicle's state) is stale: hold."""
-    command_period_s: float = 0.1
-    """Hold, pilot and escape commands are repeated at this period."""
-    cruise_airspeed_mps: float = 22.0
-    """The hold's airspeed, and the pilot's until one is given."""
+    watchdog_s: Annotated[float, msgspec.Meta(
+        gt=0.0, le=60.0, description="guidance older than this against the vehicle's state is stale: hold")] = 1.0
+    command_period_s: Annotated[float, msgspec.Meta(
+        gt=0.0, le=1.0, description="hold, pilot and escape commands are repeated at this period")] = 0.1
 
 
 @dataclass(frozen=True)
@@ -118,9 +118,12 @@ class Output:
 class Station:
     """The ground station's state machine; see the module docstring."""
 
-    def __init__(self, limits: Limits | None = None, params: StationParams | None = None) -> None:
+    def __init__(self, limits: Limits | None = None, params: StationParams | None = None,
+                 cruise_airspeed_mps: float = 22.0) -> None:
+        """``cruise_airspeed_mps``: the hold's airspeed, and the pilot's until one is given."""
         self.limits = limits or Limits()
         self.params = params or StationParams()
+        self.cruise_airspeed_mps = cruise_airspeed_mps
         self.manual = False
         self.holding = False
         self.emergency: StationCommand | None = None  # the escape being flown (EMERGENCY)
@@ -130,7 +133,7 @@ class Station:
         self.heading_rad = 0.0
         self.guidance_t: float | None = None
         self.alive: dict[str, bool] = {}
-        self.pilot = (0.0, 0.0, self.params.cruise_airspeed_mps)
+        self.pilot = (0.0, 0.0, cruise_airspeed_mps)
         self.alarms: list[str] = []
         self.dropped = 0
         self.last_command: StationCommand | None = None
@@ -230,7 +233,7 @@ class Station:
                     why = ("planner liveliness lost" if self.alive.get("planner") is False
                            else f"guidance stale > {self.params.watchdog_s:g} s")
                     self._event(out, "planner_lost", f"{why}: holding heading and altitude", "alarm")
-            self._send(out, self.heading_rad % (2 * math.pi), 0.0, self.params.cruise_airspeed_mps, "hold")
+            self._send(out, self.heading_rad % (2 * math.pi), 0.0, self.cruise_airspeed_mps, "hold")
         return out
 
     # -- inputs: the pilot ----------------------------------------------------

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ground_station.station import Limits, Station, StationParams
+from ground_station.station import Limits, Station
 from panelnav.scenario import Scenario
 from planner import Box
 from planner.mission import AvoidancePlanner
@@ -93,7 +93,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
     vehicle = simulated_vehicle(scenario, seed)
     state = vehicle.state
     planner = avoidance_planner(scenario)
-    station = Station(station_limits(scenario), StationParams(cruise_airspeed_mps=scenario.start.airspeed_mps))
+    station = Station(station_limits(scenario), scenario.gs, scenario.start.airspeed_mps)
     monitor = FlightMonitor(scenario.boxes())
     result = FlightResult(scenario)
     log = FlightLog(result, scenario.vrate_limit_mps(), guidance_step_s(scenario))
@@ -145,7 +145,7 @@ def simulated_vehicle(scenario: Scenario, seed: int) -> SimulatedVehicle:
     return SimulatedVehicle(
         scenario.aircraft_params, scenario.start.position_m, math.radians(scenario.start.heading_deg),
         scenario.start.airspeed_mps, scenario.boxes(), scenario.sensor, scenario.wind.mean_mps,
-        scenario.turbulence.w20_mps, seed,
+        scenario.turbulence.w20_mps, seed, scenario.vehicle.lost_link_s,
     )
 
 

@@ -3,13 +3,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 
 from bridge.bus import BusConfig
 from panelnav.bus_roles import bus_for
 from panelnav.errors import UserError
-from panelnav.scenario import load_scenario
+from panelnav.scenario import Scenario, load_scenario
 
 __all__ = ["LOCKSTEP_START_S", "run_bridge", "run_gs", "run_planner", "run_sensor", "run_vehicle",
            "run_vehicle_mavlink"]
@@ -19,6 +20,13 @@ LOCKSTEP_START_S = 120.0
 answer before it flies anyway: a planner on a cold kernel cache compiles first."""
 
 
+def scenario_bus(sc: Scenario | None, bus: BusConfig | None, role: str, port: int) -> BusConfig:
+    """How ``role`` joins the bus (``bus``, else the embedded default), with
+    the scenario's ``bus`` section (its liveliness lease) applied."""
+    bus = bus or bus_for(role, port)
+    return bus if sc is None else dataclasses.replace(bus, lease_ms=round(sc.bus.lease_s * 1000.0))
+
+
 def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, seed: int | None,
                 bus: BusConfig | None = None, lockstep: bool = False, time_limit_s: float | None = None) -> int:
     from panelnav.fly import simulated_vehicle
@@ -26,9 +34,10 @@ def run_vehicle(scenario_path: str, vehicle: str, port: int, speedup: float, see
 
     sc = load_scenario(scenario_path)
     sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
-    service = VehicleService(sim, bus or bus_for("vehicle", port), vehicle, speedup, time_limit_s or sc.time_limit_s,
-                             sc.sensor.rate_hz, start_timeout_s=LOCKSTEP_START_S if lockstep else 30.0,
-                             lockstep=lockstep, guidance_rate_hz=sc.mission.guidance_rate_hz)
+    service = VehicleService(sim, scenario_bus(sc, bus, "vehicle", port), vehicle, speedup,
+                             time_limit_s or sc.time_limit_s, sc.sensor.rate_hz,
+                             start_timeout_s=LOCKSTEP_START_S if lockstep else 30.0, lockstep=lockstep,
+                             guidance_rate_hz=sc.mission.guidance_rate_hz)
     return service.run()
 
 
@@ -50,9 +59,9 @@ def run_vehicle_mavlink(scenario_path: str, vehicle: str, port: int, speedup: fl
     except (LinkError, ValueError) as exc:
         raise UserError(str(exc)) from None
     sim = simulated_vehicle(sc, sc.seed if seed is None else seed)
-    face = ArduPlaneFace(sim, links, frame)
-    service = MavlinkVehicleService(sim, face, bus or bus_for("vehicle", port), vehicle, speedup, sc.time_limit_s,
-                                    sc.sensor.rate_hz)
+    face = ArduPlaneFace(sim, links, frame, gcs_timeout_s=sc.vehicle.lost_link_s)
+    service = MavlinkVehicleService(sim, face, scenario_bus(sc, bus, "vehicle", port), vehicle, speedup,
+                                    sc.time_limit_s, sc.sensor.rate_hz)
     return service.run()
 
 
@@ -95,7 +104,7 @@ def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenar
     except LinkError as exc:
         raise UserError(str(exc)) from None
     print(f"panelnav bridge: {who.autopilot} (system {who.system}) on {spec.device}", file=sys.stderr, flush=True)
-    return BridgeService(bus or bus_for("bridge", port), vehicle, spec, params, link, who).run()
+    return BridgeService(scenario_bus(sc, bus, "bridge", port), vehicle, spec, params, link, who).run()
 
 
 def run_sensor(scenario_path: str, vehicle: str, port: int, seed: int | None, bus: BusConfig | None = None) -> int:
@@ -105,7 +114,7 @@ def run_sensor(scenario_path: str, vehicle: str, port: int, seed: int | None, bu
 
     sc = load_scenario(scenario_path)
     sensor = RangeFinder(sc.sensor, sc.boxes(), seed=sc.seed if seed is None else seed)
-    return SensorService(sensor, bus or bus_for("sensor", port), vehicle, sc.sensor.rate_hz).run()
+    return SensorService(sensor, scenario_bus(sc, bus, "sensor", port), vehicle, sc.sensor.rate_hz).run()
 
 
 def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | None = None,
@@ -114,8 +123,8 @@ def run_planner(scenario_path: str, vehicle: str, port: int, bus: BusConfig | No
     from planner.service import PlannerService
 
     sc = load_scenario(scenario_path)
-    return PlannerService(avoidance_planner(sc), bus or bus_for("planner", port), vehicle, sc.mission.guidance_rate_hz,
-                          lockstep).run()
+    return PlannerService(avoidance_planner(sc), scenario_bus(sc, bus, "planner", port), vehicle,
+                          sc.mission.guidance_rate_hz, lockstep).run()
 
 
 def run_gs(scenario_path: str | None, vehicle: str, port: int, bus: BusConfig | None = None) -> int:
@@ -123,8 +132,8 @@ def run_gs(scenario_path: str | None, vehicle: str, port: int, bus: BusConfig | 
     from ground_station.station import Limits
     from panelnav.fly import station_limits
 
-    limits, cruise = Limits(), 22.0
-    if scenario_path:
-        sc = load_scenario(scenario_path)
-        limits, cruise = station_limits(sc), sc.start.airspeed_mps
-    return GroundStationService(bus or bus_for("gs", port), vehicle, limits, cruise).run()
+    sc = load_scenario(scenario_path) if scenario_path else None
+    limits, cruise, params = Limits(), 22.0, None
+    if sc is not None:
+        limits, cruise, params = station_limits(sc), sc.start.airspeed_mps, sc.gs
+    return GroundStationService(scenario_bus(sc, bus, "gs", port), vehicle, limits, cruise, params).run()

@@ -12,6 +12,8 @@ from typing import Annotated
 
 import msgspec
 
+from bridge.bus import BusParams
+from ground_station.station import StationParams
 from panelnav.config_io import decode_yaml_file
 from panelnav.errors import ConfigError
 from planner import Box, FieldParams
@@ -20,6 +22,7 @@ from planner.mission import MissionParams
 from planner.params import check_bounds
 from sim_vehicle.aircraft import AircraftParams
 from sim_vehicle.range_finder import SensorParams
+from sim_vehicle.simulation import VehicleParams
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -97,6 +100,9 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True):
     sensor: SensorParams = msgspec.field(default_factory=SensorParams)
     map: MapParams = msgspec.field(default_factory=MapParams)
     mission: MissionParams = msgspec.field(default_factory=MissionParams)
+    gs: StationParams = msgspec.field(default_factory=StationParams)
+    vehicle: VehicleParams = msgspec.field(default_factory=VehicleParams)
+    bus: BusParams = msgspec.field(default_factory=BusParams)
     time_limit_s: Annotated[float, msgspec.Meta(gt=0.0, le=86400.0)] = 600.0
     seed: int = 0
     source: str = ""  # the file it was read from (set by the loader)

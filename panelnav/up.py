@@ -16,7 +16,7 @@ from bridge.keys import Keys
 from bridge.messages import Command, Detections, Guidance, KnownBoxes, State
 from panelnav.bus_roles import bus_for
 from panelnav.errors import UserError
-from panelnav.processes import LOCKSTEP_START_S
+from panelnav.processes import LOCKSTEP_START_S, scenario_bus
 from panelnav.scenario import load_scenario
 from panelnav.supervisor import ChainProcesses, port_open
 
@@ -76,7 +76,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     last_row_t = -math.inf
     hits = 0
     try:
-        with open_session(bus_for("recorder", port, secure=secure)) as session:
+        with open_session(scenario_bus(sc, bus_for("recorder", port, secure=secure), "recorder", port)) as session:
             subs = [Subscriber(session, keys.state, State, on_state, vehicle),
                     Subscriber(session, keys.guidance, Guidance, on_guidance, vehicle),
                     Subscriber(session, keys.command, Command, on_command, vehicle),

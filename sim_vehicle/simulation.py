@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Annotated
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -22,6 +24,14 @@ from sim_vehicle.turbulence import DrydenTurbulence
 
 DT_S = 0.02  # dynamics step (50 Hz)
 GUST_EVERY = 5  # turbulence sampled at 10 Hz (exact discretisation) and held in between
+
+
+class VehicleParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The ``vehicle`` section of a scenario: the simulated autopilot's safety timing."""
+
+    lost_link_s: Annotated[float, msgspec.Meta(
+        gt=0.0, le=60.0, description="no command for this long → loiter (vehicle time; the MAVLink face's "
+                                     "GCS timeout, wall time)")] = 3.0
 
 
 class SimulatedVehicle:

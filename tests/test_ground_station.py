@@ -12,8 +12,8 @@ from ground_station.station import Limits, Mode, Station, StationParams
 HEADING = math.radians(30.0)
 
 
-def station(**params: float) -> Station:
-    return Station(Limits(3.3, 16.0, 41.67), StationParams(**params))
+def station(cruise_airspeed_mps: float = 22.0, **params: float) -> Station:
+    return Station(Limits(3.3, 16.0, 41.67), StationParams(**params), cruise_airspeed_mps)
 
 
 def kinds(out) -> list[tuple[str, str]]:

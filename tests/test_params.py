@@ -37,3 +37,22 @@ def test_the_wingspan_comes_from_the_aircraft_file(tmp_path):
     (tmp_path / "bad.yaml").write_text(text)
     with pytest.raises(ConfigError, match=r"planner\.safety_ratio"):
         load_scenario(tmp_path / "bad.yaml")
+
+
+def test_safety_timings_are_scenario_sections_with_bounds(tmp_path):
+    from panelnav.processes import scenario_bus
+
+    sc = load_scenario(SCENARIOS / "paper-1.yaml")
+    assert (sc.gs.watchdog_s, sc.gs.command_period_s, sc.vehicle.lost_link_s, sc.bus.lease_s) == (1.0, 0.1, 3.0, 2.0)
+    assert scenario_bus(sc, None, "planner", 7447).lease_ms == 2000
+    text = (SCENARIOS / "paper-1.yaml").read_text()
+    sections = "gs: {watchdog_s: 2.5}\nvehicle: {lost_link_s: 5}\nbus: {lease_s: 4}\n"
+    (tmp_path / "timings.yaml").write_text(text + sections)
+    sc = load_scenario(tmp_path / "timings.yaml")
+    assert (sc.gs.watchdog_s, sc.vehicle.lost_link_s) == (2.5, 5.0)
+    assert scenario_bus(sc, None, "gs", 7447).lease_ms == 4000
+    for bad, key in (("gs: {watchdog_s: 0}", "gs.watchdog_s"), ("vehicle: {lost_link_s: 100}", "vehicle.lost_link_s"),
+                     ("bus: {lease_s: 0.1}", "bus.lease_s")):
+        (tmp_path / "bad.yaml").write_text(text + bad + "\n")
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            load_scenario(tmp_path / "bad.yaml")
