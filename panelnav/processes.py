@@ -91,7 +91,7 @@ def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenar
         ap = sc.aircraft_params
         assert ap is not None
         params = BridgeParams(frame, bank_limit_rad=math.radians(ap.max_bank_deg),
-                              vrate_limit_mps=sc.vrate_limit_mps(),
+                              vrate_limit_mps=sc.vrate_limit_mps(), command_timeout_s=sc.vehicle.lost_link_s,
                               allow_any_type=allow_any_type, heartbeat_timeout_s=heartbeat_timeout_s,
                               signing_key=key)
     try:

@@ -30,8 +30,8 @@ class VehicleParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The ``vehicle`` section of a scenario: the simulated autopilot's safety timing."""
 
     lost_link_s: Annotated[float, msgspec.Meta(
-        gt=0.0, le=60.0, description="no command for this long → loiter (vehicle time; the MAVLink face's "
-                                     "GCS timeout, wall time)")] = 3.0
+        gt=0.0, le=60.0, description="no command for this long → loiter (vehicle time; also the MAVLink "
+                                     "bridge's command_timeout_s, and the face's GCS timeout in wall time)")] = 3.0
 
 
 class SimulatedVehicle:
