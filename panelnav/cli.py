@@ -12,6 +12,7 @@ import json
 import sys
 from collections.abc import Sequence
 
+from bridge.keys import BRIDGE_VERBS, GS_VERBS
 from panelnav.errors import UserError
 
 
@@ -95,12 +96,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_vehicle(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_vehicle
+    from panelnav.processes import run_vehicle
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     if args.mavlink:
-        from panelnav.chain import run_vehicle_mavlink
+        from panelnav.processes import run_vehicle_mavlink
 
         if args.lockstep:
             raise UserError("--lockstep needs the bus command path; it does not combine with --mavlink")
@@ -113,19 +114,20 @@ def _cmd_vehicle(args: argparse.Namespace) -> int:
 
 
 def _cmd_sensor(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_sensor
+    from panelnav.processes import run_sensor
 
     return run_sensor(args.scenario, args.vehicle, args.port, args.seed, _bus(args, "sensor"))
 
 
 def _cmd_planner(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_planner
+    from panelnav.processes import run_planner
 
     return run_planner(args.scenario, args.vehicle, args.port, _bus(args, "planner"), lockstep=args.lockstep)
 
 
 def _cmd_gs(args: argparse.Namespace) -> int:
-    from panelnav.chain import gs_request, run_gs
+    from panelnav.bus_client import gs_request
+    from panelnav.processes import run_gs
 
     verb = getattr(args, "gs_command", None)
     if verb is None:
@@ -146,7 +148,8 @@ def _cmd_gs(args: argparse.Namespace) -> int:
 
 
 def _cmd_bridge(args: argparse.Namespace) -> int:
-    from panelnav.chain import bridge_request, run_bridge
+    from panelnav.bus_client import bridge_request
+    from panelnav.processes import run_bridge
 
     verb = getattr(args, "bridge_command", None)
     if verb is None:
@@ -166,7 +169,7 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
 
 
 def _bus(args: argparse.Namespace, role: str):
-    from panelnav.chain import bus_for
+    from panelnav.bus_roles import bus_for
 
     return bus_for(role, args.port, connect=args.connect, listen=args.listen, mode=args.mode, secure=args.secure)
 
@@ -189,7 +192,7 @@ def _format_gs(verb: str, reply: dict) -> str:
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
-    from panelnav.chain import run_up
+    from panelnav.up import run_up
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
@@ -332,8 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(p)
     p.set_defaults(func=_cmd_bridge, bridge_command=None)
     verbs = p.add_subparsers(dest="bridge_command", metavar="VERB")
-    for verb, text in (("status", "link, autopilot, mode, counters"),
-                       ("engage", "command the autopilot again after a pilot took it")):
+    for verb, text in BRIDGE_VERBS.items():
         v = verbs.add_parser(verb, help=text)
         _bus_args(v)
         v.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
@@ -357,10 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(p)
     p.set_defaults(func=_cmd_gs, gs_command=None)
     verbs = p.add_subparsers(dest="gs_command", metavar="VERB")
-    for verb, text in (("status", "mode, links, last command, vehicle, alarms"),
-                       ("takeover", "pilot takes control (next command is the pilot's)"),
-                       ("pilot", "change the manual command"), ("release", "back to planner guidance"),
-                       ("goal", "send a new goal to the planner")):
+    for verb, text in GS_VERBS.items():
         v = verbs.add_parser(verb, help=text)
         _bus_args(v)
         v.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")

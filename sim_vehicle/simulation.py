@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Annotated
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.obstacles import Box
+from planner import Box
 from sim_vehicle.aircraft import Aircraft, AircraftParams, AircraftState
 from sim_vehicle.autopilot import AutopilotEmulator, Command, CommandResult
 from sim_vehicle.range_finder import RangeFinder, Scan, SensorParams
@@ -22,6 +24,14 @@ from sim_vehicle.turbulence import DrydenTurbulence
 
 DT_S = 0.02  # dynamics step (50 Hz)
 GUST_EVERY = 5  # turbulence sampled at 10 Hz (exact discretisation) and held in between
+
+
+class VehicleParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The ``vehicle`` section of a scenario: the simulated autopilot's safety timing."""
+
+    lost_link_s: Annotated[float, msgspec.Meta(
+        gt=0.0, le=60.0, description="no command for this long → loiter (vehicle time; also the MAVLink "
+                                     "bridge's command_timeout_s, and the face's GCS timeout in wall time)")] = 3.0
 
 
 class SimulatedVehicle:
