@@ -93,18 +93,11 @@ def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
     base = _base(base_path, variant)
     mission = random_mission(seed, base)
     sc = mission.scenario
-    result = fly(sc, seed=seed, stop_on_collision=True)
+    result = fly(sc, seed=seed)
     s = result.summary
-    if s["collisions"]:
-        outcome = "collision"
-    elif s["min_airspeed_mps"] < s["stall_speed_mps"]:
-        outcome = "stall"
-    elif s["reached_goal"]:
-        outcome = "reached"
-    elif s["field_solve_failures"]:
+    outcome = s["outcome"]
+    if outcome == "timeout" and s["field_solve_failures"]:
         outcome = "infeasible field"
-    else:
-        outcome = "timeout"
     row = {"variant": variant, "seed": seed, "kind": mission.kind, "boxes": len(sc.obstacles), "outcome": outcome,
            "cause": _cause(result) if outcome == "collision" else "",
            "min_clearance_m": s["min_clearance_m"] if s["min_clearance_m"] is not None else math.inf,

@@ -32,7 +32,8 @@ def write_flight(result: FlightResult, out_dir: str | Path) -> Path:
         writer = csv.writer(fh)
         writer.writerow(LOG_COLUMNS)
         for row in result.rows:
-            writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+            cells = [f"{v:.6g}" if isinstance(v, float) else v for v in row]
+            writer.writerow(cells + [""] * (len(LOG_COLUMNS) - len(cells)))
     with (out / "boxes.jsonl").open("w") as fh:
         for entry in result.box_history:
             fh.write(json.dumps(entry) + "\n")
@@ -57,7 +58,7 @@ def read_flight(path: str | Path) -> tuple[dict[str, np.ndarray], list[dict[str,
         raise UserError(f"cannot read flight log {csv_path}: {exc}") from None
     columns: dict[str, np.ndarray] = {}
     for index, name in enumerate(header):
-        values = [r[index] for r in rows]
+        values = [r[index] if index < len(r) else "" for r in rows]
         try:
             columns[name] = np.array(values, dtype=float)
         except ValueError:

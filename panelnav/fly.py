@@ -42,15 +42,27 @@ class FlightResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
     def column(self, name: str) -> np.ndarray:
+        """One log column; NaN where a row is shorter (a writer that does not
+        fill the newer columns), text columns as an object array."""
         index = LOG_COLUMNS.index(name)
-        return np.array([row[index] for row in self.rows], dtype=float)
+        values = [row[index] if index < len(row) else math.nan for row in self.rows]
+        try:
+            return np.array(values, dtype=float)
+        except ValueError:
+            return np.array(values, dtype=object)
 
 
 def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float], None] | None = None,
-        stop_on_collision: bool = False) -> FlightResult:
+        stop_on_collision: bool = True) -> FlightResult:
     """Fly ``scenario`` and return the log and summary. ``progress`` gets the
-    simulated time now and then; ``stop_on_collision`` ends the flight at the
-    first contact with a true obstacle (the evaluation's outcome is decided)."""
+    simulated time now and then.
+
+    The flight ends at the first contact with a true (unexpanded) obstacle,
+    checked at every dynamics step (50 Hz): outcome ``collision``, and the
+    goal is not reached (a last log row is written at the point of contact).
+    `panelnav eval` and `panelnav fly` share this one behaviour;
+    ``stop_on_collision=False`` flies on through the box, for analysis only
+    (the outcome is still ``collision``)."""
     seed = scenario.seed if seed is None else seed
     ap = scenario.aircraft_params
     assert ap is not None, "load scenarios with panelnav.scenario.load_scenario"
@@ -97,10 +109,19 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             ))
             if progress is not None and k % (guide_every * 50) == 0:
                 progress(t)
-            if reached or (stop_on_collision and monitor.collisions):
+            if reached:
                 break
         vehicle.step()
-        monitor.sample(state.position, vehicle.indicated_airspeed(), state.vrate_mps)
+        d = monitor.sample(state.position, vehicle.indicated_airspeed(), state.vrate_mps)
+        if stop_on_collision and d == 0.0:
+            pos, cmd = state.position, vehicle.autopilot.command
+            result.rows.append((
+                round(state.t, 3), pos[0], pos[1], pos[2], math.degrees(state.heading_rad), state.airspeed_mps,
+                state.vrate_mps, math.degrees(state.bank_rad), math.degrees(g.heading_rad), g.vrate_mps,
+                g.airspeed_mps, math.degrees(cmd.heading_rad), cmd.vrate_mps, cmd.airspeed_mps, last_hits,
+                g.known_boxes, g.goal_index, d, vehicle.autopilot.mode.value,
+            ))
+            break
 
     result.summary = flight_summary(scenario, seed, reached, state.t, monitor, saturated_s) | {
         "field_solves": planner.solves,
@@ -129,7 +150,9 @@ def flight_summary(scenario: Scenario, seed: int, reached: bool, time_s: float, 
     return {
         "scenario": scenario.name,
         "seed": seed,
-        "reached_goal": reached,
+        "outcome": flight_outcome(reached, monitor.collisions, monitor.min_airspeed,
+                                  scenario.aircraft_params.stall_speed_mps),
+        "reached_goal": reached and not monitor.collisions,
         "time_s": round(time_s, 3),
         "path_length_m": round(monitor.path_m, 2),
         "min_clearance_m": None if math.isinf(monitor.min_clearance) else round(monitor.min_clearance, 3),
@@ -139,6 +162,17 @@ def flight_summary(scenario: Scenario, seed: int, reached: bool, time_s: float, 
         "vrate_saturated_s": round(vrate_saturated_s, 2),
         "stall_speed_mps": scenario.aircraft_params.stall_speed_mps,
     }
+
+
+def flight_outcome(reached: bool, collisions: int, min_airspeed_mps: float, stall_speed_mps: float) -> str:
+    """One word for how a flight ended, worst first: ``collision`` (any contact
+    with a true obstacle, whatever came after), ``stall`` (indicated airspeed
+    below stall), ``reached`` (every goal), else ``timeout``."""
+    if collisions:
+        return "collision"
+    if min_airspeed_mps < stall_speed_mps:
+        return "stall"
+    return "reached" if reached else "timeout"
 
 
 def _box_dict(b: Box) -> dict[str, Any]:

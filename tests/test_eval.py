@@ -56,7 +56,7 @@ def test_a_mission_replays_from_its_scenario_file_exactly(tmp_path):
     path = tmp_path / "seed-3.yaml"
     path.write_text(_scenario_yaml(sc))
     again = load_scenario(path)
-    a, b = fly(sc, stop_on_collision=True).summary, fly(again, stop_on_collision=True).summary
+    a, b = fly(sc).summary, fly(again).summary
     for key in ("reached_goal", "collisions", "time_s", "path_length_m", "min_clearance_m"):
         assert a[key] == b[key]
 
@@ -75,7 +75,7 @@ def test_evaluate_writes_the_table_the_histograms_and_replayable_failures(tmp_pa
     failed = [r for r in rows if r["variant"] == "base" and r["outcome"] != "reached"]
     for r in failed:
         replay = load_scenario(out / "failures" / f"seed-{r['seed']}.yaml")
-        assert fly(replay, stop_on_collision=True).summary["time_s"] == pytest.approx(float(r["time_s"]))
+        assert fly(replay).summary["time_s"] == pytest.approx(float(r["time_s"]))
 
 
 def test_eval_cli_refuses_bad_counts_without_a_traceback():

@@ -95,3 +95,33 @@ def test_fly_cli_writes_log_summary_and_figures(tmp_path):
                              capture_output=True, text=True, timeout=60, check=False)
     assert missing.returncode == 2 and "Traceback" not in missing.stderr
     assert math.isfinite(summary["time_s"])
+
+
+def _wall_ahead(distance_m: float):
+    """paper-1's aircraft heading south at 180 m, a 1,000 m tall wall 2 km wide
+    ``distance_m`` ahead of it, the goal behind the wall."""
+    import msgspec
+
+    from panelnav.scenario import ObstacleSpec
+
+    sc = load_scenario(SCENARIOS / "paper-1.yaml")
+    wall = ObstacleSpec(center=[0.0, -distance_m - 10.0], size=[2000.0, 20.0], height=1000.0, yaw_deg=0.0)
+    return msgspec.structs.replace(sc, obstacles=[wall], time_limit_s=120.0,
+                                   turbulence=msgspec.structs.replace(sc.turbulence, w20_mps=0.0))
+
+
+def test_a_flight_into_a_wall_ends_at_first_contact_as_a_collision():
+    """Too close to turn away (40 m, half a turn radius): the flight ends at the
+    wall's face, the goal is not reached, and the outcome says so."""
+    result = fly(_wall_ahead(40.0))
+    s = result.summary
+    assert s["outcome"] == "collision" and s["reached_goal"] is False and s["collisions"] == 1
+    north = result.column("north_m")
+    # it stopped at the north face (within one 50 Hz step, ~0.5 m), not behind the wall (-40 … -60 m)
+    assert result.column("clearance_m")[-1] == 0.0
+    assert -41.0 <= north[-1] <= -40.0 + 1e-6
+    assert s["time_s"] < 10.0
+
+
+def test_outcome_is_reached_for_a_clean_flight(flights):
+    assert flights["paper-3"].summary["outcome"] == "reached"
