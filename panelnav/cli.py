@@ -224,7 +224,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from panelnav.evaluate import DEFAULT_BASE, evaluate, format_summary
+    from panelnav.evaluate import DEFAULT_BASE, VARIANTS, evaluate, format_summary
 
     for name in ("n", "workers", "ablation_n"):
         value = getattr(args, name)
@@ -235,8 +235,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if done % 10 == 0 or done == total:
             print(f"\r  {done}/{total} flights", end="", file=sys.stderr, flush=True)
 
+    variants = None
+    if args.variants is not None:
+        variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+        unknown = [v for v in variants if v not in VARIANTS]
+        if unknown:
+            raise UserError(f"--variants: unknown {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
     summary = evaluate(args.n, args.seed, args.workers, args.out, args.ablation_n, args.base or DEFAULT_BASE,
-                       progress=progress)
+                       progress=progress, variants=variants)
     print(file=sys.stderr)
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
@@ -396,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ablation-n", type=int, default=40, help="runs per ablation, on the first seeds (default 40)")
     p.add_argument("--base", help="scenario whose planner, map, sensor and aircraft settings every run uses "
                                   "(default configs/scenarios/paper-1.yaml)")
+    p.add_argument("--variants", help="comma-separated ablations to fly (default all), e.g. 'monitor off'")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_eval)
 

@@ -40,6 +40,7 @@ from panelnav.scenario import Scenario, load_scenario
 DEFAULT_BASE = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"
 VARIANTS: dict[str, dict[str, Any]] = {
     "base": {},
+    "monitor off": {"mission": {"safety": {"enabled": False}}},
     "3x3 panels": {"planner": {"subdivide": [3, 3]}},
     "safety ratio 0.3": {"planner": {"safety_ratio": 0.3}},
     "safety ratio 0.5": {"planner": {"safety_ratio": 0.5}},
@@ -47,13 +48,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "unseen height = hit": {"map": {"unseen_top": "hit"}},
 }
 FIELDS = ("variant", "seed", "kind", "boxes", "outcome", "cause", "min_clearance_m", "min_airspeed_mps", "time_s",
-          "path_m", "straight_m", "path_ratio", "field_solve_failures")
+          "path_m", "straight_m", "path_ratio", "field_solve_failures", "emergencies", "escape_s")
 
 
-def _with(base: Scenario, overrides: dict[str, Any]) -> Scenario:
+def _with(base: Any, overrides: dict[str, Any]) -> Any:
+    """``base`` (a struct) with ``overrides`` applied; nested dicts reach nested structs."""
     changes = {}
-    for section, values in overrides.items():
-        changes[section] = msgspec.structs.replace(getattr(base, section), **values)
+    for key, value in overrides.items():
+        current = getattr(base, key)
+        changes[key] = _with(current, value) if isinstance(value, dict) and isinstance(current, msgspec.Struct) \
+            else value
     return msgspec.structs.replace(base, **changes)
 
 
@@ -104,7 +108,8 @@ def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
            "min_airspeed_mps": s["min_airspeed_mps"], "time_s": s["time_s"], "path_m": s["path_length_m"],
            "straight_m": round(mission.straight_m, 2),
            "path_ratio": round(s["path_length_m"] / mission.straight_m, 4),
-           "field_solve_failures": s["field_solve_failures"]}
+           "field_solve_failures": s["field_solve_failures"], "emergencies": s["safety"]["emergencies"],
+           "escape_s": s["safety"]["escape_s"]}
     return row
 
 
@@ -117,13 +122,15 @@ def _scenario_yaml(sc: Scenario) -> str:
 
 def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str | Path = "out/eval",
              ablation_n: int = 40, base_path: str | Path = DEFAULT_BASE,
-             progress: Any = None) -> dict[str, Any]:
-    """Fly ``n`` base runs (seeds ``seed`` … ``seed + n - 1``) and every ablation on
-    the first ``ablation_n`` of them; write the files; return the summary."""
+             progress: Any = None, variants: list[str] | None = None) -> dict[str, Any]:
+    """Fly ``n`` base runs (seeds ``seed`` … ``seed + n - 1``) and every ablation
+    (or those named in ``variants``) on the first ``ablation_n`` of them; write
+    the files; return the summary."""
     workers = workers or os.cpu_count() or 1
     base_path = str(base_path)
     jobs = [("base", seed + i, base_path) for i in range(n)]
-    jobs += [(v, seed + i, base_path) for v in VARIANTS if v != "base" for i in range(min(ablation_n, n))]
+    ablations = [v for v in VARIANTS if v != "base" and (variants is None or v in variants)]
+    jobs += [(v, seed + i, base_path) for v in ablations for i in range(min(ablation_n, n))]
     t0 = time.monotonic()
     rows: list[dict[str, Any]] = []
     # spawn, not fork: the caller may hold Zenoh's (Rust) runtime threads, which a fork does not survive
@@ -174,7 +181,10 @@ def _summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "clearance_p5_m": pct(clearance, 5), "clearance_p50_m": pct(clearance, 50),
             "path_ratio_p50": pct(ratio, 50) if ratio.size else None,
             "path_ratio_p95": pct(ratio, 95),
-            "collision_causes": causes, "by_kind": by_kind}
+            "collision_causes": causes, "by_kind": by_kind,
+            "emergencies": int(sum(int(r.get("emergencies", 0)) for r in rows)),
+            "runs_with_emergency": int(sum(int(r.get("emergencies", 0)) > 0 for r in rows)),
+            "escape_s": round(float(sum(float(r.get("escape_s", 0.0)) for r in rows)), 1)}
 
 
 def pct(a: np.ndarray, q: float) -> float | None:

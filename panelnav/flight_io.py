@@ -4,6 +4,8 @@
   SI units in the column names, angles in degrees. ``pandas.read_csv`` reads it.
 - ``boxes.jsonl``: one JSON object per change of the planner's known boxes:
   ``{"t_s": ..., "boxes": [{"center": [e, n], "size": [l, w], "height": h, "yaw_deg": θ}, ...]}``.
+- ``events.jsonl``: what the safety monitor did (``emergency`` with the escape
+  manoeuvre and its reason, ``emergency_cleared``), one JSON line each;
 - ``summary.json``: the outcome (keys in `panelnav.fly.fly`).
 - ``scenario.yaml``: a copy of the scenario flown; figures ``top.png``, ``side.png``, ``references.png``.
 """
@@ -36,6 +38,9 @@ def write_flight(result: FlightResult, out_dir: str | Path) -> Path:
             writer.writerow(cells + [""] * (len(LOG_COLUMNS) - len(cells)))
     with (out / "boxes.jsonl").open("w") as fh:
         for entry in result.box_history:
+            fh.write(json.dumps(entry) + "\n")
+    with (out / "events.jsonl").open("w") as fh:
+        for entry in result.events:
             fh.write(json.dumps(entry) + "\n")
     (out / "summary.json").write_text(json.dumps(_plain(result.summary), indent=2) + "\n")
     if result.scenario.source:

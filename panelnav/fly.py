@@ -22,13 +22,14 @@ from ground_station.relay import Limits, Relay
 from panelnav.scenario import Scenario
 from planner import Box
 from planner.mission import AvoidancePlanner
+from planner.safety import Snapshot
 from sim_vehicle.autopilot import Command
 from sim_vehicle.simulation import DT_S, FlightMonitor, SimulatedVehicle
 
 LOG_COLUMNS = (
     "t_s", "east_m", "north_m", "up_m", "heading_deg", "airspeed_mps", "vrate_mps", "bank_deg",
     "ref_heading_deg", "ref_vrate_mps", "ref_airspeed_mps", "cmd_heading_deg", "cmd_vrate_mps",
-    "cmd_airspeed_mps", "scan_hits", "known_boxes", "goal_index", "clearance_m", "autopilot_mode",
+    "cmd_airspeed_mps", "scan_hits", "known_boxes", "goal_index", "clearance_m", "autopilot_mode", "safety",
 )
 
 
@@ -39,6 +40,7 @@ class FlightResult:
     scenario: Scenario
     rows: list[tuple] = field(default_factory=list)
     box_history: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
 
     def column(self, name: str) -> np.ndarray:
@@ -89,7 +91,12 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             last_hits = scan.count
             planner.on_scan(scan)
         if k % guide_every == 0:
-            g = planner.guidance(t, pos, vehicle.ground_velocity())
+            ground_velocity = vehicle.ground_velocity()
+            g = planner.guidance(t, pos, ground_velocity, aircraft=Snapshot(
+                pos.copy(), state.heading_rad, state.bank_rad, state.airspeed_mps, state.vrate_mps, ground_velocity))
+            if g.event is not None:
+                result.events.append({"t_s": round(t, 3), "kind": g.event.kind, "level": g.event.level,
+                                      "manoeuvre": g.event.manoeuvre, "detail": g.event.detail})
             reached = g.complete
             out = relay.from_planner(g.heading_rad, g.vrate_mps, g.airspeed_mps)
             if out is not None:
@@ -105,7 +112,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
                 round(t, 3), pos[0], pos[1], pos[2], math.degrees(state.heading_rad), state.airspeed_mps,
                 state.vrate_mps, math.degrees(state.bank_rad), math.degrees(g.heading_rad), g.vrate_mps,
                 g.airspeed_mps, math.degrees(cmd.heading_rad), cmd.vrate_mps, cmd.airspeed_mps, last_hits,
-                g.known_boxes, g.goal_index, monitor.clearance(pos), vehicle.autopilot.mode.value,
+                g.known_boxes, g.goal_index, monitor.clearance(pos), vehicle.autopilot.mode.value, g.manoeuvre,
             ))
             if progress is not None and k % (guide_every * 50) == 0:
                 progress(t)
@@ -119,7 +126,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
                 round(state.t, 3), pos[0], pos[1], pos[2], math.degrees(state.heading_rad), state.airspeed_mps,
                 state.vrate_mps, math.degrees(state.bank_rad), math.degrees(g.heading_rad), g.vrate_mps,
                 g.airspeed_mps, math.degrees(cmd.heading_rad), cmd.vrate_mps, cmd.airspeed_mps, last_hits,
-                g.known_boxes, g.goal_index, d, vehicle.autopilot.mode.value,
+                g.known_boxes, g.goal_index, d, vehicle.autopilot.mode.value, g.manoeuvre,
             ))
             break
 
@@ -129,8 +136,21 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
         "commands_rejected": vehicle.autopilot.rejected,
         "commands_dropped_by_relay": relay.dropped,
         "final_position_m": [round(float(v), 2) for v in state.position],
-    }
+    } | safety_summary(planner, guide_every * DT_S)
     return result
+
+
+def safety_summary(planner: AvoidancePlanner, step_s: float) -> dict[str, Any]:
+    """What the safety monitor did in a flight (summary.json's ``safety`` key)."""
+    c = planner.safety.counters
+    return {"safety": {
+        "enabled": planner.safety.params.enabled,
+        "emergencies": c.emergencies,
+        "escape_switches": c.switches,
+        "escape_s": round(sum(c.escape_steps.values()) * step_s, 2),
+        "escape_s_by_manoeuvre": {k: round(v * step_s, 2) for k, v in sorted(c.escape_steps.items())},
+        "no_clear_escape_steps": c.no_clear_escape,
+    }}
 
 
 def simulated_vehicle(scenario: Scenario, seed: int) -> SimulatedVehicle:

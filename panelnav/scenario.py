@@ -17,6 +17,7 @@ from panelnav.errors import ConfigError
 from planner import Box, FieldParams
 from planner.local_map import MapParams
 from planner.mission import MissionParams
+from planner.safety import FixedWingModel
 from sim_vehicle.aircraft import AircraftParams, load_aircraft
 from sim_vehicle.range_finder import SensorParams
 
@@ -135,4 +136,15 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ConfigError(f"{path}: {exc}") from None
     scenario.source = str(path)
     scenario.aircraft_params = load_aircraft(resolve_aircraft(scenario.aircraft, path.parent))
+    if scenario.mission.safety.model is None:  # the monitor predicts with the aircraft flown
+        scenario.mission = msgspec.structs.replace(scenario.mission, safety=msgspec.structs.replace(
+            scenario.mission.safety, model=safety_model(scenario.aircraft_params)))
     return scenario
+
+
+def safety_model(ap: AircraftParams) -> FixedWingModel:
+    """The safety monitor's prediction model for an aircraft file."""
+    return FixedWingModel(wingspan_m=ap.wingspan_m, max_bank_deg=ap.max_bank_deg,
+                          max_roll_rate_dps=ap.max_roll_rate_dps, bank_time_constant_s=ap.bank_time_constant_s,
+                          heading_gain_per_s=ap.heading_gain_per_s, vrate_limit_mps=ap.vrate_limit_mps,
+                          vrate_time_constant_s=ap.vrate_time_constant_s)

@@ -31,6 +31,7 @@ from planner.field import FieldParams, PotentialField
 from planner.guidance import reference
 from planner.local_map import LocalMap, MapParams, ScanLike
 from planner.obstacles import Box
+from planner.safety import SafetyEvent, SafetyMonitor, SafetyParams, Snapshot
 
 FloatArray = NDArray[np.float64]
 
@@ -40,6 +41,7 @@ class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
     flow_anchor: Literal["leg_start", "current"] = "leg_start"
     lookahead_s: Annotated[float, msgspec.Meta(ge=0.0, le=30.0)] = 0.0
+    safety: SafetyParams = msgspec.field(default_factory=SafetyParams)
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,8 @@ class Guidance:
     goal_index: int
     known_boxes: int
     complete: bool
+    manoeuvre: str = ""  # the safety monitor's escape being flown; "" = the field's reference
+    event: SafetyEvent | None = None  # what the monitor did at this step, if anything
 
 
 class AvoidancePlanner:
@@ -84,6 +88,7 @@ class AvoidancePlanner:
         self._leg_start: FloatArray | None = None
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
+        self.safety = SafetyMonitor(self.mission.safety)
 
     def set_goals(self, goals: Sequence[Sequence[float]]) -> None:
         """Replace the remaining goals (a new leg starts at the next guidance)."""
@@ -107,7 +112,8 @@ class AvoidancePlanner:
         self.map.update(scan)
 
     def guidance(self, t: float, position: Sequence[float] | FloatArray,
-                 velocity: Sequence[float] | FloatArray | None = None, refresh: bool = True) -> Guidance:
+                 velocity: Sequence[float] | FloatArray | None = None, refresh: bool = True,
+                 aircraft: Snapshot | None = None) -> Guidance:
         """The reference at ``position`` (ENU), re-solving the field if needed.
 
         ``refresh=False`` reads the field as last solved (the goal still
@@ -131,7 +137,11 @@ class AvoidancePlanner:
         if not np.all(np.isfinite(u)) or not np.any(u):
             u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
-        return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
+        if aircraft is None or self.complete:
+            return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
+        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes)
+        return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
+                        d.manoeuvre, d.event)
 
     def refresh(self, position: Sequence[float] | FloatArray) -> list[Box]:
         """Bring goal, map boxes, leg and field up to date for ``position``; returns the

@@ -1,0 +1,498 @@
+"""Safety monitor: the paper's mission control with a predefined emergency
+manoeuvre (Sec. 5), built as a gatekeeper over the potential field.
+
+The paper cannot prove the flow never leads into an obstacle, and it ignores
+the aircraft's dynamics. This module closes that gap with a backup-manoeuvre
+check (Schouwenaars, How and Feron: a loiter circle is a safe terminal set for
+a fixed-wing aircraft; Gurriet et al.: backup control barrier functions):
+
+1. A prediction model of the aircraft and its autopilot (`FixedWingModel`,
+   the same laws as `sim_vehicle.aircraft`): bank tracks its command with a
+   first-order lag (τ_φ) and a roll-rate limit, the heading hold commands
+   φ = atan(k_ψ Δψ V / g) within ±φ_max, the turn rate is g tan φ / V at the
+   current airspeed, the vertical rate follows its command with a lag τ_h
+   and saturates at ±ḣ_max (3.3 m/s), and the estimated wind drifts
+   everything.
+2. The escape manoeuvres (`ESCAPES`): ``hard_left`` and ``hard_right`` (level,
+   maximum bank), ``climb_left`` and ``climb_right`` (maximum bank, maximum
+   climb), and ``climb`` (maximum climb on the current heading for
+   ``climb_straight_s``, then a climbing hard turn to the clearer side). Each
+   is predicted through one full circle at maximum bank after the roll-in: a
+   hard-turn circle is a loiter circle, and a clear one is the terminal set
+   (the boxes stand on the ground, so climbing never makes a circle less
+   clear).
+3. At every guidance step the nominal reference is accepted only if, after
+   following it for ``nominal_horizon_s``, at least one escape keeps at least
+   ``margin_m`` from every known box expanded by the wingspan, all the way
+   round its loiter circle (`SafetyMonitor.step`). Otherwise the escape that
+   keeps the most clearance from where the aircraft is now is flown, and an
+   ``emergency`` event says why. The monitor goes back to the field once
+   the nominal check passes with ``release_margin_m`` more margin for
+   ``release_s`` (hysteresis: it does not chatter), and it keeps the escape it
+   chose unless that one loses its clearance and another is clearer by
+   ``switch_margin_m`` (no left-right dithering).
+
+What it cannot do: it only knows the boxes in the map (a box first seen
+inside the turn radius is not escaped, and a box the map holds too small is
+escaped too closely); the wind estimate is the mean drift, and a circle in
+wind is predicted as the drifting trochoid it is. Clearance is checked at
+samples ``sample_s`` apart, so ``margin_m`` must exceed half the distance
+flown in that time (5.5 m at 22 m/s and 0.5 s).
+
+Pure: numpy and dataclasses; no bus, no simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.obstacles import Box
+
+FloatArray = NDArray[np.float64]
+G = 9.80665
+TWO_PI = 2.0 * math.pi
+
+ESCAPES = ("hard_left", "hard_right", "climb", "climb_left", "climb_right")
+Positive = Annotated[float, msgspec.Meta(gt=0.0)]
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
+
+
+class FixedWingModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What the monitor predicts with: the aircraft file's inner-loop limits
+    (`configs/aircraft/*.yaml`; `panelnav.scenario` fills it from there)."""
+
+    wingspan_m: Positive = 2.415
+    max_bank_deg: Annotated[float, msgspec.Meta(gt=0.0, lt=80.0)] = 30.0
+    max_roll_rate_dps: Positive = 45.0
+    bank_time_constant_s: Positive = 0.5
+    heading_gain_per_s: Positive = 0.5
+    vrate_limit_mps: Positive = 3.3
+    vrate_time_constant_s: Positive = 1.5
+
+
+class SafetyParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The monitor's settings (scenario key ``mission.safety``)."""
+
+    enabled: bool = True
+    margin_m: Annotated[float, msgspec.Meta(ge=5.5)] = 12.0
+    """clearance every accepted escape keeps beyond the known boxes expanded by the wingspan"""
+    release_margin_m: NonNegative = 8.0
+    """extra margin the nominal reference needs before the field flies again"""
+    release_s: NonNegative = 1.0
+    """how long the nominal check must pass (with the extra margin) before the field flies again"""
+    switch_margin_m: NonNegative = 5.0
+    """an escape in progress is changed only for one clearer by this much"""
+    nominal_horizon_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 1.0
+    """how long the nominal reference is followed before the escape is predicted"""
+    climb_straight_s: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 8.0
+    """the ``climb`` escape's straight part, before its climbing loiter circle"""
+    sample_s: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 0.5
+    """spacing of the clearance samples along each predicted trajectory"""
+    model: FixedWingModel | None = None
+    """the aircraft; None: filled from the scenario's aircraft file"""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The aircraft as the monitor needs it (ENU, SI): position, heading
+    (clockwise from North), bank (positive right), true airspeed, vertical
+    rate and ground velocity (for the wind estimate)."""
+
+    position_m: FloatArray
+    heading_rad: float
+    bank_rad: float
+    airspeed_mps: float
+    vrate_mps: float
+    ground_velocity_mps: FloatArray | None = None
+
+    def air_velocity(self) -> FloatArray:
+        h = math.sqrt(max(self.airspeed_mps ** 2 - self.vrate_mps ** 2, 0.0))
+        return np.array([h * math.sin(self.heading_rad), h * math.cos(self.heading_rad), self.vrate_mps])
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """What the monitor did, for the bus (`bridge.messages.Event`) and the log."""
+
+    kind: str  # "emergency" (an escape starts or changes) or "emergency_cleared"
+    manoeuvre: str
+    reason: str
+    level: str  # "alarm" for an emergency, "info" when it clears
+
+    @property
+    def detail(self) -> str:
+        return f"{self.manoeuvre}: {self.reason}" if self.manoeuvre else self.reason
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The reference to fly now: the nominal one or an escape's."""
+
+    heading_rad: float
+    vrate_mps: float
+    airspeed_mps: float
+    manoeuvre: str  # "" while the nominal reference flies
+    event: SafetyEvent | None = None
+    escape_clearance_m: float = math.inf  # best escape's clearance at this check (beyond the expanded boxes)
+
+
+# -- geometry --------------------------------------------------------------------------------------
+
+
+class BoxArrays:
+    """Known boxes as arrays for vectorised point-to-box distances."""
+
+    def __init__(self, boxes: Sequence[Box], expand_m: float = 0.0) -> None:
+        self.n = len(boxes)
+        self.centre = np.array([[b.center[0], b.center[1]] for b in boxes], dtype=float).reshape(-1, 2)
+        yaw = np.radians([b.yaw_deg for b in boxes])
+        self.cos, self.sin = np.cos(yaw), np.sin(yaw)
+        self.half = (np.array([[b.size[0] / 2, b.size[1] / 2] for b in boxes], dtype=float).reshape(-1, 2)
+                     + expand_m)
+        self.top = np.array([b.height for b in boxes], dtype=float) + expand_m
+
+    def clearance(self, points: FloatArray) -> FloatArray:
+        """Distance of each point (N,3) to the nearest box (0 inside), (N,)."""
+        if not self.n:
+            return np.full(len(points), math.inf)
+        de = points[:, 0:1] - self.centre[:, 0]
+        dn = points[:, 1:2] - self.centre[:, 1]
+        qx = np.maximum(np.abs(self.cos * de + self.sin * dn) - self.half[:, 0], 0.0)
+        qy = np.maximum(np.abs(self.cos * dn - self.sin * de) - self.half[:, 1], 0.0)
+        qz = np.maximum(points[:, 2:3] - self.top, 0.0)  # boxes stand on the ground: only the top counts
+        return np.sqrt(qx * qx + qy * qy + qz * qz).min(axis=1)
+
+
+# -- prediction -------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Lateral:
+    """Horizontal air-relative state of a prediction."""
+
+    x: float
+    y: float
+    heading: float
+    bank: float
+
+
+def _bank_step(model: FixedWingModel, bank: float, bank_cmd: float, dt: float) -> float:
+    rate = (bank_cmd - bank) / model.bank_time_constant_s
+    rmax = math.radians(model.max_roll_rate_dps)
+    return bank + max(-rmax, min(rmax, rate)) * dt
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % TWO_PI - math.pi
+
+
+def track_heading(model: FixedWingModel, s: _Lateral, v: float, vh: float, target: float | None, turn: float,
+                  duration: float, dt: float, out_t: list[float], out_xy: list[tuple[float, float]],
+                  t0: float, sample_s: float, settle: bool = False) -> float:
+    """Integrate the lateral loop for ``duration``: heading hold on ``target`` or,
+    with ``target`` None, a hard turn (``turn`` = -1 left, +1 right). Appends
+    samples every ``sample_s`` to ``out_*``; returns the time reached. With
+    ``settle`` it stops early, at a sample, once the bank is within 0.5° of its
+    command (and, holding a heading, the heading within 0.5°): the rest is a
+    circle or a straight line, which the callers write in closed form."""
+    bmax = math.radians(model.max_bank_deg)
+    rmax = math.radians(model.max_roll_rate_dps)
+    tau = model.bank_time_constant_s
+    gain = model.heading_gain_per_s * v / G
+    tol = math.radians(0.5)
+    t = t0
+    n = max(1, round(duration / dt))
+    every = max(1, round(sample_s / dt))
+    x, y, heading, bank = s.x, s.y, s.heading, s.bank
+    for k in range(1, n + 1):
+        if target is None:
+            cmd = turn * bmax
+            err = 0.0
+        else:
+            err = (target - heading + math.pi) % TWO_PI - math.pi
+            cmd = max(-bmax, min(bmax, math.atan(gain * err)))
+        rate = max(-rmax, min(rmax, (cmd - bank) / tau))
+        bank += rate * dt
+        heading = (heading + G * math.tan(bank) / v * dt) % TWO_PI
+        x += vh * math.sin(heading) * dt
+        y += vh * math.cos(heading) * dt
+        t += dt
+        if k % every == 0:
+            out_t.append(t)
+            out_xy.append((x, y))
+            if settle and abs(cmd - bank) < tol and abs(err) < tol:
+                break
+    s.x, s.y, s.heading, s.bank = x, y, heading, bank
+    return t
+
+
+def _settled_turn(model: FixedWingModel, s: _Lateral, v: float, vh: float, turn: float, t0: float,
+                  sample_s: float, turns: float = 1.0) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Closed form of a steady hard turn at maximum bank from ``s`` for
+    ``turns`` full circles, sampled every ``sample_s``: (t, x, y)."""
+    omega = turn * G * math.tan(math.radians(model.max_bank_deg)) / v
+    period = TWO_PI / abs(omega) * turns
+    t = t0 + np.arange(1, math.ceil(period / sample_s) + 1) * sample_s
+    psi = s.heading + omega * (t - t0)
+    r = vh / omega
+    return t, s.x + r * (math.cos(s.heading) - np.cos(psi)), s.y + r * (np.sin(psi) - math.sin(s.heading))
+
+
+def _vertical(z0: float, w0: float, target: float, tau: float, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Altitude and vertical rate under a first-order response to ``target`` (Eq. 26's saturated command)."""
+    decay = np.exp(-t / tau)
+    return z0 + target * t + (w0 - target) * tau * (1.0 - decay), target + (w0 - target) * decay
+
+
+@dataclass
+class Prediction:
+    """Sampled trajectories of the nominal prefix and of each escape."""
+
+    names: list[str]
+    points: list[FloatArray]  # one (N_i, 3) per escape, ground-relative ENU
+    prefix: FloatArray  # (M, 3)
+
+
+class Predictor:
+    """Predicts the nominal prefix and the escapes from a snapshot."""
+
+    def __init__(self, model: FixedWingModel, params: SafetyParams) -> None:
+        self.model = model
+        self.params = params
+        self.dt = 0.1
+
+    def predict(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
+                climb_left_s: float | None = None) -> Prediction:
+        """Trajectories (ENU, wind drift included) of: the nominal reference for
+        ``nominal_horizon_s`` (``nominal`` = (heading, vrate); None: no prefix),
+        then each escape. ``climb_left_s`` overrides the straight time of ``climb``
+        (an escape already in progress)."""
+        m, p = self.model, self.params
+        v = max(snap.airspeed_mps, 1.0)
+        vl = m.vrate_limit_mps
+        tau = m.vrate_time_constant_s
+        lat = _Lateral(0.0, 0.0, snap.heading_rad, snap.bank_rad)
+        t0, z0, w0 = 0.0, float(snap.position_m[2]), snap.vrate_mps
+        prefix_t: list[float] = []
+        prefix_xy: list[tuple[float, float]] = []
+        if nominal is not None and p.nominal_horizon_s > 0.0:
+            heading, vrate = nominal
+            vrate = max(-vl, min(vl, vrate))
+            vh = math.sqrt(max(v * v - vrate * vrate, 0.0))
+            t0 = track_heading(m, lat, v, vh, heading, 0.0, p.nominal_horizon_s, self.dt, prefix_t, prefix_xy, 0.0,
+                               min(p.sample_s, p.nominal_horizon_s))
+            tp = np.array(prefix_t)
+            zp, wp = _vertical(z0, w0, vrate, tau, tp)
+            prefix = np.column_stack((np.array(prefix_xy).reshape(-1, 2), zp))
+            z0, w0 = float(zp[-1]), float(wp[-1])
+        else:
+            prefix = np.zeros((0, 3))
+        names: list[str] = []
+        trajs: list[tuple[FloatArray, FloatArray, FloatArray, float, float]] = []  # t, x, y, vrate target, t_start
+        vh_level, vh_climb = v, math.sqrt(max(v * v - vl * vl, 0.0))
+        scale = vh_climb / vh_level  # the heading history does not depend on the horizontal speed
+        roll_in = 3.0  # s: at most; any bank reaches ±φ_max in this (60° at 45°/s plus the lag)
+        for name, turn in (("hard_left", -1.0), ("hard_right", 1.0)):
+            s = _Lateral(lat.x, lat.y, lat.heading, lat.bank)
+            tl: list[float] = []
+            xy: list[tuple[float, float]] = []
+            t1 = track_heading(m, s, v, vh_level, None, turn, roll_in, self.dt, tl, xy, t0, p.sample_s, True)
+            ts, xs, ys = _settled_turn(m, s, v, vh_level, turn, t1, p.sample_s)
+            tt = np.concatenate((tl, ts))
+            xx = np.concatenate((np.array(xy)[:, 0], xs)) - lat.x
+            yy = np.concatenate((np.array(xy)[:, 1], ys)) - lat.y
+            names.append(name)
+            trajs.append((tt, lat.x + xx, lat.y + yy, 0.0, t0))
+            names.append("climb" + name[4:])
+            trajs.append((tt, lat.x + scale * xx, lat.y + scale * yy, vl, t0))
+        straight = p.climb_straight_s if climb_left_s is None else max(climb_left_s, 0.0)
+        s = _Lateral(lat.x, lat.y, lat.heading, lat.bank)
+        tl, xy = [], []
+        t1 = t0
+        if straight > 0.0:
+            hold = lat.heading
+            t1 = track_heading(m, s, v, vh_climb, hold, 0.0, straight, self.dt, tl, xy, t0, p.sample_s, True)
+            rest = t0 + straight - t1
+            if rest > 1e-9:  # settled on the heading: straight on for the rest
+                k = np.arange(1, math.ceil(rest / p.sample_s - 1e-9) + 1) * p.sample_s
+                tl += list(t1 + k)
+                xy += list(zip(s.x + vh_climb * math.sin(s.heading) * k, s.y + vh_climb * math.cos(s.heading) * k,
+                               strict=True))
+                s.x, s.y = xy[-1]
+                t1 = tl[-1]
+        for turn in (-1.0, 1.0):
+            s2 = _Lateral(s.x, s.y, s.heading, s.bank)
+            tl2, xy2 = list(tl), list(xy)
+            t2 = track_heading(m, s2, v, vh_climb, None, turn, roll_in, self.dt, tl2, xy2, t1, p.sample_s, True)
+            ts, xs, ys = _settled_turn(m, s2, v, vh_climb, turn, t2, p.sample_s)
+            names.append("climb")
+            trajs.append((np.concatenate((tl2, ts)), np.concatenate((np.array(xy2)[:, 0], xs)),
+                          np.concatenate((np.array(xy2)[:, 1], ys)), vl, t0))
+        wind_xy = np.asarray(wind, dtype=float)[:2]
+        origin = np.asarray(snap.position_m, dtype=float)
+        points = []
+        for t, x, y, target, ts0 in trajs:
+            z, _ = _vertical(z0, w0, target, tau, t - ts0)
+            points.append(np.column_stack((origin[0] + x + wind_xy[0] * t, origin[1] + y + wind_xy[1] * t, z)))
+        if len(prefix):
+            tp = np.array(prefix_t)
+            prefix = np.column_stack((origin[0] + prefix[:, 0] + wind_xy[0] * tp,
+                                      origin[1] + prefix[:, 1] + wind_xy[1] * tp, prefix[:, 2]))
+        return Prediction(names, points, prefix)
+
+
+# -- the monitor ------------------------------------------------------------------------------------
+
+
+@dataclass
+class SafetyCounters:
+    checks: int = 0
+    emergencies: int = 0  # escapes started from the nominal
+    switches: int = 0  # escape changed during an emergency
+    no_clear_escape: int = 0  # checks where no escape kept the margin (the best was flown anyway)
+    escape_steps: dict[str, int] = field(default_factory=dict)
+
+
+class SafetyMonitor:
+    """The gatekeeper: see the module docstring."""
+
+    def __init__(self, params: SafetyParams | None = None, model: FixedWingModel | None = None) -> None:
+        self.params = params or SafetyParams()
+        self.model = model or self.params.model or FixedWingModel()
+        self.predictor = Predictor(self.model, self.params)
+        self.manoeuvre = ""
+        self.counters = SafetyCounters()
+        self._boxes_key: tuple[Box, ...] | None = None
+        self._arrays = BoxArrays([])
+        self._release_since: float | None = None
+        self._escape_start_t = 0.0
+        self._escape_heading = 0.0
+        self._wind = np.zeros(3)
+        self._wind_t: float | None = None
+        self._climb_turn = "climb_left"
+
+    # wind: the mean drift, from ground velocity minus air velocity, smoothed over ~5 s
+    def _update_wind(self, t: float, snap: Snapshot) -> None:
+        if snap.ground_velocity_mps is None:
+            return
+        w = np.asarray(snap.ground_velocity_mps, dtype=float) - snap.air_velocity()
+        w[2] = 0.0
+        if self._wind_t is None:
+            self._wind = w
+        else:
+            a = min(1.0, max(t - self._wind_t, 0.0) / 5.0)
+            self._wind = self._wind + a * (w - self._wind)
+        self._wind_t = t
+
+    @property
+    def wind(self) -> FloatArray:
+        return self._wind.copy()
+
+    def _set_boxes(self, boxes: Sequence[Box]) -> None:
+        key = tuple(boxes)
+        if key != self._boxes_key:
+            self._boxes_key = key
+            self._arrays = BoxArrays(boxes, self.model.wingspan_m)
+
+    def escape_clearances(self, snap: Snapshot, nominal: tuple[float, float] | None,
+                          climb_left_s: float | None = None) -> tuple[float, dict[str, float]]:
+        """Clearance (beyond the expanded known boxes) of the nominal prefix and
+        of each escape after it (the best of ``climb``'s two circles)."""
+        pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s)
+        sizes = [len(p) for p in pred.points]
+        allpts = np.concatenate([pred.prefix, *pred.points])
+        d = self._arrays.clearance(allpts)
+        n0 = len(pred.prefix)
+        prefix_clear = float(d[:n0].min()) if n0 else float(self._arrays.clearance(
+            np.asarray(snap.position_m, dtype=float)[None])[0])
+        mins = np.minimum.reduceat(d[n0:], np.cumsum([0, *sizes[:-1]]))
+        out: dict[str, float] = {}
+        for name, c in zip(pred.names, mins, strict=True):
+            out[name] = max(out.get(name, -math.inf), min(float(c), prefix_clear))
+        return prefix_clear, out
+
+    def _escape_command(self, name: str, snap: Snapshot, t: float, airspeed: float) -> tuple[float, float, float]:
+        vl = self.model.vrate_limit_mps
+        if name == "climb" and t - self._escape_start_t < self.params.climb_straight_s:
+            return self._escape_heading, vl, airspeed
+        if name == "climb":  # the straight part is over: turn to the clearer side, chosen at entry
+            name = self._climb_turn
+        turn = -1.0 if name.endswith("left") else 1.0
+        vrate = vl if name.startswith("climb") else 0.0
+        return (snap.heading_rad + turn * 0.5 * math.pi) % TWO_PI, vrate, airspeed
+
+    def _climb_side(self, snap: Snapshot, straight_s: float) -> str:
+        """Which way the ``climb`` escape turns after its straight part: the clearer circle."""
+        pred = self.predictor.predict(snap, self._wind, None, straight_s)
+        left, right = (float(self._arrays.clearance(p).min()) for p in pred.points[-2:])
+        return "climb_left" if left >= right else "climb_right"
+
+    def step(self, t: float, snap: Snapshot, nominal: tuple[float, float, float], boxes: Sequence[Box]) -> Decision:
+        """One guidance step: ``nominal`` = (heading, vrate, airspeed) from the field."""
+        p = self.params
+        heading, vrate, airspeed = nominal
+        self._update_wind(t, snap)
+        self._set_boxes(boxes)
+        self.counters.checks += 1
+        if not p.enabled or not self._arrays.n:
+            return self._nominal(nominal, "no known obstacle" if p.enabled else "monitor off")
+        escaping = bool(self.manoeuvre)
+        need = p.margin_m + (p.release_margin_m if escaping else 0.0)
+        _, after = self.escape_clearances(snap, (heading, vrate))
+        best_after = max(after.values())
+        if best_after >= need:
+            if not escaping:
+                return Decision(heading, vrate, airspeed, "", None, best_after)
+            if self._release_since is None:
+                self._release_since = t
+            if t - self._release_since >= p.release_s - 1e-9:
+                return self._nominal(nominal, f"nominal reference leaves an escape with {best_after:.1f} m")
+        else:
+            self._release_since = None
+        # an escape flies: keep the current one while it holds, else the clearest
+        if self.manoeuvre == "climb" and t - self._escape_start_t >= p.climb_straight_s:
+            self.manoeuvre = self._climb_turn  # its straight part is over: it is that climbing circle now
+        left_s = max(p.climb_straight_s - (t - self._escape_start_t), 0.0) if self.manoeuvre == "climb" else None
+        _, now = self.escape_clearances(snap, None, left_s)
+        best = max(now, key=lambda k: now[k])
+        event = None
+        if not escaping:
+            self._start(best, t, snap)
+            self.counters.emergencies += 1
+            event = SafetyEvent("emergency", best, f"nominal reference leaves no escape with {p.margin_m:g} m "
+                                f"(best after {p.nominal_horizon_s:g} s: {best_after:.1f} m); escape keeps "
+                                f"{now[best]:.1f} m", "alarm")
+        elif now[self.manoeuvre] < p.margin_m and now[best] > now[self.manoeuvre] + p.switch_margin_m:
+            old = self.manoeuvre
+            self._start(best, t, snap)
+            self.counters.switches += 1
+            event = SafetyEvent("emergency", best, f"{old} keeps only {now[old]:.1f} m: {best} keeps {now[best]:.1f} m",
+                                "alarm")
+        if now[self.manoeuvre] < p.margin_m:
+            self.counters.no_clear_escape += 1
+        self.counters.escape_steps[self.manoeuvre] = self.counters.escape_steps.get(self.manoeuvre, 0) + 1
+        h, w, a = self._escape_command(self.manoeuvre, snap, t, airspeed)
+        return Decision(h, w, a, self.manoeuvre, event, now[self.manoeuvre])
+
+    def _start(self, name: str, t: float, snap: Snapshot) -> None:
+        self.manoeuvre = name
+        self._escape_start_t = t
+        self._escape_heading = snap.heading_rad % TWO_PI
+        self._release_since = None
+        if name == "climb":
+            self._climb_turn = self._climb_side(snap, self.params.climb_straight_s)
+
+    def _nominal(self, nominal: tuple[float, float, float], why: str) -> Decision:
+        event = None
+        if self.manoeuvre:
+            event = SafetyEvent("emergency_cleared", "", f"back to the field after {self.manoeuvre}: {why}", "info")
+        self.manoeuvre = ""
+        self._release_since = None
+        return Decision(*nominal, "", event)

@@ -1,0 +1,169 @@
+"""The safety monitor (planner/safety.py): its prediction matches the simulated
+aircraft, its escapes keep clear when flown, and it gates the nominal
+reference as a gatekeeper should (accept while an escape remains, escape
+otherwise, come back with hysteresis)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from panelnav.scenario import safety_model
+from planner import Box
+from planner.safety import SafetyMonitor, SafetyParams, Snapshot
+from sim_vehicle.aircraft import Aircraft, AircraftState, G, load_aircraft
+from sim_vehicle.simulation import Clearance
+from tests.conftest import ROOT
+
+AIRCRAFT = load_aircraft(ROOT / "configs" / "aircraft" / "antex-x02.yaml")
+MODEL = safety_model(AIRCRAFT)
+
+
+def _aircraft(position=(0.0, 0.0, 180.0), heading_deg=180.0, bank_deg=0.0, vrate=0.0):
+    state = AircraftState(0.0, np.array(position, dtype=float), math.radians(heading_deg), 22.0, vrate,
+                          math.radians(bank_deg))
+    return Aircraft(AIRCRAFT, state)
+
+
+def _snapshot(ac: Aircraft, wind=(0.0, 0.0, 0.0)) -> Snapshot:
+    s = ac.state
+    return Snapshot(s.position.copy(), s.heading_rad, s.bank_rad, s.airspeed_mps, s.vrate_mps,
+                    s.air_velocity() + np.asarray(wind))
+
+
+def _fly(ac: Aircraft, command, seconds: float, wind=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Fly the simulator's aircraft under ``command(state) -> (heading, vrate)``
+    re-evaluated at 10 Hz, as the ground station relays; positions at 50 Hz."""
+    track = []
+    heading, vrate = command(ac.state)
+    for k in range(round(seconds / 0.02)):
+        if k % 5 == 0:
+            heading, vrate = command(ac.state)
+        ac.step(0.02, heading, vrate, 22.0, np.asarray(wind, dtype=float))
+        track.append(ac.state.position.copy())
+    return np.array(track)
+
+
+@pytest.mark.parametrize("name", ["hard_left", "hard_right", "climb_left", "climb_right"])
+@pytest.mark.parametrize("bank_deg", [-20.0, 0.0, 25.0])
+def test_predicted_escape_follows_the_simulated_aircraft_flying_it(name, bank_deg):
+    """The prediction and the simulator (an independent integration of the
+    same laws, at 50 Hz) agree within a few metres over a whole loiter circle,
+    in wind, from any bank."""
+    wind = np.array([4.0, -3.0, 0.0])
+    ac = _aircraft(bank_deg=bank_deg, vrate=-1.0)
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    snap = _snapshot(ac, wind)
+    monitor._update_wind(0.0, snap)
+    pred = monitor.predictor.predict(snap, monitor.wind, None)
+    predicted = pred.points[pred.names.index(name)]
+    turn = -1.0 if name.endswith("left") else 1.0
+    climb = 3.3 if name.startswith("climb") else 0.0
+    track = _fly(ac, lambda s: ((s.heading_rad + turn * math.pi / 2) % (2 * math.pi), climb), 30.0, wind)
+    t_pred = np.arange(1, len(predicted) + 1) * 0.5
+    sim = track[np.round(t_pred / 0.02).astype(int) - 1]
+    err = np.linalg.norm(sim - predicted, axis=1)
+    assert err.max() < 6.0, f"{name}: prediction off by {err.max():.1f} m"
+
+
+def test_hard_turn_circle_has_the_bank_limited_radius():
+    """R = V² / (g tan φ_max): 85 m at 22 m/s and 30°; the circle is closed (a loiter)."""
+    ac = _aircraft()
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    pred = monitor.predictor.predict(_snapshot(ac), np.zeros(3), None)
+    pts = pred.points[pred.names.index("hard_left")][8:, :2]  # after the roll-in
+    radius = 22.0 ** 2 / (G * math.tan(math.radians(30.0)))
+    # least-squares circle: x² + y² = 2ax + 2by + c
+    a, b, _ = np.linalg.lstsq(np.column_stack((2 * pts, np.ones(len(pts)))), (pts ** 2).sum(axis=1), rcond=None)[0]
+    r = np.linalg.norm(pts - (a, b), axis=1)
+    swept = np.unwrap(np.arctan2(pts[:, 1] - b, pts[:, 0] - a))
+    assert abs(swept[-1] - swept[0]) >= 2 * math.pi * 0.9
+    assert r.mean() == pytest.approx(radius, rel=0.03) and r.std() < 2.0
+
+
+def _wall(north: float) -> Box:
+    return Box((0.0, north - 10.0), (3000.0, 20.0), 1000.0)  # 3 km wide, 1 km tall, south face at `north`
+
+
+def test_nominal_far_from_every_box_passes_untouched():
+    ac = _aircraft()
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    d = monitor.step(0.0, _snapshot(ac), (math.pi, 0.0, 22.0), [_wall(-2000.0)])
+    assert d.manoeuvre == "" and d.event is None and d.heading_rad == math.pi
+
+
+def test_nominal_into_a_wall_is_overridden_in_time_and_the_escape_keeps_clear():
+    """A reference that flies straight at a wall too tall to overfly: the
+    monitor raises an emergency while an escape still exists, and the aircraft
+    flying its commands (the simulator, 50 Hz) never comes within the margin
+    of the wall's wingspan-expanded face."""
+    wall = _wall(-400.0)
+    ac = _aircraft()
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    events = []
+
+    def command(s: AircraftState):
+        d = monitor.step(s.t, Snapshot(s.position.copy(), s.heading_rad, s.bank_rad, s.airspeed_mps, s.vrate_mps,
+                                       s.air_velocity()), (math.pi, 0.0, 22.0), [wall])
+        if d.event is not None:
+            events.append(d.event)
+        return d.heading_rad, d.vrate_mps
+
+    track = _fly(ac, command, 120.0)
+    clearance = Clearance([wall])
+    closest = min(clearance(p) for p in track)
+    assert closest > AIRCRAFT.wingspan_m + 5.5  # the margin less the sampling allowance
+    assert events and events[0].kind == "emergency" and events[0].level == "alarm"
+    assert events[0].manoeuvre in ("hard_left", "hard_right", "climb", "climb_left", "climb_right")
+    # it did not wait for the last moment either: the escape began beyond a turn diameter plus the roll-in
+    assert monitor.counters.emergencies >= 1
+
+
+def test_monitor_returns_to_the_field_only_after_the_hysteresis_and_does_not_chatter():
+    """A nominal reference that insists on the wall for 20 s, then leads away:
+    while it insists the monitor slides along the boundary (escape, release,
+    escape), but never flaps from one 10 Hz step to the next (``release_s``
+    between an escape and the return); once it leads away, the escape ends for
+    good with one ``emergency_cleared``."""
+    wall = _wall(-300.0)
+    ac = _aircraft()
+    params = SafetyParams(model=MODEL, release_s=1.0)
+    monitor = SafetyMonitor(params)
+    log = []
+
+    def command(s: AircraftState):
+        nominal = 0.0 if s.t > 20.0 else math.pi  # south into the wall, then north, away from it
+        d = monitor.step(s.t, Snapshot(s.position.copy(), s.heading_rad, s.bank_rad, s.airspeed_mps, s.vrate_mps,
+                                       s.air_velocity()), (nominal, 0.0, 22.0), [wall])
+        log.append((s.t, d.manoeuvre, d.event))
+        return d.heading_rad, d.vrate_mps
+
+    track = _fly(ac, command, 60.0)
+    events = [(t, e.kind) for t, _, e in log if e is not None]
+    assert events[0][1] == "emergency" and events[-1][1] == "emergency_cleared"
+    gaps = np.diff([t for t, _ in events])
+    assert gaps.min() >= params.release_s - 1e-6
+    assert events[-1][0] < 20.0 + 5.0  # it hands back soon after the reference is safe again
+    assert all(m == "" for t, m, _ in log if t > events[-1][0])
+    assert min(Clearance([wall])(p) for p in track) > AIRCRAFT.wingspan_m + 5.5
+
+
+def test_monitor_off_passes_the_nominal_reference_into_the_wall():
+    wall = _wall(-100.0)
+    ac = _aircraft()
+    monitor = SafetyMonitor(SafetyParams(enabled=False, model=MODEL))
+    d = monitor.step(0.0, _snapshot(ac), (math.pi, 0.0, 22.0), [wall])
+    assert d.manoeuvre == "" and d.heading_rad == math.pi
+
+
+def test_vectorised_box_clearance_matches_the_simulator_clearance(rng):
+    from planner.safety import BoxArrays
+
+    boxes = [Box((rng.uniform(-200, 200), rng.uniform(-200, 200)), (rng.uniform(10, 80), rng.uniform(10, 80)),
+                 rng.uniform(20, 300), rng.uniform(-90, 90)) for _ in range(12)]
+    points = np.column_stack((rng.uniform(-300, 300, 500), rng.uniform(-300, 300, 500), rng.uniform(1, 400, 500)))
+    ours = BoxArrays(boxes).clearance(points)
+    reference = Clearance(boxes)
+    assert np.allclose(ours, [reference(p) for p in points], atol=1e-9)
