@@ -9,6 +9,10 @@
   safe hold (current heading, level, cruise airspeed) at 10 Hz and raises an
   alarm. Policy back: guidance resumes automatically once the planner is alive
   and its guidance is fresh again (an "info" event says so).
+- Emergency: the planner's safety monitor announces an escape manoeuvre with an
+  ``emergency`` event; the station shows it in status (``emergency``) and
+  as an alarm. Its guidance passes like any other in AUTO, so a pilot
+  takeover overrides an escape at once.
 - Queryables under ``panelnav/<vehicle>/gs/``: status, takeover, pilot,
   release, goal; JSON in, JSON out.
 """
@@ -46,6 +50,7 @@ class GroundStationService(Service):
         self.alive: dict[str, bool] = {}
         self.holding = False
         self.alarms: list[str] = []
+        self.emergency: dict[str, Any] | None = None  # the planner's safety monitor, while it flies an escape
         self.last_command: Command | None = None
         self._last_command_t = -math.inf
         self._seq = 0
@@ -58,6 +63,7 @@ class GroundStationService(Service):
         self.subs = [
             Subscriber(session, self.keys.state, State, self._on_state, self.vehicle),
             Subscriber(session, self.keys.guidance, Guidance, self._on_guidance, self.vehicle),
+            Subscriber(session, self.keys.events, Event, self._on_event, self.vehicle),
         ]
         self._alive_sub = session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True)
         self._queryables = [session.declare_queryable(self.keys.gs(verb), self._make_handler(verb))
@@ -71,6 +77,15 @@ class GroundStationService(Service):
     def _on_state(self, m: State) -> None:
         with self._lock:
             self.state = m
+
+    def _on_event(self, m: Event) -> None:
+        """The planner's safety monitor: an escape manoeuvre is an alarm, shown in status."""
+        with self._lock:
+            if m.kind == "emergency":
+                self.emergency = {"since_t_s": round(m.t, 2), "detail": m.detail}
+                self.alarms.append(f"t={m.t:.1f}s emergency: {m.detail}")
+            elif m.kind == "emergency_cleared":
+                self.emergency = None
 
     def _on_guidance(self, m: Guidance) -> None:
         with self._lock:
@@ -185,6 +200,7 @@ class GroundStationService(Service):
                     "altitude_m": round(st.position_m[2], 1), "airspeed_mps": round(st.airspeed_mps, 1),
                     "heading_deg": round(math.degrees(st.heading_rad), 1)},
                 "alarms": self.alarms[-10:],
+                "emergency": self.emergency,
             }
 
     def _q_takeover(self, args: dict[str, Any]) -> dict[str, Any]:

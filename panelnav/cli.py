@@ -174,7 +174,9 @@ def _bus(args: argparse.Namespace, role: str):
 def _format_gs(verb: str, reply: dict) -> str:
     if verb != "status":
         return " ".join(f"{k}: {v}" for k, v in reply.items() if k != "ok")
-    lines = [f"mode {reply['mode']}" + ("  (HOLDING: planner lost)" if reply.get("holding") else "")]
+    lines = [f"mode {reply['mode']}" + ("  (HOLDING: planner lost)" if reply.get("holding") else "")
+             + (f"  (EMERGENCY since t {reply['emergency']['since_t_s']} s: {reply['emergency']['detail']})"
+                if reply.get("emergency") else "")]
     lines.append("links: " + ", ".join(f"{k} {v}" for k, v in reply["links"].items()))
     if reply.get("vehicle"):
         v = reply["vehicle"]

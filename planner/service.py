@@ -2,7 +2,10 @@
 
 Thin: it feeds `Detections` to the core's local map, and on the freshest
 `State` (never a queue of old ones) publishes `Guidance` at the guidance rate
-of vehicle time, and the known boxes at 1 Hz. A new `Goal` replaces the
+of vehicle time, and the known boxes at 1 Hz. The safety monitor
+(`planner.safety`) gates every guidance exactly as in `panelnav fly`; when it
+starts, changes or ends an escape manoeuvre it publishes an `Event`
+(``emergency``, level alarm, detail "manoeuvre: reason"; ``emergency_cleared``). A new `Goal` replaces the
 mission's goals. With ``lockstep`` (the vehicle waits for each answer, see
 `sim_vehicle.service`) the scans up to the state's time are folded in before
 the guidance, as `panelnav fly` does; without it guidance goes first, so the
@@ -22,9 +25,10 @@ import zenoh
 from numpy.typing import NDArray
 
 from bridge.bus import BusConfig, Publisher, Subscriber
-from bridge.messages import BoxSpec, Detections, Goal, Guidance, KnownBoxes, State
+from bridge.messages import BoxSpec, Detections, Event, Goal, Guidance, KnownBoxes, State
 from bridge.service import Service
 from planner.mission import AvoidancePlanner
+from planner.safety import Snapshot
 
 SCAN_WAIT_S = 0.5
 REANSWER_S = 0.5
@@ -77,6 +81,7 @@ class PlannerService(Service):
     def setup(self, session: zenoh.Session) -> None:
         self.pub_guidance = Publisher(session, self.keys.guidance, reliable=True)
         self.pub_map = Publisher(session, self.keys.map, reliable=True)
+        self.pub_events = Publisher(session, self.keys.events, reliable=True)
         self.subs = [
             Subscriber(session, self.keys.state, State, self._on_state, self.vehicle),
             Subscriber(session, self.keys.detections, Detections, self._on_detections, self.vehicle),
@@ -153,7 +158,14 @@ class PlannerService(Service):
     def _publish_guidance(self, state: State) -> None:
         self._last_position = state.position_m
         self._answered_t, self._answered_wall = state.t, time.monotonic()
-        g = self.planner.guidance(state.t, state.position_m, state.velocity_mps, refresh=self.lockstep)
+        aircraft = Snapshot(np.array(state.position_m), state.heading_rad, state.bank_rad, state.airspeed_mps,
+                            state.vrate_mps, np.array(state.velocity_mps))
+        g = self.planner.guidance(state.t, state.position_m, state.velocity_mps, refresh=self.lockstep,
+                                  aircraft=aircraft)
+        if g.event is not None:  # the safety monitor started, changed or ended an escape
+            self._seq += 1
+            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._seq, t=state.t, kind=g.event.kind,
+                                          detail=g.event.detail, level=g.event.level))
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,
                                            vrate_mps=g.vrate_mps, airspeed_mps=g.airspeed_mps,

@@ -37,7 +37,8 @@ def test_up_in_lockstep_flies_each_paper_set_like_fly(tmp_path, name):
     """Issue 4: same outcome and path length within 5 % of `fly`, at --speedup 10."""
     path = str(SCENARIOS / f"{name}.yaml")
     summary = run_up(path, speedup=10.0, out=str(tmp_path / "up"), port=free_port(), status=False)
-    reference = fly(load_scenario(path)).summary
+    fly_result = fly(load_scenario(path))
+    reference = fly_result.summary
     assert summary["lockstep"] is True
     for key in ("reached_goal", "collisions"):
         assert summary[key] == reference[key]
@@ -51,6 +52,24 @@ def test_up_in_lockstep_flies_each_paper_set_like_fly(tmp_path, name):
     assert len(mcap_columns["t_s"]) > 100 and np.all(np.isfinite(mcap_columns["up_m"]))
     columns, _, _ = read_flight(tmp_path / "up")
     assert np.all(np.diff(columns["t_s"]) > 0)
+    # the planner process runs the same safety monitor as `fly`: the same escapes, announced on the bus
+    fly_escapes = [e["manoeuvre"] for e in fly_result.events if e["kind"] == "emergency"]
+    assert _bus_escapes(tmp_path / "up" / "flight.mcap") == fly_escapes
+
+
+def _bus_escapes(mcap_path) -> list[str]:
+    import json
+
+    from mcap.reader import make_reader
+
+    escapes = []
+    with open(mcap_path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages():
+            data = json.loads(message.data)
+            if channel.topic.endswith("/events") and data["kind"] == "emergency":
+                assert data["level"] == "alarm"
+                escapes.append(data["detail"].split(":", 1)[0])
+    return escapes
 
 
 @pytest.fixture
