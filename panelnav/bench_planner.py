@@ -158,7 +158,37 @@ def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
                 case["quadrature_entry_s"] = entry
                 case["quadrature_matrix_s_estimated"] = entry * len(field.panels) * (len(field.panels) - 1)
             cases.append(case)
-    return {"cases": cases, "backend": "numba", "machine_note": "best of repeats; 1-point velocity is a mean"}
+    return {"cases": cases, "safety": _safety_bench(), "backend": "numba",
+            "machine_note": "best of repeats; 1-point velocity and the monitor's step are means"}
+
+
+def _safety_bench() -> list[dict[str, Any]]:
+    """The safety monitor's check per guidance step (`planner.safety`), with 10 and
+    50 known boxes, next to the field's own evaluation (1 point) in this run:
+    while the nominal flies (one prediction: prefix + escapes) and during an
+    escape (two: the nominal's check for the return, and the escapes from now)."""
+    from planner.safety import SafetyMonitor, Snapshot
+
+    out = []
+    for n in (10, 50):
+        boxes, start, goal = bench_boxes(n)
+        field = PotentialField.solve(boxes, start, goal)
+        probe = np.array([[5.0, -150.0, 185.0]])
+        field_1pt = _mean(lambda f=field, q=probe: f.velocity(q))
+        snap = Snapshot(start, math.pi, 0.0, 22.0, 0.0, np.array([0.0, -22.0, 0.0]))
+        nominal = (math.pi, 0.0, 22.0)
+        monitor = SafetyMonitor()
+        monitor.step(0.0, snap, nominal, boxes)
+        monitor.manoeuvre = ""
+        nominal_s = _mean(lambda m=monitor, b=boxes, s=snap, u=nominal: (m.step(0.0, s, u, b),
+                                                                         setattr(m, "manoeuvre", "")))
+        escaping = SafetyMonitor()
+        escaping.manoeuvre = "climb_left"
+        escape_s = _mean(lambda m=escaping, b=boxes, s=snap, u=nominal: (m.step(0.0, s, u, b),
+                                                                         setattr(m, "manoeuvre", "climb_left")))
+        out.append({"boxes": n, "monitor_nominal_s": nominal_s, "monitor_escape_s": escape_s,
+                    "field_velocity_1pt_s": field_1pt})
+    return out
 
 
 def _fmt(seconds: float) -> str:
@@ -192,4 +222,12 @@ def format_results(results: dict[str, Any]) -> str:
                      f"velocity 1 pt {vs('python_velocity_1pt_s', 'velocity_1pt_s')}")
         lines.append(f"    quadrature: {_fmt(c['quadrature_entry_s'])} per entry, P matrix "
                      f"~{vs('quadrature_matrix_s_estimated', 'matrix_s')} (scaled from a sample)")
+    if results.get("safety"):
+        lines.append("")
+        lines.append("safety monitor, per guidance step (budget 2 ms at 50 boxes; x = monitor / field 1-pt velocity):")
+        for c in results["safety"]:
+            f = c["field_velocity_1pt_s"]
+            lines.append(f"  {c['boxes']:>3} boxes: nominal flying {_fmt(c['monitor_nominal_s'])} "
+                         f"(x{c['monitor_nominal_s'] / f:.0f}), escape flying {_fmt(c['monitor_escape_s'])} "
+                         f"(x{c['monitor_escape_s'] / f:.0f}); field velocity 1 pt {_fmt(f)}")
     return "\n".join(lines)

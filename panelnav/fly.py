@@ -94,9 +94,9 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             ground_velocity = vehicle.ground_velocity()
             g = planner.guidance(t, pos, ground_velocity, aircraft=Snapshot(
                 pos.copy(), state.heading_rad, state.bank_rad, state.airspeed_mps, state.vrate_mps, ground_velocity))
-            if g.event is not None:
-                result.events.append({"t_s": round(t, 3), "kind": g.event.kind, "level": g.event.level,
-                                      "manoeuvre": g.event.manoeuvre, "detail": g.event.detail})
+            for ev in [*planner.pop_events(), *([g.event] if g.event is not None else [])]:
+                result.events.append({"t_s": round(t, 3), "kind": ev.kind, "level": ev.level,
+                                      "manoeuvre": ev.manoeuvre, "detail": ev.detail})
             reached = g.complete
             out = relay.from_planner(g.heading_rad, g.vrate_mps, g.airspeed_mps)
             if out is not None:
@@ -133,6 +133,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
     result.summary = flight_summary(scenario, seed, reached, state.t, monitor, saturated_s) | {
         "field_solves": planner.solves,
         "field_solve_failures": planner.solve_failures,
+        "field_adaptations": planner.field_adaptations,
         "commands_rejected": vehicle.autopilot.rejected,
         "commands_dropped_by_relay": relay.dropped,
         "final_position_m": [round(float(v), 2) for v in state.position],

@@ -18,15 +18,16 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.errors import FieldError
+from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
 from planner.guidance import reference
 from planner.local_map import LocalMap, MapParams, ScanLike
@@ -42,6 +43,7 @@ class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     flow_anchor: Literal["leg_start", "current"] = "leg_start"
     lookahead_s: Annotated[float, msgspec.Meta(ge=0.0, le=30.0)] = 0.0
     safety: SafetyParams = msgspec.field(default_factory=SafetyParams)
+    adapt_field: bool = True  # a field for exactly the known boxes (see `AvoidancePlanner._solve_adapted`)
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,9 @@ class AvoidancePlanner:
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
         self.safety = SafetyMonitor(self.mission.safety)
+        self.field_valid = True
+        self.field_adaptations = 0
+        self.events: list[SafetyEvent] = []
 
     def set_goals(self, goals: Sequence[Sequence[float]]) -> None:
         """Replace the remaining goals (a new leg starts at the next guidance)."""
@@ -139,7 +144,8 @@ class AvoidancePlanner:
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
         if aircraft is None or self.complete:
             return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
-        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes)
+        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes,
+                             nominal_valid=self.field_valid or not boxes)
         return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
                         d.manoeuvre, d.event)
 
@@ -178,11 +184,96 @@ class AvoidancePlanner:
         if key == self._solved_key and self.field is not None:
             return
         self._solved_key = key
-        try:
-            self.field = PotentialField.solve(self._boxes, start, self.goal, self.field_params)
+        if not self.mission.adapt_field:  # today's rule: keep the last good field
+            try:
+                self.field = PotentialField.solve(self._boxes, start, self.goal, self.field_params)
+                self.solves += 1
+                self.field_valid = True
+            except FieldError:
+                self.solve_failures += 1
+                if self.field is None or not np.array_equal(self.field.goal, self.goal):
+                    self.field = PotentialField.solve([], start, self.goal, self.field_params)
+            return
+        field, note = self._solve_adapted(list(self._boxes), start, x)
+        if field is not None:
+            self.field, self.field_valid = field, True
             self.solves += 1
-        except FieldError:
-            self.solve_failures += 1
-            if self.field is None or not np.array_equal(self.field.goal, self.goal):
-                self.field = PotentialField.solve([], start, self.goal, self.field_params)
+            if note:
+                self.field_adaptations += 1
+                self.events.append(SafetyEvent("field_adapted", "", note, "warning"))
+            return
+        self.solve_failures += 1
+        self.field_valid = False  # no field for these boxes: the safety monitor flies an escape
+        self.events.append(SafetyEvent("field_invalid", "", note, "alarm"))
+        if self.field is None or not np.array_equal(self.field.goal, self.goal):
+            self.field = PotentialField.solve([], start, self.goal, self.field_params)
 
+    def _solve_adapted(self, boxes: list[Box], start: FloatArray, x: FloatArray) -> tuple[PotentialField | None, str]:
+        """A field for the known ``boxes``, adapting the parameters when the paper's
+        have none (``mission.adapt_field``). The rule, in order:
+
+        - the goal inside a known (expanded) box: that box is left out of the
+          field (the safety monitor still keeps clear of it);
+        - no outflow a > 0 (InfeasibleFieldError): a_max is linear in λ_g
+          (DESIGN.md: a_max = (AᵀP⁻¹W − λ_g)/(AᵀP⁻¹A), W linear in λ_g), so a
+          second solve at 2 α gives the line, and α is set to twice the root
+          (if a_max grows with α) or half of it (if it falls);
+        - no α > 0 at all (a_max < 0 even as λ_g → 0), or a singular P: the
+          box farthest from the aircraft is left out and the rule starts again.
+
+        Every adaptation is returned as a note (an event); the safety monitor
+        checks against every known box whatever the field was solved for.
+        None: no field even with one box (the monitor then flies an escape)."""
+        params = self.field_params
+        notes: list[str] = []
+        dropped = 0
+        while True:
+            result, note = self._solve_alpha(boxes, start, params)
+            if result is not None:
+                if dropped:
+                    notes.append(f"{dropped} farthest box(es) left out of the field")
+                return result, "; ".join(n for n in (*notes, note) if n)
+            if note.startswith("goal inside"):
+                index = int(note.split()[-1])
+                box = boxes.pop(index)
+                notes.append(f"goal inside the known box at ({box.center[0]:.0f}, {box.center[1]:.0f}): "
+                             "left out of the field")
+                continue
+            if len(boxes) <= 1:
+                return None, "; ".join((*notes, note))
+            far = int(np.argmax([np.hypot(*(np.asarray(b.center) - x[:2])) for b in boxes]))
+            boxes.pop(far)
+            dropped += 1
+
+    def _solve_alpha(self, boxes: list[Box], start: FloatArray, params: FieldParams) -> tuple[PotentialField | None,
+                                                                                               str]:
+        """Solve at the paper's α, else at the α the linear rule gives (see `_solve_adapted`)."""
+        try:
+            return PotentialField.solve(boxes, start, self.goal, params), ""
+        except GoalInsideObstacleError as exc:
+            return None, f"goal inside {exc.box_index}"
+        except InfeasibleFieldError as first:
+            alpha2 = 2.0 * params.alpha
+            try:
+                field = PotentialField.solve(boxes, start, self.goal, replace(params, alpha=alpha2))
+                return field, f"no outflow at alpha {params.alpha:g} (a_max {first.a_max:.3g}): alpha {alpha2:g}"
+            except InfeasibleFieldError as second:
+                slope = (second.a_max - first.a_max) / (alpha2 - params.alpha)
+                root = params.alpha - first.a_max / slope if slope != 0.0 else math.nan
+                alpha = 2.0 * root if slope > 0.0 else 0.5 * root
+                if not (math.isfinite(alpha) and alpha > 0.0):
+                    return None, f"no outflow for any alpha (a_max {first.a_max:.3g} at alpha {params.alpha:g})"
+                try:
+                    field = PotentialField.solve(boxes, start, self.goal, replace(params, alpha=alpha))
+                except FieldError as exc:
+                    return None, f"no field after adapting alpha to {alpha:.3g}: {exc}"
+                return field, f"no outflow at alpha {params.alpha:g} (a_max {first.a_max:.3g}): alpha {alpha:.3g}"
+            except FieldError as exc:
+                return None, f"no field at alpha {alpha2:g}: {exc}"
+        except FieldError as exc:
+            return None, f"no field for the known boxes: {exc}"
+
+    def pop_events(self) -> list[SafetyEvent]:
+        """Field events since the last call (adapted parameters, no valid field)."""
+        events, self.events = self.events, []
+        return events

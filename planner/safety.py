@@ -167,7 +167,12 @@ class BoxArrays:
         qx = np.maximum(np.abs(self.cos * de + self.sin * dn) - self.half[:, 0], 0.0)
         qy = np.maximum(np.abs(self.cos * dn - self.sin * de) - self.half[:, 1], 0.0)
         qz = np.maximum(points[:, 2:3] - self.top, 0.0)  # boxes stand on the ground: only the top counts
-        return np.sqrt(qx * qx + qy * qy + qz * qz).min(axis=1)
+        qx *= qx
+        qy *= qy
+        qx += qy
+        qz *= qz
+        qx += qz
+        return np.sqrt(qx.min(axis=1))
 
 
 # -- prediction -------------------------------------------------------------------------------------
@@ -269,10 +274,11 @@ class Predictor:
         self.dt = 0.1
 
     def predict(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
-                climb_left_s: float | None = None) -> Prediction:
+                climb_left_s: float | None = None, only: str | None = None) -> Prediction:
         """Trajectories (ENU, wind drift included) of: the nominal reference for
         ``nominal_horizon_s`` (``nominal`` = (heading, vrate); None: no prefix),
-        then each escape. ``climb_left_s`` overrides the straight time of ``climb``
+        then each escape (or only the one named ``only``). ``climb_left_s``
+        overrides the straight time of ``climb``
         (an escape already in progress)."""
         m, p = self.model, self.params
         v = max(snap.airspeed_mps, 1.0)
@@ -300,6 +306,8 @@ class Predictor:
         scale = vh_climb / vh_level  # the heading history does not depend on the horizontal speed
         roll_in = 3.0  # s: at most; any bank reaches ±φ_max in this (60° at 45°/s plus the lag)
         for name, turn in (("hard_left", -1.0), ("hard_right", 1.0)):
+            if only is not None and only not in (name, "climb" + name[4:]):
+                continue
             s = _Lateral(lat.x, lat.y, lat.heading, lat.bank)
             tl: list[float] = []
             xy: list[tuple[float, float]] = []
@@ -316,7 +324,8 @@ class Predictor:
         s = _Lateral(lat.x, lat.y, lat.heading, lat.bank)
         tl, xy = [], []
         t1 = t0
-        if straight > 0.0:
+        with_climb = only in (None, "climb")
+        if straight > 0.0 and with_climb:
             hold = lat.heading
             t1 = track_heading(m, s, v, vh_climb, hold, 0.0, straight, self.dt, tl, xy, t0, p.sample_s, True)
             rest = t0 + straight - t1
@@ -327,7 +336,7 @@ class Predictor:
                                strict=True))
                 s.x, s.y = xy[-1]
                 t1 = tl[-1]
-        for turn in (-1.0, 1.0):
+        for turn in (-1.0, 1.0) if with_climb else ():
             s2 = _Lateral(s.x, s.y, s.heading, s.bank)
             tl2, xy2 = list(tl), list(xy)
             t2 = track_heading(m, s2, v, vh_climb, None, turn, roll_in, self.dt, tl2, xy2, t1, p.sample_s, True)
@@ -402,10 +411,11 @@ class SafetyMonitor:
             self._arrays = BoxArrays(boxes, self.model.wingspan_m)
 
     def escape_clearances(self, snap: Snapshot, nominal: tuple[float, float] | None,
-                          climb_left_s: float | None = None) -> tuple[float, dict[str, float]]:
+                          climb_left_s: float | None = None, only: str | None = None) -> tuple[float, dict[str, float]]:
         """Clearance (beyond the expanded known boxes) of the nominal prefix and
-        of each escape after it (the best of ``climb``'s two circles)."""
-        pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s)
+        of each escape after it (the best of ``climb``'s two circles); with
+        ``only``, of that escape (and perhaps a few more)."""
+        pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s, only)
         sizes = [len(p) for p in pred.points]
         allpts = np.concatenate([pred.prefix, *pred.points])
         d = self._arrays.clearance(allpts)
@@ -434,8 +444,10 @@ class SafetyMonitor:
         left, right = (float(self._arrays.clearance(p).min()) for p in pred.points[-2:])
         return "climb_left" if left >= right else "climb_right"
 
-    def step(self, t: float, snap: Snapshot, nominal: tuple[float, float, float], boxes: Sequence[Box]) -> Decision:
-        """One guidance step: ``nominal`` = (heading, vrate, airspeed) from the field."""
+    def step(self, t: float, snap: Snapshot, nominal: tuple[float, float, float], boxes: Sequence[Box],
+             nominal_valid: bool = True) -> Decision:
+        """One guidance step: ``nominal`` = (heading, vrate, airspeed) from the field;
+        ``nominal_valid`` False (no field for the known boxes) fails the check."""
         p = self.params
         heading, vrate, airspeed = nominal
         self._update_wind(t, snap)
@@ -445,8 +457,11 @@ class SafetyMonitor:
             return self._nominal(nominal, "no known obstacle" if p.enabled else "monitor off")
         escaping = bool(self.manoeuvre)
         need = p.margin_m + (p.release_margin_m if escaping else 0.0)
-        _, after = self.escape_clearances(snap, (heading, vrate))
-        best_after = max(after.values())
+        if nominal_valid:
+            _, after = self.escape_clearances(snap, (heading, vrate))
+            best_after = max(after.values())
+        else:
+            best_after = -math.inf
         if best_after >= need:
             if not escaping:
                 return Decision(heading, vrate, airspeed, "", None, best_after)
@@ -460,15 +475,18 @@ class SafetyMonitor:
         if self.manoeuvre == "climb" and t - self._escape_start_t >= p.climb_straight_s:
             self.manoeuvre = self._climb_turn  # its straight part is over: it is that climbing circle now
         left_s = max(p.climb_straight_s - (t - self._escape_start_t), 0.0) if self.manoeuvre == "climb" else None
-        _, now = self.escape_clearances(snap, None, left_s)
+        _, now = self.escape_clearances(snap, None, left_s, self.manoeuvre or None)
+        if self.manoeuvre and now[self.manoeuvre] < p.margin_m:  # the one flying no longer holds: look at all
+            _, now = self.escape_clearances(snap, None, left_s)
         best = max(now, key=lambda k: now[k])
         event = None
         if not escaping:
             self._start(best, t, snap)
             self.counters.emergencies += 1
-            event = SafetyEvent("emergency", best, f"nominal reference leaves no escape with {p.margin_m:g} m "
-                                f"(best after {p.nominal_horizon_s:g} s: {best_after:.1f} m); escape keeps "
-                                f"{now[best]:.1f} m", "alarm")
+            why = (f"nominal reference leaves no escape with {p.margin_m:g} m (best after "
+                   f"{p.nominal_horizon_s:g} s: {best_after:.1f} m)" if nominal_valid
+                   else "no valid field for the known boxes")
+            event = SafetyEvent("emergency", best, f"{why}; escape keeps {now[best]:.1f} m", "alarm")
         elif now[self.manoeuvre] < p.margin_m and now[best] > now[self.manoeuvre] + p.switch_margin_m:
             old = self.manoeuvre
             self._start(best, t, snap)

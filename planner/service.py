@@ -162,10 +162,11 @@ class PlannerService(Service):
                             state.vrate_mps, np.array(state.velocity_mps))
         g = self.planner.guidance(state.t, state.position_m, state.velocity_mps, refresh=self.lockstep,
                                   aircraft=aircraft)
-        if g.event is not None:  # the safety monitor started, changed or ended an escape
+        # field events (adapted parameters, no field) and the safety monitor's (an escape starts, changes, ends)
+        for ev in [*self.planner.pop_events(), *([g.event] if g.event is not None else [])]:
             self._seq += 1
-            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._seq, t=state.t, kind=g.event.kind,
-                                          detail=g.event.detail, level=g.event.level))
+            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._seq, t=state.t, kind=ev.kind,
+                                          detail=ev.detail, level=ev.level))
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,
                                            vrate_mps=g.vrate_mps, airspeed_mps=g.airspeed_mps,

@@ -1,0 +1,68 @@
+"""Mission logic above the field (planner/mission.py): a field is only ever
+flown for the boxes that are known, with parameters adapted by a documented
+rule when the paper's have no positive outflow, and an event says so."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner import Box, FieldParams, InfeasibleFieldError, PotentialField
+from planner.mission import AvoidancePlanner
+
+START, GOAL = np.array([0.0, 0.0, 180.0]), np.array([0.0, -2000.0, 150.0])
+PARAMS = FieldParams(safety_ratio=0.9)
+
+
+def _boxes(specs):
+    return [Box(c, s, h, y) for c, s, h, y in specs]
+
+
+# two random fields (seeded search) where the paper's alpha = 100 leaves a_max < 0
+NEEDS_OTHER_ALPHA = _boxes([((269.7, -760.2), (25.8, 183.1), 545.6, 64.1),
+                            ((280.9, -611.1), (277.8, 165.2), 361.2, 32.4),
+                            ((173.0, -485.6), (98.5, 31.2), 380.3, 81.3), ((-36.5, -1168.6), (22.4, 88.1), 326.7, 21.6),
+                            ((-70.8, -1148.5), (23.3, 116.5), 490.4, 51.0)])
+NO_ALPHA = _boxes([((96.0, -635.1), (23.4, 247.1), 271.8, 39.2), ((37.4, -1163.8), (268.3, 79.4), 334.8, 15.1),
+                   ((69.7, -417.7), (267.1, 57.7), 382.4, 80.3), ((-179.8, -1002.3), (219.7, 226.7), 281.7, 57.5),
+                   ((101.4, -1076.3), (202.6, 181.7), 424.5, 46.0)])
+
+
+def _planner_with(boxes):
+    planner = AvoidancePlanner([GOAL], PARAMS)
+    planner._boxes, planner._leg_start = list(boxes), START.copy()
+    planner._ensure_field(START)
+    return planner
+
+
+def test_an_infeasible_field_is_re_solved_for_the_same_boxes_with_an_adapted_sink():
+    with pytest.raises(InfeasibleFieldError):
+        PotentialField.solve(NEEDS_OTHER_ALPHA, START, GOAL, PARAMS)
+    planner = _planner_with(NEEDS_OTHER_ALPHA)
+    events = planner.pop_events()
+    assert planner.field_valid and planner.field.boxes == tuple(NEEDS_OTHER_ALPHA)
+    assert planner.field.params.alpha != PARAMS.alpha and planner.field.a > 0
+    assert np.all(planner.field.normal_outflow() > 0)  # the flow leaves every panel of every known box
+    assert [e.kind for e in events] == ["field_adapted"] and "alpha" in events[0].detail
+
+
+def test_when_no_sink_strength_works_the_farthest_box_is_left_out_and_said_so():
+    planner = _planner_with(NO_ALPHA)
+    events = planner.pop_events()
+    assert planner.field_valid and planner.field.a > 0 and np.all(planner.field.normal_outflow() > 0)
+    left_out = set(NO_ALPHA) - set(planner.field.boxes)
+    assert len(left_out) >= 1
+    distance = [np.hypot(*(np.array(b.center) - START[:2])) for b in NO_ALPHA]
+    assert min(np.hypot(*(np.array(b.center) - START[:2])) for b in left_out) >= np.median(distance)
+    assert events and events[0].kind == "field_adapted" and "left out" in events[0].detail
+
+
+def test_with_adaptation_off_the_old_rule_keeps_the_last_field_and_counts_the_failure():
+    import msgspec
+
+    from planner.mission import MissionParams
+
+    planner = AvoidancePlanner([GOAL], PARAMS, mission=msgspec.structs.replace(MissionParams(), adapt_field=False))
+    planner._boxes, planner._leg_start = list(NEEDS_OTHER_ALPHA), START.copy()
+    planner._ensure_field(START)
+    assert planner.solve_failures == 1 and planner.field.boxes == ()
