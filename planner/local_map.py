@@ -65,6 +65,7 @@ class MapParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     unseen_top: Literal["sensor_top", "hit"] = "sensor_top"
     min_fill: float = 0.5  # split clusters that fill less of their rectangle (0 = never split)
     max_split_depth: int = 4
+    close_cells: int = 1  # gaps of up to 2·close_cells cells between occupied cells are closed (1 = one-cell gaps)
 
     def __post_init__(self) -> None:
         if not (self.cell_m > 0 and self.size_m >= 2 * self.cell_m):
@@ -174,8 +175,9 @@ class LocalMap:
         # its hits in cells that do not touch, and a gap in the map is a gap
         # the flow will try to fly through. Closed cells take the height of
         # their tallest neighbour.
-        occupied = ndimage.binary_closing(h > 0.0, structure=_EIGHT) | (h > 0.0)
-        h = np.where(h > 0.0, h, np.where(occupied, ndimage.maximum_filter(h, size=3), 0.0))
+        k = max(self.params.close_cells, 1)
+        occupied = ndimage.binary_closing(h > 0.0, structure=_EIGHT, iterations=k) | (h > 0.0)
+        h = np.where(h > 0.0, h, np.where(occupied, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
         labels, _ = ndimage.label(occupied, structure=_EIGHT)
         out: list[MapBox] = []
         for index, window in enumerate(ndimage.find_objects(labels), start=1):

@@ -95,6 +95,12 @@ class SafetyParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """the ``climb`` escape's straight part, before its climbing loiter circle"""
     sample_s: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 0.5
     """spacing of the clearance samples along each predicted trajectory"""
+    shadow_depth_m: NonNegative = 100.0
+    """a known box thinner than this (a face seen, its depth hidden behind it) is taken this deep, away
+    from the aircraft: the range finder cannot see behind a face (0 = the map's boxes as they are)"""
+    bridge_m: NonNegative = 20.0
+    """each known box is taken this much longer at both ends of its length: the map holds a face seen
+    at a distance as pieces with gaps between them, and an escape must not plan through those gaps"""
     model: FixedWingModel | None = None
     """the aircraft; None: filled from the scenario's aircraft file"""
 
@@ -173,6 +179,22 @@ class BoxArrays:
         qz *= qz
         qx += qz
         return np.sqrt(qx.min(axis=1))
+
+
+def shadowed(box: Box, viewer: FloatArray, depth_m: float) -> Box:
+    """``box`` with each footprint side shorter than ``depth_m`` extended to
+    ``depth_m`` on the side away from ``viewer`` (east, north): what may hide
+    behind a face the range finder has seen."""
+    length, width = box.size
+    if length >= depth_m and width >= depth_m:
+        return box
+    c, s_ = math.cos(math.radians(box.yaw_deg)), math.sin(math.radians(box.yaw_deg))
+    de, dn = viewer[0] - box.center[0], viewer[1] - box.center[1]
+    along, across = c * de + s_ * dn, -s_ * de + c * dn  # the viewer in the box frame
+    shift_l = 0.0 if length >= depth_m else -math.copysign((depth_m - length) / 2, along)
+    shift_w = 0.0 if width >= depth_m else -math.copysign((depth_m - width) / 2, across)
+    centre = (box.center[0] + c * shift_l - s_ * shift_w, box.center[1] + s_ * shift_l + c * shift_w)
+    return Box(centre, (max(length, depth_m), max(width, depth_m)), box.height, box.yaw_deg)
 
 
 # -- prediction -------------------------------------------------------------------------------------
@@ -404,8 +426,16 @@ class SafetyMonitor:
     def wind(self) -> FloatArray:
         return self._wind.copy()
 
-    def _set_boxes(self, boxes: Sequence[Box]) -> None:
+    def _set_boxes(self, boxes: Sequence[Box], position: FloatArray) -> None:
+        depth = self.params.shadow_depth_m
         key = tuple(boxes)
+        if depth > 0.0:
+            boxes = [shadowed(b, position, depth) for b in boxes]
+            key = tuple(boxes)
+        if self.params.bridge_m > 0.0:
+            bridge = 2.0 * self.params.bridge_m
+            boxes = [Box(b.center, (b.size[0] + bridge, b.size[1]), b.height, b.yaw_deg) for b in boxes]
+            key = tuple(boxes)
         if key != self._boxes_key:
             self._boxes_key = key
             self._arrays = BoxArrays(boxes, self.model.wingspan_m)
@@ -451,7 +481,7 @@ class SafetyMonitor:
         p = self.params
         heading, vrate, airspeed = nominal
         self._update_wind(t, snap)
-        self._set_boxes(boxes)
+        self._set_boxes(boxes, np.asarray(snap.position_m, dtype=float))
         self.counters.checks += 1
         if not p.enabled or not self._arrays.n:
             return self._nominal(nominal, "no known obstacle" if p.enabled else "monitor off")
