@@ -4,7 +4,9 @@ Seeded random missions (`panelnav.eval_fields`) are flown in-process
 (`panelnav.fly`) in parallel across cores. Every run gets an outcome —
 collision, stall, infeasible field, timeout or reached — the minimum
 clearance to the true obstacles, the minimum airspeed, the time and the path
-length relative to the straight line. A failed run also gets a first guess
+length relative to the straight line. A collision is classified avoidable or
+unavoidable at detection, with the map's footprint coverage of the hit box
+at contact (`panelnav.collision_analysis`). A failed run also gets a first guess
 at its cause, from the map at the moment of the first contact:
 - ``not in map``: no known box covered the point of contact;
 - ``height underestimated``: a known box covered it, but lower than the aircraft;
@@ -48,7 +50,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "unseen height = hit": {"map": {"unseen_top": "hit"}},
 }
 FIELDS = ("variant", "seed", "kind", "boxes", "outcome", "cause", "min_clearance_m", "min_airspeed_mps", "time_s",
-          "path_m", "straight_m", "path_ratio", "field_solve_failures", "emergencies", "escape_s")
+          "path_m", "straight_m", "path_ratio", "field_solve_failures", "emergencies", "escape_s", "avoidable",
+          "known_for_s", "coverage_at_contact")
 
 
 def _with(base: Any, overrides: dict[str, Any]) -> Any:
@@ -109,7 +112,13 @@ def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
            "straight_m": round(mission.straight_m, 2),
            "path_ratio": round(s["path_length_m"] / mission.straight_m, 4),
            "field_solve_failures": s["field_solve_failures"], "emergencies": s["safety"]["emergencies"],
-           "escape_s": s["safety"]["escape_s"]}
+           "escape_s": s["safety"]["escape_s"], "avoidable": "", "known_for_s": "", "coverage_at_contact": ""}
+    if outcome == "collision":
+        from panelnav.collision_analysis import analyse_collision
+
+        a = analyse_collision(result)
+        row |= {"avoidable": "yes" if a["avoidable"] else "no", "known_for_s": a["known_for_s"],
+                "coverage_at_contact": a["coverage_at_contact"]}
     return row
 
 
@@ -182,6 +191,10 @@ def _summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "path_ratio_p50": pct(ratio, 50) if ratio.size else None,
             "path_ratio_p95": pct(ratio, 95),
             "collision_causes": causes, "by_kind": by_kind,
+            "collisions_avoidable": sum(r["avoidable"] == "yes" for r in rows),
+            "collisions_unavoidable_at_detection": sum(r["avoidable"] == "no" for r in rows),
+            "coverage_at_contact_p50": pct(np.array([float(r["coverage_at_contact"]) for r in rows
+                                                     if r["coverage_at_contact"] != ""]), 50),
             "emergencies": int(sum(int(r.get("emergencies", 0)) for r in rows)),
             "runs_with_emergency": int(sum(int(r.get("emergencies", 0)) > 0 for r in rows)),
             "escape_s": round(float(sum(float(r.get("escape_s", 0.0)) for r in rows)), 1)}
@@ -220,6 +233,12 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"{name:<22}{v['runs']:>5}{v['reached_pct']:>8.1f}%{v['collision']:>8}{v['stall']:>6}"
                      f"{v['timeout']:>8}{v['infeasible field']:>7}{_f(v['clearance_p5_m']):>9}"
                      f"{_f(v['clearance_p50_m']):>6}{_f(v['path_ratio_p50']):>10}{_f(v['path_ratio_p95']):>6}")
+    lines += ["", "collisions, avoidable (an escape from the state when the hit box entered the map clears the "
+              "true obstacles) / unavoidable at detection; footprint coverage at contact p50; escapes:"]
+    for name, v in s["variants"].items():
+        lines.append(f"  {name:<20} {v['collisions_avoidable']} / {v['collisions_unavoidable_at_detection']};"
+                     f" coverage {_f(v['coverage_at_contact_p50'])}; {v['emergencies']} emergencies in"
+                     f" {v['runs_with_emergency']} runs, {v['escape_s']:g} s escaping")
     base = s["variants"].get("base", {})
     if base.get("collision_causes"):
         lines += ["", "base collisions by first-guess cause: "

@@ -83,3 +83,29 @@ def test_eval_cli_refuses_bad_counts_without_a_traceback():
                             text=True, timeout=60)
     assert result.returncode == 2 and "--n must be at least 1" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_a_wall_seen_inside_the_turn_radius_is_an_unavoidable_collision():
+    """40 m ahead at detection: no escape (85 m turn radius, 3.3 m/s climb) clears a 1 km wall."""
+    from panelnav.collision_analysis import analyse_collision
+    from tests.test_fly import _wall_ahead
+
+    result = fly(_wall_ahead(40.0))
+    a = analyse_collision(result)
+    assert result.summary["outcome"] == "collision"
+    assert a["avoidable"] is False and a["escapes_clear"] == [] and a["detected_t_s"] == 0.0
+
+
+def test_a_box_known_for_many_seconds_and_hit_without_the_monitor_was_avoidable():
+    """Seed 1 of the generator with the monitor off (today's behaviour): the hit box
+    was in the map long before contact, and from there an escape clears the true
+    obstacles; with the monitor on the same mission does not collide."""
+    from panelnav.collision_analysis import analyse_collision
+    from panelnav.evaluate import _with
+
+    sc = random_mission(1, BASE).scenario
+    off = fly(_with(sc, {"mission": {"safety": {"enabled": False}}}))
+    assert off.summary["outcome"] == "collision"
+    a = analyse_collision(off)
+    assert a["avoidable"] is True and a["known_for_s"] > 5.0 and 0.0 <= a["coverage_at_contact"] <= 1.0
+    assert fly(sc).summary["outcome"] != "collision"
