@@ -37,6 +37,14 @@ from planner.safety import SafetyEvent, SafetyMonitor, SafetyParams, Snapshot
 FloatArray = NDArray[np.float64]
 
 
+CLIMB_TALL_M = 1000.0
+
+
+def _horizontal_distance(box: Box, x: FloatArray) -> float:
+    """Distance from ``x`` to ``box``'s footprint, in the horizontal plane."""
+    return float(box.distance(np.array([[x[0], x[1], min(x[2], box.height / 2)]]))[0])
+
+
 class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     goal_radius_m: Annotated[float, msgspec.Meta(gt=0.0)] = 50.0
     guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
@@ -44,6 +52,8 @@ class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lookahead_s: Annotated[float, msgspec.Meta(ge=0.0, le=30.0)] = 0.0
     safety: SafetyParams = msgspec.field(default_factory=SafetyParams)
     adapt_field: bool = True  # a field for exactly the known boxes (see `AvoidancePlanner._solve_adapted`)
+    climb_aware: bool = False  # boxes the aircraft cannot climb over in the distance left go to the field taller
+    climb_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0  # over a box's top, for `climb_aware`
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,7 @@ class AvoidancePlanner:
         self._leg_start: FloatArray | None = None
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
+        self._field_boxes: list[Box] = []  # what the field is solved for (climb-limited boxes taller)
         self.safety = SafetyMonitor(self.mission.safety)
         self.field_valid = True
         self.field_adaptations = 0
@@ -162,8 +173,26 @@ class AvoidancePlanner:
                 or avoidance_switches_on):
             self._leg_start = x.copy()
         self._boxes = boxes
+        self._field_boxes = self.climb_limited(boxes, x) if self.mission.climb_aware else boxes
         self._ensure_field(x)
         return boxes
+
+    def climb_limited(self, boxes: Sequence[Box], x: FloatArray) -> list[Box]:
+        """``mission.climb_aware``: a box whose top (plus wingspan and
+        ``climb_margin_m``) the aircraft cannot reach at the vertical-rate limit
+        in the horizontal distance to it (climb gradient ḣ_max / V) goes to the
+        field ``CLIMB_TALL_M`` taller, so the flow goes round it instead of asking
+        for a climb the aircraft cannot fly. The safety monitor still sees it
+        as it is."""
+        gradient = self.vrate_limit_mps / max(self.airspeed_mps, 1.0)
+        out = []
+        for b in boxes:
+            d = _horizontal_distance(b, x)
+            need = b.height + self.field_params.wingspan + self.mission.climb_margin_m - x[2]
+            if need > gradient * d:
+                b = Box(b.center, b.size, b.height + CLIMB_TALL_M, b.yaw_deg)
+            out.append(b)
+        return out
 
     def _advance_goal(self, x: FloatArray) -> bool:
         """Next goal (a new leg from here) once within the goal radius; True if it advanced."""
@@ -180,13 +209,14 @@ class AvoidancePlanner:
         start = self._leg_start if self._leg_start is not None else x
         if np.linalg.norm(self.goal - start) < 1e-6:  # the leg has no direction: any will do
             start = self.goal + np.array([0.0, 1.0, 0.0])
-        key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in self._boxes), tuple(start), self.goal_index)
+        boxes = self._field_boxes if self.mission.climb_aware else self._boxes
+        key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in boxes), tuple(start), self.goal_index)
         if key == self._solved_key and self.field is not None:
             return
         self._solved_key = key
         if not self.mission.adapt_field:  # today's rule: keep the last good field
             try:
-                self.field = PotentialField.solve(self._boxes, start, self.goal, self.field_params)
+                self.field = PotentialField.solve(boxes, start, self.goal, self.field_params)
                 self.solves += 1
                 self.field_valid = True
             except FieldError:
@@ -194,7 +224,7 @@ class AvoidancePlanner:
                 if self.field is None or not np.array_equal(self.field.goal, self.goal):
                     self.field = PotentialField.solve([], start, self.goal, self.field_params)
             return
-        field, note = self._solve_adapted(list(self._boxes), start, x)
+        field, note = self._solve_adapted(list(boxes), start, x)
         if field is not None:
             self.field, self.field_valid = field, True
             self.solves += 1

@@ -66,3 +66,20 @@ def test_with_adaptation_off_the_old_rule_keeps_the_last_field_and_counts_the_fa
     planner._boxes, planner._leg_start = list(NEEDS_OTHER_ALPHA), START.copy()
     planner._ensure_field(START)
     assert planner.solve_failures == 1 and planner.field.boxes == ()
+
+
+def test_climb_aware_mission_sends_boxes_too_high_to_climb_over_to_the_field_taller():
+    """At 3.3 m/s and 22 m/s the aircraft gains 15 m per 100 m: a 300 m ridge
+    500 m ahead of an aircraft at 180 m cannot be overflown (needs 142 m, has 75 m),
+    a 220 m box 1,500 m ahead can (needs 62 m, has 225 m)."""
+    import msgspec
+
+    from planner.mission import CLIMB_TALL_M, MissionParams
+
+    planner = AvoidancePlanner([GOAL], PARAMS, mission=msgspec.structs.replace(MissionParams(), climb_aware=True),
+                               airspeed_mps=22.0, vrate_limit_mps=3.3)
+    ridge = Box((0.0, -530.0), (1400.0, 60.0), 300.0)
+    low = Box((0.0, -1550.0), (300.0, 100.0), 220.0)
+    out = planner.climb_limited([ridge, low], START)
+    assert out[0].height == ridge.height + CLIMB_TALL_M and out[1] == low
+    assert planner.climb_limited([ridge], np.array([0.0, 0.0, 330.0]))[0] == ridge  # already high enough
