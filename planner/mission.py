@@ -54,6 +54,7 @@ class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     adapt_field: bool = True  # a field for exactly the known boxes (see `AvoidancePlanner._solve_adapted`)
     climb_aware: bool = False  # boxes the aircraft cannot climb over in the distance left go to the field taller
     climb_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0  # over a box's top, for `climb_aware`
+    blend_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.0  # old → new field's reference after a re-solve
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,9 @@ class AvoidancePlanner:
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
         self._field_boxes: list[Box] = []  # what the field is solved for (climb-limited boxes taller)
+        self._blend_old: PotentialField | None = None
+        self._blend_new: PotentialField | None = None
+        self._blend_t = 0.0
         self.safety = SafetyMonitor(self.mission.safety)
         self.field_valid = True
         self.field_adaptations = 0
@@ -152,6 +156,7 @@ class AvoidancePlanner:
         u = self.field.velocity(probe)[0]
         if not np.all(np.isfinite(u)) or not np.any(u):
             u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
+        u = self._blended(t, probe, u)
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
         if aircraft is None or self.complete:
             return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
@@ -159,6 +164,24 @@ class AvoidancePlanner:
                              nominal_valid=self.field_valid or not boxes)
         return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
                         d.manoeuvre, d.event)
+
+    def _blended(self, t: float, probe: FloatArray, u: FloatArray) -> FloatArray:
+        """``mission.blend_s`` > 0: for that long after a re-solve the reference
+        turns from the old field's direction to the new one's linearly (both
+        unit vectors), so a change of the map does not swing it in one step."""
+        blend = self.mission.blend_s
+        if blend <= 0.0:
+            return u
+        if self.field is not self._blend_new:
+            self._blend_old, self._blend_new, self._blend_t = self._blend_new, self.field, t
+        w = (t - self._blend_t) / blend
+        if self._blend_old is None or w >= 1.0:
+            return u
+        old = self._blend_old.velocity(probe)[0]
+        if not np.all(np.isfinite(old)) or not np.any(old):
+            return u
+        mixed = (1.0 - w) * old / np.linalg.norm(old) + w * u / np.linalg.norm(u)
+        return mixed if np.any(mixed) else u
 
     def refresh(self, position: Sequence[float] | FloatArray) -> list[Box]:
         """Bring goal, map boxes, leg and field up to date for ``position``; returns the

@@ -83,3 +83,26 @@ def test_climb_aware_mission_sends_boxes_too_high_to_climb_over_to_the_field_tal
     out = planner.climb_limited([ridge, low], START)
     assert out[0].height == ridge.height + CLIMB_TALL_M and out[1] == low
     assert planner.climb_limited([ridge], np.array([0.0, 0.0, 330.0]))[0] == ridge  # already high enough
+
+
+def test_blend_turns_the_reference_from_the_old_field_to_the_new_over_blend_s():
+    import msgspec
+
+    from planner.mission import MissionParams
+
+    planner = AvoidancePlanner([GOAL], PARAMS, mission=msgspec.structs.replace(MissionParams(), blend_s=1.0))
+    x = np.array([0.0, -300.0, 180.0])
+    old = PotentialField.solve([], START, GOAL, PARAMS)
+    new = PotentialField.solve([Box((30.0, -420.0), (200.0, 60.0), 400.0)], START, GOAL, PARAMS)
+    planner.field = old
+    planner._blended(0.0, x, old.velocity(x)[0])
+    planner.field = new
+    u_old, u_new = old.velocity(x)[0], new.velocity(x)[0]
+    angle = lambda a, b: np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))  # noqa: E731
+    swing = angle(u_old, u_new)
+    assert swing > 10.0
+    first = planner._blended(10.0, x, u_new)
+    half = planner._blended(10.5, x, u_new)
+    done = planner._blended(11.0, x, u_new)
+    assert angle(first, u_old) < 1e-6 and 0.2 * swing < angle(half, u_old) < 0.8 * swing
+    assert np.allclose(done, u_new)
