@@ -164,6 +164,30 @@ class BoxArrays:
                      + expand_m)
         self.top = np.array([b.height for b in boxes], dtype=float) + expand_m
 
+    def conservative(self, viewer: FloatArray, depth_m: float, bridge_m: float, expand_m: float) -> BoxArrays:
+        """These (unexpanded) boxes as the monitor takes them, vectorised: each
+        footprint side shorter than ``depth_m`` extended to it away from
+        ``viewer`` (as `shadowed`), each length ``bridge_m`` longer at both
+        ends, then everything expanded by ``expand_m``."""
+        out = object.__new__(BoxArrays)
+        out.n, out.cos, out.sin = self.n, self.cos, self.sin
+        half = self.half.copy()
+        centre = self.centre.copy()
+        if depth_m > 0.0 and self.n:
+            de, dn = viewer[0] - centre[:, 0], viewer[1] - centre[:, 1]
+            along = self.cos * de + self.sin * dn
+            across = -self.sin * de + self.cos * dn
+            short = half < depth_m / 2
+            grow = np.where(short, depth_m / 2 - half, 0.0)
+            shift_l = -np.copysign(grow[:, 0], along)
+            shift_w = -np.copysign(grow[:, 1], across)
+            centre[:, 0] += self.cos * shift_l - self.sin * shift_w
+            centre[:, 1] += self.sin * shift_l + self.cos * shift_w
+            half = np.where(short, depth_m / 2, half)
+        half[:, 0] += bridge_m
+        out.centre, out.half, out.top = centre, half + expand_m, self.top + expand_m
+        return out
+
     def clearance(self, points: FloatArray) -> FloatArray:
         """Distance of each point (N,3) to the nearest box (0 inside), (N,)."""
         if not self.n:
@@ -402,6 +426,7 @@ class SafetyMonitor:
         self.counters = SafetyCounters()
         self._boxes_key: tuple[Box, ...] | None = None
         self._arrays = BoxArrays([])
+        self._raw = BoxArrays([])
         self._release_since: float | None = None
         self._escape_start_t = 0.0
         self._escape_heading = 0.0
@@ -427,18 +452,12 @@ class SafetyMonitor:
         return self._wind.copy()
 
     def _set_boxes(self, boxes: Sequence[Box], position: FloatArray) -> None:
-        depth = self.params.shadow_depth_m
         key = tuple(boxes)
-        if depth > 0.0:
-            boxes = [shadowed(b, position, depth) for b in boxes]
-            key = tuple(boxes)
-        if self.params.bridge_m > 0.0:
-            bridge = 2.0 * self.params.bridge_m
-            boxes = [Box(b.center, (b.size[0] + bridge, b.size[1]), b.height, b.yaw_deg) for b in boxes]
-            key = tuple(boxes)
         if key != self._boxes_key:
             self._boxes_key = key
-            self._arrays = BoxArrays(boxes, self.model.wingspan_m)
+            self._raw = BoxArrays(boxes)
+        self._arrays = self._raw.conservative(position, self.params.shadow_depth_m, self.params.bridge_m,
+                                              self.model.wingspan_m)
 
     def escape_clearances(self, snap: Snapshot, nominal: tuple[float, float] | None,
                           climb_left_s: float | None = None, only: str | None = None) -> tuple[float, dict[str, float]]:

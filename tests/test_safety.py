@@ -167,3 +167,23 @@ def test_vectorised_box_clearance_matches_the_simulator_clearance(rng):
     ours = BoxArrays(boxes).clearance(points)
     reference = Clearance(boxes)
     assert np.allclose(ours, [reference(p) for p in points], atol=1e-9)
+
+
+def test_the_monitors_conservative_view_takes_thin_boxes_deep_away_from_the_viewer(rng):
+    """A face seen (a thin box) is taken `shadow_depth_m` deep on the far side,
+    never towards the aircraft, and every box `bridge_m` longer at both ends;
+    the vectorised view equals the per-box rule (`shadowed`)."""
+    from planner.safety import BoxArrays, shadowed
+
+    viewer = np.array([0.0, 0.0, 180.0])
+    face = Box((0.0, -200.0), (300.0, 20.0), 400.0, 0.0)  # seen from the north
+    deep = shadowed(face, viewer, 100.0)
+    assert deep.size == (300.0, 100.0) and deep.center[1] == pytest.approx(-240.0)  # grows south only
+    assert deep.center[1] + deep.size[1] / 2 == pytest.approx(-190.0)  # the seen face stays where it is
+    boxes = [Box((rng.uniform(-300, 300), rng.uniform(-300, 300)), (rng.uniform(10, 200), rng.uniform(10, 200)),
+                 rng.uniform(20, 300), rng.uniform(-90, 90)) for _ in range(20)]
+    view = BoxArrays(boxes).conservative(viewer, 100.0, 20.0, 2.415)
+    expected = BoxArrays([Box(b.center, (b.size[0] + 40.0, b.size[1]), b.height, b.yaw_deg)
+                          for b in (shadowed(b, viewer, 100.0) for b in boxes)], 2.415)
+    points = np.column_stack((rng.uniform(-400, 400, 300), rng.uniform(-400, 400, 300), rng.uniform(1, 400, 300)))
+    assert np.allclose(view.clearance(points), expected.clearance(points))
