@@ -18,6 +18,8 @@ COLLIDED_BEFORE = (1, 11, 15, 25, 26, 27, 29, 33, 35, 37, 42, 44, 47, 54, 66, 70
                    120, 128, 130, 131, 136, 142, 149, 152, 155, 156, 158, 160, 164, 165, 167, 175, 177, 178, 180, 181,
                    185, 186, 187, 188, 189, 192, 193, 199)
 STILL_COLLIDE: dict[int, str] = {
+    25: "clutter: the hit box was in the map for 76 s, 31 % of its footprint known at contact; avoidable "
+        "(classified by eval), the monitor flew 28.8 s of escapes in 5 emergencies before it",
     167: "clutter: the hit box entered the map 4.0 s before contact, and 5.6 % of its footprint was known at "
          "contact; only the climb-then-left escape would have cleared it (avoidable, classified by eval)",
 }
