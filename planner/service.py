@@ -74,6 +74,7 @@ class PlannerService(Service):
         self._next_t = 0.0
         self._next_boxes_t = 0.0
         self._seq = 0
+        self._event_seq = 0
         self._last_position: list[float] | None = None
         self._answered_t = -1.0
         self._answered_wall = 0.0
@@ -164,8 +165,8 @@ class PlannerService(Service):
                                   aircraft=aircraft)
         # field events (adapted parameters, no field) and the safety monitor's (an escape starts, changes, ends)
         for ev in [*self.planner.pop_events(), *([g.event] if g.event is not None else [])]:
-            self._seq += 1
-            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._seq, t=state.t, kind=ev.kind,
+            self._event_seq += 1  # a sequence of its own: guidance and map keep theirs without gaps
+            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._event_seq, t=state.t, kind=ev.kind,
                                           detail=ev.detail, level=ev.level))
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,

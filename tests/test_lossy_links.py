@@ -67,7 +67,8 @@ def test_paper_1_flies_through_a_slow_bus_and_a_lossy_mavlink_link_without_false
         loss.close()
     assert any(g.complete for g in guidance), "the goal was not reached within 240 s"
     assert monitor.collisions == 0
-    alarms = [e for e in tap.events if e.level == "alarm"]
+    # no link alarm; the safety monitor's escapes (kind "emergency") are the flight's, not the link's
+    alarms = [e for e in tap.events if e.level == "alarm" and e.kind != "emergency"]
     assert alarms == [], [f"{e.kind}: {e.detail}" for e in alarms]
     assert not any(s.mode == "LOITER" for s in tap.states)
     assert loss.dropped > 100 and loss.reordered > 10 and delay.stalls > 3
