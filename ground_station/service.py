@@ -5,6 +5,13 @@ are `ground_station.station.Station`'s; this module only wires it to Zenoh:
 state, guidance, liveliness and the bridge's events in; commands and events
 out; queryables under ``panelnav/<vehicle>/gs/``: status, takeover, pilot,
 release, goal (JSON in, JSON out).
+
+The planner's safety monitor flies its escape manoeuvres as guidance and
+announces each with an ``emergency`` event: the station shows it in status
+(``emergency``) and as an alarm until ``emergency_cleared``. The escape's
+guidance passes like any other in AUTO, so a pilot takeover overrides it at
+once. (The station's own EMERGENCY mode, where the ground station flies an
+escape it is given, is kept for a monitor beside the autopilot.)
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ class GroundStationService(Service):
         self.station = Station(limits, params, cruise_airspeed_mps)
         self._lock = threading.RLock()
         self.state: State | None = None
+        self.emergency: dict[str, Any] | None = None  # the planner's safety monitor, while it flies an escape
         self.last_command: Command | None = None
         self._seq = 0
 
@@ -64,8 +72,16 @@ class GroundStationService(Service):
             self._emit(self.station.on_guidance(m.t, m.heading_rad, m.vrate_mps, m.airspeed_mps))
 
     def _on_event(self, m: Event) -> None:
+        """The bridge's autopilot-side events go to the station; the planner's
+        safety monitor's escapes are an alarm, shown in status."""
         with self._lock:
-            self._emit(self.station.on_autopilot_event(m.kind))
+            if m.kind == "emergency":
+                self.emergency = {"since_t_s": round(m.t, 2), "detail": m.detail}
+                self.station.alarms.append(f"t={m.t:.1f}s emergency: {m.detail}")
+            elif m.kind == "emergency_cleared":
+                self.emergency = None
+            else:
+                self._emit(self.station.on_autopilot_event(m.kind))
 
     def tick(self) -> bool:
         self.stopping.wait(0.02)
@@ -131,6 +147,7 @@ class GroundStationService(Service):
                     "altitude_m": round(st.position_m[2], 1), "airspeed_mps": round(st.airspeed_mps, 1),
                     "heading_deg": round(math.degrees(st.heading_rad), 1)},
                 "alarms": station.alarms[-10:],
+                "emergency": self.emergency,
             }
 
     def _q_takeover(self, args: dict[str, Any]) -> dict[str, Any]:

@@ -4,7 +4,9 @@ Seeded random missions (`panelnav.eval_fields`) are flown in-process
 (`panelnav.fly`) in parallel across cores. Every run gets an outcome —
 collision, stall, infeasible field, timeout or reached — the minimum
 clearance to the true obstacles, the minimum airspeed, the time and the path
-length relative to the straight line. A failed run also gets a first guess
+length relative to the straight line. A collision is classified avoidable or
+unavoidable at detection, with the map's footprint coverage of the hit box
+at contact (`panelnav.collision_analysis`). A failed run also gets a first guess
 at its cause, from the map at the moment of the first contact:
 - ``not in map``: no known box covered the point of contact;
 - ``height underestimated``: a known box covered it, but lower than the aircraft;
@@ -40,6 +42,7 @@ from panelnav.scenario import Scenario, load_scenario
 DEFAULT_BASE = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"
 VARIANTS: dict[str, dict[str, Any]] = {
     "base": {},
+    "monitor off": {"mission": {"safety": {"enabled": False}}},
     "3x3 panels": {"planner": {"subdivide": [3, 3]}},
     "safety ratio 0.3": {"planner": {"safety_ratio": 0.3}},
     "safety ratio 0.5": {"planner": {"safety_ratio": 0.5}},
@@ -47,13 +50,17 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "unseen height = hit": {"map": {"unseen_top": "hit"}},
 }
 FIELDS = ("variant", "seed", "kind", "boxes", "outcome", "cause", "min_clearance_m", "min_airspeed_mps", "time_s",
-          "path_m", "straight_m", "path_ratio", "field_solve_failures")
+          "path_m", "straight_m", "path_ratio", "field_solve_failures", "emergencies", "escape_s", "avoidable",
+          "known_for_s", "coverage_at_contact")
 
 
-def _with(base: Scenario, overrides: dict[str, Any]) -> Scenario:
+def _with(base: Any, overrides: dict[str, Any]) -> Any:
+    """``base`` (a struct) with ``overrides`` applied; nested dicts reach nested structs."""
     changes = {}
-    for section, values in overrides.items():
-        changes[section] = msgspec.structs.replace(getattr(base, section), **values)
+    for key, value in overrides.items():
+        current = getattr(base, key)
+        changes[key] = _with(current, value) if isinstance(value, dict) and isinstance(current, msgspec.Struct) \
+            else value
     return msgspec.structs.replace(base, **changes)
 
 
@@ -93,25 +100,25 @@ def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
     base = _base(base_path, variant)
     mission = random_mission(seed, base)
     sc = mission.scenario
-    result = fly(sc, seed=seed, stop_on_collision=True)
+    result = fly(sc, seed=seed)
     s = result.summary
-    if s["collisions"]:
-        outcome = "collision"
-    elif s["min_airspeed_mps"] < s["stall_speed_mps"]:
-        outcome = "stall"
-    elif s["reached_goal"]:
-        outcome = "reached"
-    elif s["field_solve_failures"]:
+    outcome = s["outcome"]
+    if outcome == "timeout" and s["field_solve_failures"]:
         outcome = "infeasible field"
-    else:
-        outcome = "timeout"
     row = {"variant": variant, "seed": seed, "kind": mission.kind, "boxes": len(sc.obstacles), "outcome": outcome,
            "cause": _cause(result) if outcome == "collision" else "",
            "min_clearance_m": s["min_clearance_m"] if s["min_clearance_m"] is not None else math.inf,
            "min_airspeed_mps": s["min_airspeed_mps"], "time_s": s["time_s"], "path_m": s["path_length_m"],
            "straight_m": round(mission.straight_m, 2),
            "path_ratio": round(s["path_length_m"] / mission.straight_m, 4),
-           "field_solve_failures": s["field_solve_failures"]}
+           "field_solve_failures": s["field_solve_failures"], "emergencies": s["safety"]["emergencies"],
+           "escape_s": s["safety"]["escape_s"], "avoidable": "", "known_for_s": "", "coverage_at_contact": ""}
+    if outcome == "collision":
+        from panelnav.collision_analysis import analyse_collision
+
+        a = analyse_collision(result)
+        row |= {"avoidable": "yes" if a["avoidable"] else "no", "known_for_s": a["known_for_s"],
+                "coverage_at_contact": a["coverage_at_contact"]}
     return row
 
 
@@ -124,13 +131,15 @@ def _scenario_yaml(sc: Scenario) -> str:
 
 def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str | Path = "out/eval",
              ablation_n: int = 40, base_path: str | Path = DEFAULT_BASE,
-             progress: Any = None) -> dict[str, Any]:
-    """Fly ``n`` base runs (seeds ``seed`` … ``seed + n - 1``) and every ablation on
-    the first ``ablation_n`` of them; write the files; return the summary."""
+             progress: Any = None, variants: list[str] | None = None) -> dict[str, Any]:
+    """Fly ``n`` base runs (seeds ``seed`` … ``seed + n - 1``) and every ablation
+    (or those named in ``variants``) on the first ``ablation_n`` of them; write
+    the files; return the summary."""
     workers = workers or os.cpu_count() or 1
     base_path = str(base_path)
     jobs = [("base", seed + i, base_path) for i in range(n)]
-    jobs += [(v, seed + i, base_path) for v in VARIANTS if v != "base" for i in range(min(ablation_n, n))]
+    ablations = [v for v in VARIANTS if v != "base" and (variants is None or v in variants)]
+    jobs += [(v, seed + i, base_path) for v in ablations for i in range(min(ablation_n, n))]
     t0 = time.monotonic()
     rows: list[dict[str, Any]] = []
     # spawn, not fork: the caller may hold Zenoh's (Rust) runtime threads, which a fork does not survive
@@ -181,7 +190,14 @@ def _summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "clearance_p5_m": pct(clearance, 5), "clearance_p50_m": pct(clearance, 50),
             "path_ratio_p50": pct(ratio, 50) if ratio.size else None,
             "path_ratio_p95": pct(ratio, 95),
-            "collision_causes": causes, "by_kind": by_kind}
+            "collision_causes": causes, "by_kind": by_kind,
+            "collisions_avoidable": sum(r["avoidable"] == "yes" for r in rows),
+            "collisions_unavoidable_at_detection": sum(r["avoidable"] == "no" for r in rows),
+            "coverage_at_contact_p50": pct(np.array([float(r["coverage_at_contact"]) for r in rows
+                                                     if r["coverage_at_contact"] != ""]), 50),
+            "emergencies": int(sum(int(r.get("emergencies", 0)) for r in rows)),
+            "runs_with_emergency": int(sum(int(r.get("emergencies", 0)) > 0 for r in rows)),
+            "escape_s": round(float(sum(float(r.get("escape_s", 0.0)) for r in rows)), 1)}
 
 
 def pct(a: np.ndarray, q: float) -> float | None:
@@ -217,6 +233,12 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"{name:<22}{v['runs']:>5}{v['reached_pct']:>8.1f}%{v['collision']:>8}{v['stall']:>6}"
                      f"{v['timeout']:>8}{v['infeasible field']:>7}{_f(v['clearance_p5_m']):>9}"
                      f"{_f(v['clearance_p50_m']):>6}{_f(v['path_ratio_p50']):>10}{_f(v['path_ratio_p95']):>6}")
+    lines += ["", "collisions, avoidable (an escape from the state when the hit box entered the map clears the "
+              "true obstacles) / unavoidable at detection; footprint coverage at contact p50; escapes:"]
+    for name, v in s["variants"].items():
+        lines.append(f"  {name:<20} {v['collisions_avoidable']} / {v['collisions_unavoidable_at_detection']};"
+                     f" coverage {_f(v['coverage_at_contact_p50'])}; {v['emergencies']} emergencies in"
+                     f" {v['runs_with_emergency']} runs, {v['escape_s']:g} s escaping")
     base = s["variants"].get("base", {})
     if base.get("collision_causes"):
         lines += ["", "base collisions by first-guess cause: "

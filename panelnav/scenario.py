@@ -20,6 +20,7 @@ from planner import Box, FieldParams
 from planner.local_map import MapParams
 from planner.mission import MissionParams
 from planner.params import check_bounds
+from planner.safety import FixedWingModel
 from sim_vehicle.aircraft import AircraftParams
 from sim_vehicle.range_finder import SensorParams
 from sim_vehicle.simulation import VehicleParams
@@ -156,4 +157,15 @@ def load_scenario(path: str | Path) -> Scenario:
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     scenario.source = str(path)
+    if scenario.mission.safety.model is None:  # the monitor predicts with the aircraft flown
+        scenario.mission = msgspec.structs.replace(scenario.mission, safety=msgspec.structs.replace(
+            scenario.mission.safety, model=safety_model(scenario.aircraft_params)))
     return scenario
+
+
+def safety_model(ap: AircraftParams) -> FixedWingModel:
+    """The safety monitor's prediction model for an aircraft file."""
+    return FixedWingModel(wingspan_m=ap.wingspan_m, max_bank_deg=ap.max_bank_deg,
+                          max_roll_rate_dps=ap.max_roll_rate_dps, bank_time_constant_s=ap.bank_time_constant_s,
+                          heading_gain_per_s=ap.heading_gain_per_s, vrate_limit_mps=ap.vrate_limit_mps,
+                          vrate_time_constant_s=ap.vrate_time_constant_s)

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Annotated, Literal
@@ -26,13 +27,22 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.errors import FieldError
+from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
 from planner.guidance import reference
 from planner.local_map import LocalMap, MapParams, ScanLike
 from planner.obstacles import Box
+from planner.safety import SafetyEvent, SafetyMonitor, SafetyParams, Snapshot
 
 FloatArray = NDArray[np.float64]
+
+
+CLIMB_TALL_M = 1000.0
+
+
+def _horizontal_distance(box: Box, x: FloatArray) -> float:
+    """Distance from ``x`` to ``box``'s footprint, in the horizontal plane."""
+    return float(box.distance(np.array([[x[0], x[1], min(x[2], box.height / 2)]]))[0])
 
 
 class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -40,6 +50,11 @@ class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
     flow_anchor: Literal["leg_start", "current"] = "leg_start"
     lookahead_s: Annotated[float, msgspec.Meta(ge=0.0, le=30.0)] = 0.0
+    safety: SafetyParams = msgspec.field(default_factory=SafetyParams)
+    adapt_field: bool = True  # a field for exactly the known boxes (see `AvoidancePlanner._solve_adapted`)
+    climb_aware: bool = False  # boxes the aircraft cannot climb over in the distance left go to the field taller
+    climb_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0  # over a box's top, for `climb_aware`
+    blend_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.0  # old → new field's reference after a re-solve
 
 
 @dataclass(frozen=True)
@@ -54,6 +69,8 @@ class Guidance:
     goal_index: int
     known_boxes: int
     complete: bool
+    manoeuvre: str = ""  # the safety monitor's escape being flown; "" = the field's reference
+    event: SafetyEvent | None = None  # what the monitor did at this step, if anything
 
 
 class AvoidancePlanner:
@@ -84,6 +101,14 @@ class AvoidancePlanner:
         self._leg_start: FloatArray | None = None
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
+        self._field_boxes: list[Box] = []  # what the field is solved for (climb-limited boxes taller)
+        self._blend_old: PotentialField | None = None
+        self._blend_new: PotentialField | None = None
+        self._blend_t = 0.0
+        self.safety = SafetyMonitor(self.mission.safety)
+        self.field_valid = True
+        self.field_adaptations = 0
+        self.events: list[SafetyEvent] = []
 
     def set_goals(self, goals: Sequence[Sequence[float]]) -> None:
         """Replace the remaining goals (a new leg starts at the next guidance)."""
@@ -107,7 +132,8 @@ class AvoidancePlanner:
         self.map.update(scan)
 
     def guidance(self, t: float, position: Sequence[float] | FloatArray,
-                 velocity: Sequence[float] | FloatArray | None = None, refresh: bool = True) -> Guidance:
+                 velocity: Sequence[float] | FloatArray | None = None, refresh: bool = True,
+                 aircraft: Snapshot | None = None) -> Guidance:
         """The reference at ``position`` (ENU), re-solving the field if needed.
 
         ``refresh=False`` reads the field as last solved (the goal still
@@ -130,8 +156,32 @@ class AvoidancePlanner:
         u = self.field.velocity(probe)[0]
         if not np.all(np.isfinite(u)) or not np.any(u):
             u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
+        u = self._blended(t, probe, u)
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
-        return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
+        if aircraft is None or self.complete:
+            return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
+        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes,
+                             nominal_valid=self.field_valid or not boxes)
+        return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
+                        d.manoeuvre, d.event)
+
+    def _blended(self, t: float, probe: FloatArray, u: FloatArray) -> FloatArray:
+        """``mission.blend_s`` > 0: for that long after a re-solve the reference
+        turns from the old field's direction to the new one's linearly (both
+        unit vectors), so a change of the map does not swing it in one step."""
+        blend = self.mission.blend_s
+        if blend <= 0.0:
+            return u
+        if self.field is not self._blend_new:
+            self._blend_old, self._blend_new, self._blend_t = self._blend_new, self.field, t
+        w = (t - self._blend_t) / blend
+        if self._blend_old is None or w >= 1.0:
+            return u
+        old = self._blend_old.velocity(probe)[0]
+        if not np.all(np.isfinite(old)) or not np.any(old):
+            return u
+        mixed = (1.0 - w) * old / np.linalg.norm(old) + w * u / np.linalg.norm(u)
+        return mixed if np.any(mixed) else u
 
     def refresh(self, position: Sequence[float] | FloatArray) -> list[Box]:
         """Bring goal, map boxes, leg and field up to date for ``position``; returns the
@@ -146,8 +196,26 @@ class AvoidancePlanner:
                 or avoidance_switches_on):
             self._leg_start = x.copy()
         self._boxes = boxes
+        self._field_boxes = self.climb_limited(boxes, x) if self.mission.climb_aware else boxes
         self._ensure_field(x)
         return boxes
+
+    def climb_limited(self, boxes: Sequence[Box], x: FloatArray) -> list[Box]:
+        """``mission.climb_aware``: a box whose top (plus wingspan and
+        ``climb_margin_m``) the aircraft cannot reach at the vertical-rate limit
+        in the horizontal distance to it (climb gradient ḣ_max / V) goes to the
+        field ``CLIMB_TALL_M`` taller, so the flow goes round it instead of asking
+        for a climb the aircraft cannot fly. The safety monitor still sees it
+        as it is."""
+        gradient = self.vrate_limit_mps / max(self.airspeed_mps, 1.0)
+        out = []
+        for b in boxes:
+            d = _horizontal_distance(b, x)
+            need = b.height + self.field_params.wingspan + self.mission.climb_margin_m - x[2]
+            if need > gradient * d:
+                b = Box(b.center, b.size, b.height + CLIMB_TALL_M, b.yaw_deg)
+            out.append(b)
+        return out
 
     def _advance_goal(self, x: FloatArray) -> bool:
         """Next goal (a new leg from here) once within the goal radius; True if it advanced."""
@@ -164,15 +232,101 @@ class AvoidancePlanner:
         start = self._leg_start if self._leg_start is not None else x
         if np.linalg.norm(self.goal - start) < 1e-6:  # the leg has no direction: any will do
             start = self.goal + np.array([0.0, 1.0, 0.0])
-        key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in self._boxes), tuple(start), self.goal_index)
+        boxes = self._field_boxes if self.mission.climb_aware else self._boxes
+        key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in boxes), tuple(start), self.goal_index)
         if key == self._solved_key and self.field is not None:
             return
         self._solved_key = key
-        try:
-            self.field = PotentialField.solve(self._boxes, start, self.goal, self.field_params)
+        if not self.mission.adapt_field:  # today's rule: keep the last good field
+            try:
+                self.field = PotentialField.solve(boxes, start, self.goal, self.field_params)
+                self.solves += 1
+                self.field_valid = True
+            except FieldError:
+                self.solve_failures += 1
+                if self.field is None or not np.array_equal(self.field.goal, self.goal):
+                    self.field = PotentialField.solve([], start, self.goal, self.field_params)
+            return
+        field, note = self._solve_adapted(list(boxes), start, x)
+        if field is not None:
+            self.field, self.field_valid = field, True
             self.solves += 1
-        except FieldError:
-            self.solve_failures += 1
-            if self.field is None or not np.array_equal(self.field.goal, self.goal):
-                self.field = PotentialField.solve([], start, self.goal, self.field_params)
+            if note:
+                self.field_adaptations += 1
+                self.events.append(SafetyEvent("field_adapted", "", note, "warning"))
+            return
+        self.solve_failures += 1
+        self.field_valid = False  # no field for these boxes: the safety monitor flies an escape
+        self.events.append(SafetyEvent("field_invalid", "", note, "alarm"))
+        if self.field is None or not np.array_equal(self.field.goal, self.goal):
+            self.field = PotentialField.solve([], start, self.goal, self.field_params)
 
+    def _solve_adapted(self, boxes: list[Box], start: FloatArray, x: FloatArray) -> tuple[PotentialField | None, str]:
+        """A field for the known ``boxes``, adapting the parameters when the paper's
+        have none (``mission.adapt_field``). The rule, in order:
+
+        - the goal inside a known (expanded) box: that box is left out of the
+          field (the safety monitor still keeps clear of it);
+        - no outflow a > 0 (InfeasibleFieldError): a_max is linear in λ_g
+          (DESIGN.md: a_max = (AᵀP⁻¹W − λ_g)/(AᵀP⁻¹A), W linear in λ_g), so a
+          second solve at 2 α gives the line, and α is set to twice the root
+          (if a_max grows with α) or half of it (if it falls);
+        - no α > 0 at all (a_max < 0 even as λ_g → 0), or a singular P: the
+          box farthest from the aircraft is left out and the rule starts again.
+
+        Every adaptation is returned as a note (an event); the safety monitor
+        checks against every known box whatever the field was solved for.
+        None: no field even with one box (the monitor then flies an escape)."""
+        params = self.field_params
+        notes: list[str] = []
+        dropped = 0
+        while True:
+            result, note = self._solve_alpha(boxes, start, params)
+            if result is not None:
+                if dropped:
+                    notes.append(f"{dropped} farthest box(es) left out of the field")
+                return result, "; ".join(n for n in (*notes, note) if n)
+            if note.startswith("goal inside"):
+                index = int(note.split()[-1])
+                box = boxes.pop(index)
+                notes.append(f"goal inside the known box at ({box.center[0]:.0f}, {box.center[1]:.0f}): "
+                             "left out of the field")
+                continue
+            if len(boxes) <= 1:
+                return None, "; ".join((*notes, note))
+            far = int(np.argmax([np.hypot(*(np.asarray(b.center) - x[:2])) for b in boxes]))
+            boxes.pop(far)
+            dropped += 1
+
+    def _solve_alpha(self, boxes: list[Box], start: FloatArray, params: FieldParams) -> tuple[PotentialField | None,
+                                                                                               str]:
+        """Solve at the paper's α, else at the α the linear rule gives (see `_solve_adapted`)."""
+        try:
+            return PotentialField.solve(boxes, start, self.goal, params), ""
+        except GoalInsideObstacleError as exc:
+            return None, f"goal inside {exc.box_index}"
+        except InfeasibleFieldError as first:
+            alpha2 = 2.0 * params.alpha
+            try:
+                field = PotentialField.solve(boxes, start, self.goal, msgspec.structs.replace(params, alpha=alpha2))
+                return field, f"no outflow at alpha {params.alpha:g} (a_max {first.a_max:.3g}): alpha {alpha2:g}"
+            except InfeasibleFieldError as second:
+                slope = (second.a_max - first.a_max) / (alpha2 - params.alpha)
+                root = params.alpha - first.a_max / slope if slope != 0.0 else math.nan
+                alpha = 2.0 * root if slope > 0.0 else 0.5 * root
+                if not (math.isfinite(alpha) and alpha > 0.0):
+                    return None, f"no outflow for any alpha (a_max {first.a_max:.3g} at alpha {params.alpha:g})"
+                try:
+                    field = PotentialField.solve(boxes, start, self.goal, msgspec.structs.replace(params, alpha=alpha))
+                except FieldError as exc:
+                    return None, f"no field after adapting alpha to {alpha:.3g}: {exc}"
+                return field, f"no outflow at alpha {params.alpha:g} (a_max {first.a_max:.3g}): alpha {alpha:.3g}"
+            except FieldError as exc:
+                return None, f"no field at alpha {alpha2:g}: {exc}"
+        except FieldError as exc:
+            return None, f"no field for the known boxes: {exc}"
+
+    def pop_events(self) -> list[SafetyEvent]:
+        """Field events since the last call (adapted parameters, no valid field)."""
+        events, self.events = self.events, []
+        return events
