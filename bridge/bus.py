@@ -92,9 +92,7 @@ class BusConfig:
     @property
     def zenoh_mode(self) -> str:
         """``auto``: a router where the process listens (the bus host), a client elsewhere."""
-        if self.secure_dir and self.mode in ("auto", "peer"):
-            return "router" if self.listen else "client"
-        if self.mode == "auto":
+        if self.mode == "auto" or (self.mode == "peer" and self.secure_dir):  # TLS keeps the star
             return "router" if self.listen else "client"
         return self.mode
 
