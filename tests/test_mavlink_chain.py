@@ -86,29 +86,38 @@ def test_paper_1_over_a_serial_null_modem_with_garbage_on_the_wire_reaches_the_g
     assert status["counters"]["bad_frames"] > 0 and status["counters"]["accepted"] > 50
 
 
-@pytest.fixture
-def serial_chain():
-    """paper-1 at ×2: the vehicle's face on a null modem to the bridge, and a
-    second face link (UDP) where a "pilot's GCS" (this test) sits."""
-    modem = NullModem()
-    pilot_port = free_udp_port()
-    pilot = open_link(LinkSpec.parse(f"udpin:127.0.0.1:{pilot_port}"), 254, 190)
-    chain = ChainProcesses(PAPER_1, "uav1", free_port(), speedup=2.0, seed=None,
-                           mavlink=([f"serial:{modem.a_path}:57600", f"udpout:127.0.0.1:{pilot_port}"],
-                                    f"serial:{modem.b_path}:57600"))
+@contextlib.contextmanager
+def face_chain(face_urls: list[str], bridge_url: str):
+    """paper-1 at ×2 through the simulator's face (its links ``face_urls``) and
+    the bridge on ``bridge_url``: the chain and a tap, stopped by PID after."""
+    chain = ChainProcesses(PAPER_1, "uav1", free_port(), speedup=2.0, seed=None, mavlink=(face_urls, bridge_url))
     tap = None
     try:
         chain.start_all(timeout_s=60.0)
         tap = Tap(chain.port)
-        yield chain, modem, pilot, tap
+        yield chain, tap
     finally:
         if tap is not None:
             tap.close()
         chain.stop_all()
-        pilot.close()
-        modem.close()
         for p in chain.procs.values():
             assert p.poll() is not None
+
+
+@pytest.fixture
+def serial_chain():
+    """The vehicle's face on a null modem to the bridge, and a second face link
+    (UDP) where a "pilot's GCS" (this test) sits."""
+    modem = NullModem()
+    pilot_port = free_udp_port()
+    pilot = open_link(LinkSpec.parse(f"udpin:127.0.0.1:{pilot_port}"), 254, 190)
+    try:
+        with face_chain([f"serial:{modem.a_path}:57600", f"udpout:127.0.0.1:{pilot_port}"],
+                        f"serial:{modem.b_path}:57600") as (chain, tap):
+            yield chain, modem, pilot, tap
+    finally:
+        pilot.close()
+        modem.close()
 
 
 def _status(chain) -> dict:
@@ -182,43 +191,41 @@ def test_the_bridge_loiters_when_the_ground_station_and_planner_die_though_mavpr
 
     bridge_udp, gcs_udp = free_udp_port(), free_udp_port()
     mavproxy = Console(f"udpin:127.0.0.1:{gcs_udp}", tmp_path)
-    chain = ChainProcesses(PAPER_1, "uav1", free_port(), speedup=2.0, seed=None,
-                           mavlink=([f"udpout:127.0.0.1:{bridge_udp}", f"udpout:127.0.0.1:{gcs_udp}"],
-                                    f"udpin:127.0.0.1:{bridge_udp}"))
-    tap = None
     try:
-        chain.start_all(timeout_s=60.0)
-        tap = Tap(chain.port)
-        mavproxy.expect(r"Detected vehicle 1:1", 60.0)
-        assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states), 60.0), "the bridge never got GUIDED"
-        assert bridge_request("status", "uav1", chain.port)["counters"]["reconnects"] == 0
-        assert wait_for(lambda: sum(c.source == "planner" for c in tap.commands) > 20, 30.0)
-        for role in ("gs", "planner"):
-            os.kill(chain.procs[role].pid, 9)
-            chain.procs[role].wait(10)
-        last_command_t = max(c.t for c in tap.commands)
-
-        def loitering() -> list:  # the autopilot's own report (telemetry shows modes at 1 Hz of wall time)
-            return [e for e in tap.events if e.kind == "autopilot_mode" and e.detail.startswith("LOITER")
-                    and e.t > last_command_t]
-
-        assert wait_for(loitering, 20.0)
-        loiter_t = loitering()[0].t
-        assert wait_for(lambda: any(s.mode == "LOITER" and s.t > last_command_t for s in tap.states), 20.0)
-        lost = _event(tap, "command_lost")
-        assert lost is not None and lost.level == "alarm"
-        assert 3.0 <= loiter_t - last_command_t <= 4.0, loiter_t - last_command_t
-        assert bridge_request("status", "uav1", chain.port)["command_lost"] is True
-        # the chain comes back: fresh commands re-engage the bridge, the autopilot is GUIDED again
-        n_states = len(tap.states)
-        chain.start("planner")
-        chain.start("gs")
-        assert wait_for(lambda: _event(tap, "engaged") is not None, 60.0)
-        assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states[n_states:]), 20.0)
-        print(f"lost-command failsafe: LOITER {loiter_t - last_command_t:.2f} s of vehicle time after the last "
-              "command, with MAVProxy connected")
+        with face_chain([f"udpout:127.0.0.1:{bridge_udp}", f"udpout:127.0.0.1:{gcs_udp}"],
+                        f"udpin:127.0.0.1:{bridge_udp}") as (chain, tap):
+            _lost_commands_then_back(chain, tap, mavproxy)
     finally:
-        if tap is not None:
-            tap.close()
-        chain.stop_all()
         mavproxy.close()
+
+
+def _lost_commands_then_back(chain: ChainProcesses, tap: Tap, mavproxy) -> None:
+    """Kill the gs and the planner, see the loiter and the alarm, bring them back."""
+    mavproxy.expect(r"Detected vehicle 1:1", 60.0)
+    assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states), 60.0), "the bridge never got GUIDED"
+    assert bridge_request("status", "uav1", chain.port)["counters"]["reconnects"] == 0
+    assert wait_for(lambda: sum(c.source == "planner" for c in tap.commands) > 20, 30.0)
+    for role in ("gs", "planner"):
+        os.kill(chain.procs[role].pid, 9)
+        chain.procs[role].wait(10)
+    last_command_t = max(c.t for c in tap.commands)
+
+    def loitering() -> list:  # the autopilot's own report (telemetry shows modes at 1 Hz of wall time)
+        return [e for e in tap.events if e.kind == "autopilot_mode" and e.detail.startswith("LOITER")
+                and e.t > last_command_t]
+
+    assert wait_for(loitering, 20.0)
+    loiter_t = loitering()[0].t
+    assert wait_for(lambda: any(s.mode == "LOITER" and s.t > last_command_t for s in tap.states), 20.0)
+    lost = _event(tap, "command_lost")
+    assert lost is not None and lost.level == "alarm"
+    assert 3.0 <= loiter_t - last_command_t <= 4.0, loiter_t - last_command_t
+    assert bridge_request("status", "uav1", chain.port)["command_lost"] is True
+    # the chain comes back: fresh commands re-engage the bridge, the autopilot is GUIDED again
+    n_states = len(tap.states)
+    chain.start("planner")
+    chain.start("gs")
+    assert wait_for(lambda: _event(tap, "engaged") is not None, 60.0)
+    assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states[n_states:]), 20.0)
+    print(f"lost-command failsafe: LOITER {loiter_t - last_command_t:.2f} s of vehicle time after the last "
+          "command, with MAVProxy connected")
