@@ -32,6 +32,7 @@ import msgspec
 import zenoh
 
 from bridge.messages import Message, MessageError, decode, encode
+from bridge.params import Params
 
 log = logging.getLogger("panelnav.bus")
 
@@ -53,7 +54,7 @@ def loopback(port: int) -> str:
     return f"tcp/{LOOPBACK}:{port}"
 
 
-class BusParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class BusParams(Params, frozen=True):
     """The ``bus`` section of a scenario (every process of the chain reads it)."""
 
     lease_s: Annotated[float, msgspec.Meta(

@@ -44,6 +44,8 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from bridge.params import Params
+
 __all__ = ["Limits", "Mode", "Output", "Station", "StationCommand", "StationEvent", "StationParams"]
 
 Level = Literal["info", "warning", "alarm"]
@@ -76,7 +78,7 @@ class Limits:
         )
 
 
-class StationParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class StationParams(Params, frozen=True):
     """The ``gs`` section of a scenario: the station's timings, in seconds of
     vehicle time (bounds checked when a file is decoded)."""
 

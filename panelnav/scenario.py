@@ -13,13 +13,13 @@ from typing import Annotated
 import msgspec
 
 from bridge.bus import BusParams
+from bridge.params import check_bounds
 from ground_station.station import StationParams
 from panelnav.config_io import decode_yaml_file
 from panelnav.errors import ConfigError
 from planner import Box, FieldParams
 from planner.local_map import MapParams
 from planner.mission import MissionParams
-from planner.params import check_bounds
 from planner.safety import FixedWingModel
 from sim_vehicle.aircraft import AircraftParams
 from sim_vehicle.range_finder import SensorParams

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from bridge.params import Params
 from planner.errors import (
     DegenerateGeometryError,
     GoalInsideObstacleError,
@@ -44,17 +45,16 @@ from planner.panel_integrals import (
     weighted_potential,
 )
 from planner.panels import Panels, panels_from_boxes
-from planner.params import check_bounds
 
 FloatArray = NDArray[np.float64]
 PointLike = Sequence[float] | FloatArray
 
 
-class FieldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class FieldParams(Params, frozen=True):
     """Tuning of the potential field (paper Sec. 3.3), with the paper's
     defaults. Bounds and sentences are declared once, here: a scenario's
     ``planner`` section decodes into them and `check_bounds` applies them to a
-    struct built in code."""
+    struct built in code (`bridge.params.Params`)."""
 
     U: Annotated[float, msgspec.Meta(ge=0.0, description="uniform-flow strength (paper: 900)")] = 900.0
     alpha: Annotated[float, msgspec.Meta(
@@ -69,9 +69,6 @@ class FieldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         gt=0.0, description="sink strength when no obstacle is known (paper: 1000)")] = 1000.0
     min_rcond: Annotated[float, msgspec.Meta(
         gt=0.0, lt=1.0, description="reciprocal condition number of P below which P counts as singular")] = 1e-12
-
-    def __post_init__(self) -> None:
-        check_bounds(self)
 
 
 def _point3(value: PointLike, name: str) -> FloatArray:

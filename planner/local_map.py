@@ -31,12 +31,12 @@ import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 from shapely import MultiPoint, Polygon
 
+from bridge.params import Params
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -57,7 +57,7 @@ class ScanLike(Protocol):
     azimuth_min_rad: float
 
 
-class MapParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class MapParams(Params, frozen=True):
     """Local map geometry and the height rule."""
 
     size_m: float = 600.0
@@ -68,6 +68,7 @@ class MapParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     close_cells: int = 1  # gaps of up to 2·close_cells cells between occupied cells are closed (1 = one-cell gaps)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not (self.cell_m > 0 and self.size_m >= 2 * self.cell_m):
             raise ValueError("map: need cell_m > 0 and size_m >= 2 * cell_m")
 

@@ -27,6 +27,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.params import Params
 from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
 from planner.guidance import reference
@@ -45,7 +46,7 @@ def _horizontal_distance(box: Box, x: FloatArray) -> float:
     return float(box.distance(np.array([[x[0], x[1], min(x[2], box.height / 2)]]))[0])
 
 
-class MissionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class MissionParams(Params, frozen=True):
     goal_radius_m: Annotated[float, msgspec.Meta(gt=0.0)] = 50.0
     guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
     flow_anchor: Literal["leg_start", "current"] = "leg_start"

@@ -53,6 +53,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.params import Params
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -64,7 +65,7 @@ Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
 
 
-class FixedWingModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class FixedWingModel(Params, frozen=True):
     """What the monitor predicts with: the aircraft file's inner-loop limits
     (`configs/aircraft/*.yaml`; `panelnav.scenario` fills it from there)."""
 
@@ -77,7 +78,7 @@ class FixedWingModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     vrate_time_constant_s: Positive = 1.5
 
 
-class SafetyParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class SafetyParams(Params, frozen=True):
     """The monitor's settings (scenario key ``mission.safety``)."""
 
     enabled: bool = True

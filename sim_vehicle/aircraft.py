@@ -25,12 +25,14 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.params import Params
+
 G = 9.80665
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 
 
-class AircraftParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class AircraftParams(Params, frozen=True):
     """An aircraft and its autopilot's inner-loop limits (`configs/aircraft/*.yaml`)."""
 
     name: str

@@ -17,13 +17,14 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.params import Params
 from planner import Box
 from sim_vehicle._raycast_numba import nearest_hits
 
 FloatArray = NDArray[np.float64]
 
 
-class SensorParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class SensorParams(Params, frozen=True):
     """Beam fan, range and imperfections. Angles in degrees, relative to heading
     (azimuth positive to the right, elevation positive up)."""
 

@@ -16,6 +16,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.params import Params
 from planner import Box
 from sim_vehicle.aircraft import Aircraft, AircraftParams, AircraftState
 from sim_vehicle.autopilot import AutopilotEmulator, Command, CommandResult
@@ -26,7 +27,7 @@ DT_S = 0.02  # dynamics step (50 Hz)
 GUST_EVERY = 5  # turbulence sampled at 10 Hz (exact discretisation) and held in between
 
 
-class VehicleParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class VehicleParams(Params, frozen=True):
     """The ``vehicle`` section of a scenario: the simulated autopilot's safety timing."""
 
     lost_link_s: Annotated[float, msgspec.Meta(

@@ -1,4 +1,4 @@
-"""Parameters declared once (planner.params): the bounds a file is decoded
+"""Parameters declared once (bridge.params): the bounds a file is decoded
 with are the bounds a struct built in code is checked against."""
 
 from __future__ import annotations
@@ -6,10 +6,10 @@ from __future__ import annotations
 import msgspec
 import pytest
 
+from bridge.params import describe
 from panelnav.errors import ConfigError
 from panelnav.scenario import PlannerSpec, load_scenario
 from planner import FieldParams
-from planner.params import describe
 from tests.conftest import SCENARIOS
 
 
@@ -56,3 +56,25 @@ def test_safety_timings_are_scenario_sections_with_bounds(tmp_path):
         (tmp_path / "bad.yaml").write_text(text + bad + "\n")
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
             load_scenario(tmp_path / "bad.yaml")
+
+
+@pytest.mark.parametrize(("section", "field", "bad"), [
+    ("ground_station.station:StationParams", "watchdog_s", 0.0),
+    ("ground_station.station:StationParams", "command_period_s", 2.0),
+    ("sim_vehicle.simulation:VehicleParams", "lost_link_s", 100.0),
+    ("bridge.bus:BusParams", "lease_s", 0.1),
+    ("planner.mission:MissionParams", "guidance_rate_hz", 0.0),
+    ("planner.safety:SafetyParams", "margin_m", 1.0),
+    ("planner.local_map:MapParams", "min_fill", float("nan")),
+    ("sim_vehicle.range_finder:SensorParams", "dropout", 1.0),
+])
+def test_a_section_built_in_code_is_held_to_the_bounds_its_file_is_decoded_with(section, field, bad):
+    import importlib
+
+    module, name = section.split(":")
+    cls = getattr(importlib.import_module(module), name)
+    with pytest.raises(msgspec.ValidationError, match=field):  # from a file
+        msgspec.convert({field: bad}, cls)
+    with pytest.raises(ValueError, match=rf"{name}\.{field} must be"):  # built in code: the same bounds
+        cls(**{field: bad})
+    cls()  # the defaults are inside them

@@ -1,7 +1,9 @@
 """Parameters declared once: a msgspec struct whose fields carry their unit
 (in the name), bounds and a sentence (``msgspec.Meta``). Decoding a
 configuration file checks the bounds; `check_bounds` checks the very same
-declarations when the struct is built in code, so there is no second copy."""
+declarations when the struct is built in code (every section calls it from
+``__post_init__``), so there is no second copy. It lives in the bottom layer
+because every layer's sections use it."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ from typing import Any
 import msgspec
 import msgspec.inspect as mi
 
-__all__ = ["check_bounds", "describe"]
+__all__ = ["Params", "check_bounds", "describe"]
 
 
 def _unwrap(t: Any) -> Any:
@@ -74,3 +76,16 @@ def describe(cls: type[msgspec.Struct]) -> list[tuple[str, str, str, Any]]:
         sentence = f.type.extra_json_schema.get("description", "") if isinstance(f.type, mi.Metadata) else ""
         rows.append((f.name, _describe_type(f.type), sentence, f.default))
     return rows
+
+
+class Params(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Base of every parameter section: frozen, no unknown keys, and its
+    declared bounds checked whenever it is built, from a file or in code.
+
+    Raises:
+        ValueError: a field outside its bounds (from a file: msgspec reports
+            it first, with the key path).
+    """
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
