@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,24 +37,10 @@ from scipy import ndimage
 from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
+from bridge.scan import Scan
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
-
-
-class ScanLike(Protocol):
-    """What the map needs of a scan (sim_vehicle.range_finder.Scan provides it)."""
-
-    origin: FloatArray
-    azimuth_rad: FloatArray
-    elevation_rad: FloatArray
-    range_m: FloatArray
-    points: FloatArray
-    elevation_max_rad: float
-    resolution_rad: float
-    max_range_m: float
-    elevation_min_rad: float
-    azimuth_min_rad: float
 
 
 class MapParams(Params, frozen=True):
@@ -113,7 +99,7 @@ class LocalMap:
         self.anchor, self._centred = new, True
 
     # -- update ---------------------------------------------------------------
-    def update(self, scan: ScanLike) -> None:
+    def update(self, scan: Scan) -> None:
         """Add one scan's hits (the map must have been centred first)."""
         if scan.range_m.shape[0] == 0:
             return
@@ -260,7 +246,7 @@ def _shift(grid: FloatArray, di: int, dj: int) -> FloatArray:
     return out
 
 
-def _upper_beam_range(scan: ScanLike) -> FloatArray:
+def _upper_beam_range(scan: Scan) -> FloatArray:
     """For each hit, the range returned by the beam one resolution step above
     it at the same azimuth (inf when that beam returned nothing)."""
     res = scan.resolution_rad

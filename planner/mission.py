@@ -28,10 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.params import Params
+from bridge.scan import Scan
 from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
 from planner.guidance import reference
-from planner.local_map import LocalMap, MapParams, ScanLike
+from planner.local_map import LocalMap, MapParams
 from planner.obstacles import Box
 from planner.safety import SafetyEvent, SafetyMonitor, SafetyParams, Snapshot
 
@@ -128,7 +129,7 @@ class AvoidancePlanner:
     def known_boxes(self) -> list[Box]:
         return list(self._boxes)
 
-    def on_scan(self, scan: ScanLike) -> None:
+    def on_scan(self, scan: Scan) -> None:
         self.map.recentre(scan.origin)
         self.map.update(scan)
 

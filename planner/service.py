@@ -18,40 +18,19 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
-from numpy.typing import NDArray
 
 from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.messages import BoxSpec, Detections, Event, Goal, Guidance, KnownBoxes, State
+from bridge.scan import Scan
 from bridge.service import Service
 from planner.mission import AvoidancePlanner
 from planner.safety import Snapshot
 
 SCAN_WAIT_S = 0.5
 REANSWER_S = 0.5
-
-
-@dataclass(frozen=True)
-class _Scan:
-    origin: NDArray[np.float64]
-    azimuth_rad: NDArray[np.float64]
-    elevation_rad: NDArray[np.float64]
-    range_m: NDArray[np.float64]
-    points: NDArray[np.float64]
-    elevation_max_rad: float
-    elevation_min_rad: float
-    azimuth_min_rad: float
-    resolution_rad: float
-    max_range_m: float
-
-    @classmethod
-    def from_message(cls, m: Detections) -> _Scan:
-        return cls(np.array(m.origin_m), np.array(m.azimuth_rad), np.array(m.elevation_rad), np.array(m.range_m),
-                   np.array(m.points_m, dtype=float).reshape(-1, 3), m.elevation_max_rad, m.elevation_min_rad,
-                   m.azimuth_min_rad, m.resolution_rad, m.max_range_m)
 
 
 class PlannerService(Service):
@@ -121,7 +100,7 @@ class PlannerService(Service):
         if goal is not None:
             self.planner.set_goals([goal.position_m])
         for scan in early:
-            self.planner.on_scan(_Scan.from_message(scan))
+            self.planner.on_scan(Scan.from_message(scan))
         # a vehicle whose clock stands still is waiting for an answer (before its
         # start, or in lockstep): answer again now and then, in case the first
         # one found no ground station listening yet
@@ -138,7 +117,7 @@ class PlannerService(Service):
         if self.lockstep:
             return not self.stopping.is_set()
         for scan in scans:
-            self.planner.on_scan(_Scan.from_message(scan))
+            self.planner.on_scan(Scan.from_message(scan))
         if scans and self._last_position is not None:
             self.planner.refresh(self._last_position)
         return not self.stopping.is_set()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Annotated
 
 import msgspec
@@ -18,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.params import Params
+from bridge.scan import Scan
 from planner import Box
 from sim_vehicle._raycast_numba import nearest_hits
 
@@ -44,29 +44,6 @@ class SensorParams(Params, frozen=True):
         el = np.arange(self.elevation_deg[0], self.elevation_deg[1] + 1e-9, self.resolution_deg)
         a, e = np.meshgrid(np.radians(az), np.radians(el), indexing="ij")
         return a.ravel(), e.ravel()
-
-
-@dataclass(frozen=True)
-class Scan:
-    """One sweep: per hit the beam's azimuth and elevation (rad, relative to
-    heading), range (m) and the hit point (ENU); also the sensor pose."""
-
-    t: float
-    origin: FloatArray  # (3,)
-    heading_rad: float
-    azimuth_rad: FloatArray  # (n,)
-    elevation_rad: FloatArray  # (n,)
-    range_m: FloatArray  # (n,)
-    points: FloatArray  # (n, 3)
-    max_range_m: float
-    elevation_max_rad: float
-    resolution_rad: float
-    elevation_min_rad: float = -math.pi / 4
-    azimuth_min_rad: float = -math.pi / 6
-
-    @property
-    def count(self) -> int:
-        return int(self.range_m.shape[0])
 
 
 def beam_directions(heading_rad: float, azimuth: FloatArray, elevation: FloatArray) -> FloatArray:

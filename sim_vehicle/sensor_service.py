@@ -19,7 +19,6 @@ from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.messages import State
 from bridge.service import Service
 from sim_vehicle.range_finder import RangeFinder
-from sim_vehicle.service import detections_message
 
 
 class SensorService(Service):
@@ -57,6 +56,6 @@ class SensorService(Service):
         self._next_t += self.period
         scan = self.sensor.scan(st.t, np.array(st.position_m), st.heading_rad)
         self._seq += 1
-        self.pub.publish(detections_message(self.vehicle, self._seq, st.t, scan))
+        self.pub.publish(scan.to_message(self.vehicle, self._seq))
         self.scans += 1
         return True

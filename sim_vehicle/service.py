@@ -33,24 +33,13 @@ import zenoh
 
 from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.messages import Command as CommandMsg
-from bridge.messages import Detections, Event, State
+from bridge.messages import Event, State
 from bridge.service import Service
 from sim_vehicle.autopilot import Command
 from sim_vehicle.mavlink_face import MODES, ArduPlaneFace
-from sim_vehicle.range_finder import Scan
 from sim_vehicle.simulation import DT_S, SimulatedVehicle
 
 STATE_EVERY = 2  # 25 Hz
-
-
-def detections_message(vehicle: str, seq: int, t: float, scan: Scan) -> Detections:
-    """One scan as the bus message the planner's local map reads."""
-    return Detections(
-        vehicle=vehicle, seq=seq, t=t, origin_m=scan.origin.tolist(), heading_rad=scan.heading_rad,
-        azimuth_rad=scan.azimuth_rad.tolist(), elevation_rad=scan.elevation_rad.tolist(),
-        range_m=scan.range_m.tolist(), points_m=scan.points.tolist(), max_range_m=scan.max_range_m,
-        elevation_min_rad=scan.elevation_min_rad, elevation_max_rad=scan.elevation_max_rad,
-        azimuth_min_rad=scan.azimuth_min_rad, resolution_rad=scan.resolution_rad)
 
 
 class VehicleService(Service):
@@ -161,7 +150,7 @@ class VehicleService(Service):
     def _publish(self, with_scan: bool, state: bool = True) -> None:
         sim = self.sim
         if with_scan:
-            self.pub_detections.publish(detections_message(self.vehicle, self._next_seq(), sim.t, sim.scan()))
+            self.pub_detections.publish(sim.scan().to_message(self.vehicle, self._next_seq()))
             self._scan_t = sim.t
         if state:
             st = sim.state

@@ -17,10 +17,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.params import Params
+from bridge.scan import Scan
 from planner import Box
 from sim_vehicle.aircraft import Aircraft, AircraftParams, AircraftState
 from sim_vehicle.autopilot import AutopilotEmulator, Command, CommandResult
-from sim_vehicle.range_finder import RangeFinder, Scan, SensorParams
+from sim_vehicle.range_finder import RangeFinder, SensorParams
 from sim_vehicle.turbulence import DrydenTurbulence
 
 DT_S = 0.02  # dynamics step (50 Hz)

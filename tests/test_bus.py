@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from bridge.bus import BusConfig, Publisher, Subscriber, open_session
 from bridge.keys import Keys, check_vehicle_id
 from bridge.messages import Command, Detections, Event, Guidance, MessageError, State, decode, encode
+from bridge.scan import Scan
 from tests.netutil import free_port, wait_for
 
 
@@ -38,6 +39,22 @@ def test_round_trip_of_every_message_type():
     for m in msgs:
         assert decode(encode(m)) == m
         assert decode(encode(m), type(m)) == m
+
+
+def test_a_sensor_scan_crosses_the_bus_and_arrives_as_the_same_scan():
+    import numpy as np
+
+    from planner import Box
+    from sim_vehicle.range_finder import RangeFinder, SensorParams
+
+    scan = RangeFinder(SensorParams(), [Box((0.0, -150.0), (80.0, 40.0), 120.0)]).scan(4.2, [0.0, 0.0, 100.0], math.pi)
+    assert scan.count > 0
+    back = Scan.from_message(decode(encode(scan.to_message("uav1", 7)), Detections))
+    for name in ("origin", "azimuth_rad", "elevation_rad", "range_m", "points"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(scan, name))
+    for name in ("t", "heading_rad", "max_range_m", "elevation_min_rad", "elevation_max_rad", "azimuth_min_rad",
+                 "resolution_rad"):
+        assert getattr(back, name) == getattr(scan, name)
 
 
 @pytest.mark.parametrize("bad", [
