@@ -90,13 +90,19 @@ class Guidance(Header, tag="guidance"):
     complete: bool = False
 
 
+CommandSource = Literal["planner", "pilot", "hold", "emergency"]
+"""Who a command comes from: the planner's guidance, the pilot, the station's
+watchdog hold, or an escape manoeuvre relayed in the station's EMERGENCY mode."""
+
+
 class Command(Header, tag="command"):
-    """What the ground station sends the autopilot."""
+    """What the ground station sends the autopilot; `ground_station.Station`
+    decides it, the service only publishes it."""
 
     heading_rad: Annotated[float, msgspec.Meta(ge=0.0, lt=2 * math.pi)]
     vrate_mps: float
     airspeed_mps: Annotated[float, msgspec.Meta(gt=0.0)]
-    source: Literal["planner", "pilot", "hold"]
+    source: CommandSource
 
 
 class BoxSpec(msgspec.Struct, forbid_unknown_fields=True):

@@ -8,7 +8,7 @@
 from bridge.exports import lazy_exports
 
 __all__, __getattr__, __dir__ = lazy_exports(__name__, {
-    **dict.fromkeys(("Limits", "Mode", "Output", "Station", "StationCommand", "StationEvent", "StationParams"),
+    **dict.fromkeys(("Limits", "Mode", "Output", "Station", "StationParams"),
                     "ground_station.station"),
     "GroundStationService": "ground_station.service",
 })

@@ -25,7 +25,7 @@ import zenoh
 
 from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.keys import GS_VERBS
-from bridge.messages import Command, Event, Goal, Guidance, MessageError, State, encode
+from bridge.messages import Event, Goal, Guidance, MessageError, State, encode
 from bridge.service import Service
 from ground_station.station import Limits, Output, Station, StationParams
 
@@ -36,11 +36,10 @@ class GroundStationService(Service):
     def __init__(self, bus: BusConfig, vehicle: str, limits: Limits, cruise_airspeed_mps: float = 22.0,
                  params: StationParams | None = None) -> None:
         super().__init__(bus, vehicle)
-        self.station = Station(limits, params, cruise_airspeed_mps)
+        self.station = Station(limits, params, cruise_airspeed_mps, vehicle, self._next_seq)
         self._lock = threading.RLock()
         self.state: State | None = None
         self.emergency: dict[str, Any] | None = None  # the planner's safety monitor, while it flies an escape
-        self.last_command: Command | None = None
         self._seq = 0
 
     # -- wiring ---------------------------------------------------------------
@@ -96,14 +95,9 @@ class GroundStationService(Service):
     def _emit(self, out: Output) -> None:
         """Publish what the station decided: its events in order, then its command."""
         for ev in out.events:
-            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=ev.t, kind=ev.kind,
-                                          detail=ev.detail, level=ev.level))
-        c = out.command
-        if c is not None:
-            cmd = Command(vehicle=self.vehicle, seq=self._next_seq(), t=c.t, heading_rad=c.heading_rad,
-                          vrate_mps=c.vrate_mps, airspeed_mps=c.airspeed_mps, source=c.source)
-            self.pub_command.publish(cmd)
-            self.last_command = cmd
+            self.pub_events.publish(ev)
+        if out.command is not None:
+            self.pub_command.publish(out.command)
 
     # -- queryables -----------------------------------------------------------
     def _make_handler(self, verb: str):
@@ -132,7 +126,7 @@ class GroundStationService(Service):
 
     def _q_status(self, _: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
-            st, cmd, station = self.state, self.last_command, self.station
+            st, cmd, station = self.state, self.station.last_command, self.station
             age = station.guidance_age_s()
             return {
                 "ok": True, "mode": station.authority.value, "holding": station.holding,
@@ -153,7 +147,7 @@ class GroundStationService(Service):
     def _q_takeover(self, args: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
             self._emit(self.station.takeover(**self._pilot_args(args)))  # the very next command is the pilot's
-            seq = self.last_command.seq if self.last_command else None
+            seq = self.station.last_command.seq if self.station.last_command else None
             return {"ok": True, "mode": "MANUAL", "pilot": self.station.describe_pilot(), "command_seq": seq}
 
     def _q_pilot(self, args: dict[str, Any]) -> dict[str, Any]:

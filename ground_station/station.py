@@ -33,25 +33,29 @@ a second alarm.
 
 Every outgoing command is checked to be finite and in range; a bad one is
 dropped and counted (`Station.dropped`), never sent.
+
+Outputs are the bus's own `Command` and `Event` messages, addressed to the
+station's vehicle and numbered by the sequence it is given (the service's,
+which its goals share): the service publishes them as they are.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Annotated, Literal
 
 import msgspec
 
+from bridge.messages import Command, CommandSource, Event
 from bridge.params import Params
 
-__all__ = ["Limits", "Mode", "Output", "Station", "StationCommand", "StationEvent", "StationParams"]
+__all__ = ["Limits", "Mode", "Output", "Station", "StationParams"]
 
 Level = Literal["info", "warning", "alarm"]
-Source = Literal["planner", "pilot", "hold", "emergency"]
-"""Who a command comes from; the bus's `bridge.messages.Command` carries the first three (no
-service feeds emergencies yet)."""
 
 
 class Mode(Enum):
@@ -88,47 +92,32 @@ class StationParams(Params, frozen=True):
         gt=0.0, le=1.0, description="hold, pilot and escape commands are repeated at this period")] = 0.1
 
 
-@dataclass(frozen=True)
-class StationCommand:
-    """A checked command, stamped ``t`` (the guidance's time for planner
-    commands, so latency and freshness trace back to the state it answers;
-    the latest state's time otherwise)."""
-
-    t: float
-    heading_rad: float
-    vrate_mps: float
-    airspeed_mps: float
-    source: Source
-
-
-@dataclass(frozen=True)
-class StationEvent:
-    t: float
-    kind: str
-    detail: str
-    level: Level
-
-
 @dataclass
 class Output:
-    """What one input makes the station do: publish ``events`` in order, then send ``command``."""
+    """What one input makes the station do: publish ``events`` in order, then send ``command``
+    (checked, and stamped ``t``: the guidance's time for planner commands, so latency and
+    freshness trace back to the state it answers; the latest state's time otherwise)."""
 
-    events: list[StationEvent] = field(default_factory=list)
-    command: StationCommand | None = None
+    events: list[Event] = field(default_factory=list)
+    command: Command | None = None
 
 
 class Station:
     """The ground station's state machine; see the module docstring."""
 
     def __init__(self, limits: Limits | None = None, params: StationParams | None = None,
-                 cruise_airspeed_mps: float = 22.0) -> None:
-        """``cruise_airspeed_mps``: the hold's airspeed, and the pilot's until one is given."""
+                 cruise_airspeed_mps: float = 22.0, vehicle: str = "uav1",
+                 next_seq: Callable[[], int] | None = None) -> None:
+        """``cruise_airspeed_mps``: the hold's airspeed, and the pilot's until one is given;
+        ``vehicle`` and ``next_seq`` address and number the messages it outputs."""
+        self.vehicle = vehicle
+        self._next_seq = next_seq or itertools.count(1).__next__
         self.limits = limits or Limits()
         self.params = params or StationParams()
         self.cruise_airspeed_mps = cruise_airspeed_mps
         self.manual = False
         self.holding = False
-        self.emergency: StationCommand | None = None  # the escape being flown (EMERGENCY)
+        self.emergency: tuple[float, float, float] | None = None  # the escape flown (EMERGENCY): heading, vrate, IAS
         self.emergency_detail = ""
         self.autopilot_override = False  # a mode change made on the autopilot side is in force
         self.now: float | None = None  # vehicle time of the latest state; None before the first
@@ -138,7 +127,7 @@ class Station:
         self.pilot = (0.0, 0.0, cruise_airspeed_mps)
         self.alarms: list[str] = []
         self.dropped = 0
-        self.last_command: StationCommand | None = None
+        self.last_command: Command | None = None
         self._last_command_t = -math.inf
 
     @property
@@ -201,7 +190,7 @@ class Station:
             self.dropped += 1
             return out
         entering = self.emergency is None
-        self.emergency = StationCommand(self.now, heading_rad, vrate_mps, airspeed_mps, "emergency")
+        self.emergency = (heading_rad, vrate_mps, airspeed_mps)
         if entering or detail != self.emergency_detail:
             self.emergency_detail = detail
             self._event(out, "emergency", detail or "escape manoeuvre", "alarm")
@@ -224,8 +213,7 @@ class Station:
         if self.manual:
             self._send(out, *self.pilot, "pilot")
         elif self.emergency is not None:
-            e = self.emergency
-            self._send(out, e.heading_rad, e.vrate_mps, e.airspeed_mps, "emergency")
+            self._send(out, *self.emergency, "emergency")
         elif self.stale():
             if not self.holding:
                 self.holding = True
@@ -307,15 +295,20 @@ class Station:
         t = self.now if self.now is not None else 0.0
         if level == "alarm":
             self.alarms.append(f"t={t:.1f}s {kind}: {detail}")
-        out.events.append(StationEvent(t, kind, detail, level))
+        out.events.append(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind=kind, detail=detail,
+                                level=level))
 
-    def _send(self, out: Output, heading: float, vrate: float, airspeed: float, source: Source,
+    def _command(self, t: float, heading: float, vrate: float, airspeed: float, source: CommandSource) -> Command:
+        return Command(vehicle=self.vehicle, seq=self._next_seq(), t=t, heading_rad=heading, vrate_mps=vrate,
+                       airspeed_mps=airspeed, source=source)
+
+    def _send(self, out: Output, heading: float, vrate: float, airspeed: float, source: CommandSource,
               t: float | None = None) -> None:
         if self.now is None:
             return
         if not self.limits.valid(heading, vrate, airspeed):
             self.dropped += 1
             return
-        out.command = StationCommand(self.now if t is None else t, heading, vrate, airspeed, source)
+        out.command = self._command(self.now if t is None else t, heading, vrate, airspeed, source)
         self.last_command = out.command
         self._last_command_t = self.now

@@ -222,3 +222,21 @@ def test_a_mode_change_on_the_autopilot_side_overrides_an_emergency_until_engage
 def test_an_escape_out_of_range_is_dropped():
     s = flying(10.0)
     assert s.on_emergency(3.0, 9.0, 22.0).command is None and s.dropped == 1 and s.mode is Mode.AUTO
+
+
+def test_what_the_station_outputs_is_the_bus_message_addressed_and_numbered_in_order():
+    from itertools import count
+
+    from bridge.messages import Command, Event, decode, encode
+
+    seq = count(41)
+    s = Station(Limits(3.3, 16.0, 41.67), StationParams(), 22.0, vehicle="uav7", next_seq=seq.__next__)
+    s.observe(5.0, HEADING)
+    hold = s.tick()  # an event, then the hold
+    escape = s.on_emergency(1.5, 3.3, 22.0, "climb_left: box ahead")
+    sent = [*hold.events, hold.command, *escape.events, escape.command]
+    assert [type(m) for m in sent] == [Event, Command, Event, Command]
+    assert [m.seq for m in sent] == [41, 42, 43, 44] and {m.vehicle for m in sent} == {"uav7"}
+    assert escape.command.source == "emergency"
+    for m in sent:  # what a service publishes as it is: valid on the wire, emergencies included
+        assert decode(encode(m), type(m)) == m
