@@ -50,9 +50,9 @@ class State(Header, tag="state"):
     vrate_mps: float
     bank_rad: float = 0.0
     mode: str = ""
-    """The autopilot's own mode name, as it reports it: "track" / "loiter" from
-    the simulator's emulator, ArduPilot's names ("GUIDED", "LOITER", ...) or
-    PX4's from the MAVLink bridge. Not the ground station's mode and not the
+    """The autopilot's own mode name, in the autopilot's vocabulary:
+    ArduPilot's names ("GUIDED", "LOITER", ...; the simulator's emulator uses
+    the same two for the same behaviour) or PX4's through the MAVLink bridge. Not the ground station's mode and not the
     planner's state (those are events). Free text on purpose: see the README
     (State.mode)."""
     armed: bool = True

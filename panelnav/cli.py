@@ -12,6 +12,8 @@ import json
 import sys
 from collections.abc import Sequence
 
+import msgspec
+
 from bridge.keys import BRIDGE_VERBS, GS_VERBS
 from panelnav.errors import UserError
 
@@ -46,8 +48,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     columns = {name: result.column(name) for name in ("t_s", "east_m", "north_m", "up_m", "heading_deg",
                                                        "ref_heading_deg", "vrate_mps", "ref_vrate_mps",
                                                        "airspeed_mps")}
-    true_boxes = [{"center": o.center, "size": o.size, "height": o.height, "yaw_deg": o.yaw_deg}
-                  for o in scenario.obstacles]
+    true_boxes = msgspec.to_builtins(scenario.obstacles)
     draw_figures(columns, true_boxes, scenario.goals, out, scenario.name)
     s = result.summary
     print(f"{scenario.name}: {'reached the goal' if s['reached_goal'] else 'did NOT reach the goal'}"
@@ -87,8 +88,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     goals: list = []
     if scenario_path.exists():
         sc = load_scenario(scenario_path)
-        true_boxes = [{"center": o.center, "size": o.size, "height": o.height, "yaw_deg": o.yaw_deg}
-                      for o in sc.obstacles]
+        true_boxes = msgspec.to_builtins(sc.obstacles)
         goals = sc.goals
     paths = draw_figures(columns, true_boxes, goals, args.out or folder)
     print("wrote " + ", ".join(str(p) for p in paths))

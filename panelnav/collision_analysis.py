@@ -87,7 +87,7 @@ def analyse_collision(result: Any) -> dict[str, Any]:
     for entry in result.box_history:
         if entry["t_s"] > t_contact + 1e-9:
             break
-        shapes = [footprint(b["center"], b["size"], b["yaw_deg"]) for b in entry["boxes"]]
+        shapes = [footprint(b.center, b.size, b.yaw_deg) for b in entry["boxes"]]
         over = [s for s in shapes if s.intersects(hit_shape)]
         if over and detected_t is None:
             detected_t = entry["t_s"]

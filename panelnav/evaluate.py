@@ -22,6 +22,7 @@ which `panelnav fly` replays as it was flown.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import json
 import math
@@ -66,7 +67,6 @@ def _with(base: Any, overrides: dict[str, Any]) -> Any:
 
 def _cause(result: Any) -> str:
     """First guess at why a run failed, from the known boxes at first contact."""
-    from planner import Box
 
     clearance = result.column("clearance_m")
     hit = np.flatnonzero(clearance <= 0.0)
@@ -77,11 +77,10 @@ def _cause(result: Any) -> str:
     point = np.array([result.column("east_m")[k], result.column("north_m")[k], result.column("up_m")[k]])
     known = [h for h in result.box_history if h["t_s"] <= t + 1e-9]
     boxes = known[-1]["boxes"] if known else []
-    covering = [b for b in boxes
-                if Box(tuple(b["center"]), tuple(b["size"]), 1e6, b["yaw_deg"]).contains(point[None], margin=5.0)[0]]
+    covering = [b for b in boxes if dataclasses.replace(b, height=1e6).contains(point[None], margin=5.0)[0]]
     if not covering:
         return "not in map"
-    if max(b["height"] for b in covering) < point[2]:
+    if max(b.height for b in covering) < point[2]:
         return "height underestimated"
     return "known, not avoided"
 

@@ -18,10 +18,12 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from panelnav.errors import UserError
 from panelnav.fly import LOG_COLUMNS, FlightResult
+from panelnav.scenario import ObstacleSpec
 
 
 def write_flight(result: FlightResult, out_dir: str | Path) -> Path:
@@ -38,7 +40,8 @@ def write_flight(result: FlightResult, out_dir: str | Path) -> Path:
             writer.writerow(cells + [""] * (len(LOG_COLUMNS) - len(cells)))
     with (out / "boxes.jsonl").open("w") as fh:
         for entry in result.box_history:
-            fh.write(json.dumps(entry) + "\n")
+            boxes = msgspec.to_builtins([ObstacleSpec.of(b) for b in entry["boxes"]])
+            fh.write(json.dumps({"t_s": entry["t_s"], "boxes": boxes}) + "\n")
     with (out / "events.jsonl").open("w") as fh:
         for entry in result.events:
             fh.write(json.dumps(entry) + "\n")

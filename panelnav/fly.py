@@ -84,7 +84,7 @@ class FlightLog:
 
     def boxes(self, t: float, boxes: list[Box]) -> None:
         if boxes != self._last_boxes:
-            self.result.box_history.append({"t_s": round(t, 3), "boxes": [_box_dict(b) for b in boxes]})
+            self.result.box_history.append({"t_s": round(t, 3), "boxes": list(boxes)})
             self._last_boxes = boxes
 
 
@@ -238,6 +238,4 @@ def flight_outcome(reached: bool, collisions: int, min_airspeed_mps: float, stal
     return "reached" if reached else "timeout"
 
 
-def _box_dict(b: Box) -> dict[str, Any]:
-    return {"center": [round(b.center[0], 2), round(b.center[1], 2)], "size": [round(b.size[0], 2),
-            round(b.size[1], 2)], "height": round(b.height, 2), "yaw_deg": round(b.yaw_deg, 2)}
+

@@ -48,12 +48,25 @@ class Start(msgspec.Struct, forbid_unknown_fields=True):
 
 
 class ObstacleSpec(msgspec.Struct, forbid_unknown_fields=True):
-    """A box as in the planner API: footprint centre (E, N), (length, width), height, yaw."""
+    """A box as in the planner API: footprint centre (E, N), (length, width), height, yaw.
+
+    The file form of a box: scenario files, and the flight's ``boxes.jsonl``
+    (so a box the map held can be pasted into a scenario). In memory a box
+    is a `planner.Box`; on the bus a `bridge.messages.BoxSpec`."""
 
     center: Vec2
     size: Annotated[list[Positive], msgspec.Meta(min_length=2, max_length=2)]
     height: Positive
     yaw_deg: float = 0.0
+
+    def box(self) -> Box:
+        return Box(tuple(self.center), tuple(self.size), self.height, self.yaw_deg)
+
+    @classmethod
+    def of(cls, box: Box, ndigits: int = 2) -> ObstacleSpec:
+        """``box`` in file form, rounded to ``ndigits`` decimals (centimetres: what a log needs)."""
+        return cls([round(v, ndigits) for v in box.center], [round(v, ndigits) for v in box.size],
+                   round(box.height, ndigits), round(box.yaw_deg, ndigits))
 
 
 class PlannerSpec(FieldParams, frozen=True, forbid_unknown_fields=True):
@@ -110,7 +123,7 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True):
     aircraft_params: AircraftParams | None = None  # resolved by the loader
 
     def boxes(self) -> list[Box]:
-        return [Box(tuple(o.center), tuple(o.size), o.height, o.yaw_deg) for o in self.obstacles]
+        return [o.box() for o in self.obstacles]
 
     def vrate_limit_mps(self) -> float:
         """The vertical-rate limit references and commands are held to: the

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from bridge.bus import DEFAULT_PORT, Subscriber, open_session
@@ -32,7 +33,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     from panelnav.flight_io import write_flight
     from panelnav.fly import LOG_COLUMNS, FlightLog, FlightResult, flight_summary, guidance_step_s
     from panelnav.plotting import draw_figures
-    from planner import Box
+    from planner.obstacles import box_from_spec
     from sim_vehicle.simulation import FlightMonitor
 
     sc = load_scenario(scenario_path)
@@ -60,7 +61,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
         latest["command"] = m
 
     def on_map(m: KnownBoxes) -> None:
-        log.boxes(m.t, [Box(tuple(b.center_m), tuple(b.size_m), b.height_m, b.yaw_deg) for b in m.boxes])
+        log.boxes(m.t, [box_from_spec(b) for b in m.boxes])
 
     def on_detections(m: Detections) -> None:
         scan_hits[m.t] = len(m.range_m)
@@ -132,8 +133,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     out_dir = write_flight(result, out_path)
     if result.rows:
         cols = {name: result.column(name) for name in LOG_COLUMNS if name != "autopilot_mode"}
-        true_boxes = [{"center": o.center, "size": o.size, "height": o.height, "yaw_deg": o.yaw_deg}
-                      for o in sc.obstacles]
+        true_boxes = msgspec.to_builtins(sc.obstacles)
         draw_figures(cols, true_boxes, sc.goals, out_dir, f"{sc.name} (up)")
     result.summary["out"] = str(out_dir)
     if recorder is not None:

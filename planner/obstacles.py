@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.messages import BoxSpec
 from planner.errors import DegenerateGeometryError
 
 FloatArray = NDArray[np.float64]
@@ -149,6 +150,20 @@ def expand_vertices(
     towards = verts[..., :, None, :] - verts[..., np.asarray(neighbours), :]  # (..., V, 3, 3)
     unit = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
     return verts + wingspan * unit.sum(axis=-2)
+
+
+def box_spec(box: Box) -> BoxSpec:
+    """``box`` in its bus form (the planner's `KnownBoxes`)."""
+    return BoxSpec(list(box.center), list(box.size), box.height, box.yaw_deg)
+
+
+def box_from_spec(spec: BoxSpec) -> Box:
+    """A box received on the bus.
+
+    Raises:
+        DegenerateGeometryError: not a box (the message's own bounds make this rare).
+    """
+    return Box(tuple(spec.center_m), tuple(spec.size_m), spec.height_m, spec.yaw_deg)
 
 
 def boxes_vertices(boxes: Sequence[Box]) -> FloatArray:

@@ -23,10 +23,11 @@ import numpy as np
 import zenoh
 
 from bridge.bus import BusConfig, Publisher, Subscriber
-from bridge.messages import BoxSpec, Detections, Event, Goal, Guidance, KnownBoxes, State
+from bridge.messages import Detections, Event, Goal, Guidance, KnownBoxes, State
 from bridge.scan import Scan
 from bridge.service import Service
 from planner.mission import AvoidancePlanner
+from planner.obstacles import box_spec
 from planner.safety import Snapshot
 
 SCAN_WAIT_S = 0.5
@@ -154,5 +155,5 @@ class PlannerService(Service):
         if state.t >= self._next_boxes_t:
             self._next_boxes_t = state.t + 1.0
             self._seq += 1
-            boxes = [BoxSpec(list(b.center), list(b.size), b.height, b.yaw_deg) for b in self.planner.known_boxes]
+            boxes = [box_spec(b) for b in self.planner.known_boxes]
             self.pub_map.publish(KnownBoxes(vehicle=self.vehicle, seq=self._seq, t=state.t, boxes=boxes))

@@ -36,8 +36,12 @@ class CommandResult:
 
 
 class AutopilotMode(Enum):
-    TRACK = "track"  # following the last accepted command
-    LOITER = "loiter"  # lost link: circling the point where the link was lost
+    """The emulator's modes, named as ArduPlane names the same behaviour, so
+    `State.mode` speaks one vocabulary whether the simulator publishes it
+    itself or an autopilot reports it through the MAVLink bridge."""
+
+    TRACK = "GUIDED"  # following the last accepted command
+    LOITER = "LOITER"  # lost link: circling the point where the link was lost
 
 
 class AutopilotEmulator:

@@ -169,8 +169,8 @@ def test_killing_the_ground_station_makes_the_vehicle_loiter_after_three_seconds
     chain.procs["gs"].wait(10)
     assert wait_for(lambda: bool(tap.commands), 1.0)
     last_command_t = tap.commands[-1].t
-    assert wait_for(lambda: tap.states and tap.states[-1].mode == "loiter", 30.0)
-    first_loiter = next(s for s in tap.states if s.mode == "loiter")
+    assert wait_for(lambda: tap.states and tap.states[-1].mode == "LOITER", 30.0)
+    first_loiter = next(s for s in tap.states if s.mode == "LOITER")
     assert 3.0 <= first_loiter.t - last_command_t <= 3.0 + 0.2
 
 

@@ -102,7 +102,7 @@ def test_cable_cut_between_vehicle_and_ground_station_loiters_reconnects_and_los
     cmds_before = [d for k, w, d in veh if k == "command" and w < t_down]
     assert cmds_before, "no commands reached the vehicle before the cut"
     last_cmd_t = max(d["t"] for d in cmds_before)
-    loiter = [d["t"] for k, w, d in veh if k == "state" and d["mode"] == "loiter" and w > t_down]
+    loiter = [d["t"] for k, w, d in veh if k == "state" and d["mode"] == "LOITER" and w > t_down]
     assert loiter, "the vehicle never loitered"
     assert 3.0 - 0.1 <= min(loiter) - last_cmd_t <= 3.0 + 0.3
     # the bus comes back within 2 s of the cable: state reaches the ground side again
