@@ -1,23 +1,28 @@
 # The chain in containers. Default: the vehicle hosts the bus (a Zenoh router on the container's
-# port 7447, published on the host's 127.0.0.1 only), the others are its clients.
+# port 7447, published on the host's 127.0.0.1:7447 only), the others are its clients.
 #   docker compose -f docker/compose.yaml up --build
-# Through an external Zenoh router instead (the vehicle links to it as a router too, the others
-# are its clients):
-#   PANELNAV_CONNECT=tcp/router:7447 PANELNAV_VEHICLE_CONNECT=tcp/router:7447 \
-#     docker compose -f docker/compose.yaml --profile router up --build
+#   panelnav gs status --connect tcp/127.0.0.1:7447        # from the host
+# Through a Zenoh router of its own instead (`panelnav router`, published on 127.0.0.1:7448; every
+# process of the chain, the vehicle too, is its client): docker/router.env turns it on.
+#   docker compose -f docker/compose.yaml --env-file docker/router.env up --build
+#   panelnav gs status --connect tcp/127.0.0.1:7448
 # An external autopilot (ArduPilot/PX4 SITL or hardware) instead of the simulated vehicle: the
 # MAVLink bridge takes the vehicle's place on the bus (and its name), the simulated range finder
 # scans the scenario's obstacles from the bridge's state:
 #   COMPOSE_PROFILES=mavlink PANELNAV_AUTOPILOT=udpin:0.0.0.0:14550 docker compose -f docker/compose.yaml up
 # (COMPOSE_PROFILES=sim, the simulated vehicle, is the default: docker/.env.)
-# Endpoints and scenario come from the environment (defaults below).
+# Endpoints, scenario, speed-up, image and host ports come from the environment (defaults below);
+# PANELNAV_BASE_IMAGE is the Dockerfile's BASE_IMAGE (docker/make-base-image.sh makes one from
+# Debian's packages where Docker Hub is not reachable).
 name: panelnav
 
 x-panelnav: &panelnav
   build:
     context: ..
     dockerfile: docker/Dockerfile
-  image: panelnav:latest
+    args:
+      BASE_IMAGE: ${PANELNAV_BASE_IMAGE:-python:3.11-slim}
+  image: ${PANELNAV_IMAGE:-panelnav:latest}
   environment:
     PYTHONUNBUFFERED: "1"
 
@@ -27,10 +32,12 @@ services:
     profiles: [sim]
     command: ["vehicle", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--speedup", "${PANELNAV_SPEEDUP:-1}",
-              "--listen", "${PANELNAV_VEHICLE_LISTEN:-tcp/0.0.0.0:7447}",
+              "--listen", "${PANELNAV_VEHICLE_LISTEN-tcp/0.0.0.0:7447}",
               "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-auto}"]
+    depends_on:
+      router: {condition: service_started, required: false}
     ports:
-      - "127.0.0.1:7447:7447"
+      - "127.0.0.1:${PANELNAV_HOST_PORT:-7447}:7447"
 
   planner:
     <<: *panelnav
@@ -55,13 +62,13 @@ services:
               "--scenario", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--home=${PANELNAV_HOME:-}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}",
-              "--listen", "${PANELNAV_VEHICLE_LISTEN:-tcp/0.0.0.0:7447}",
+              "--listen", "${PANELNAV_VEHICLE_LISTEN-tcp/0.0.0.0:7447}",
               "--connect", "${PANELNAV_VEHICLE_CONNECT:-}", "--mode", "${PANELNAV_MODE:-auto}"]
     networks:
       default:
         aliases: [vehicle]  # the bus host keeps its name: planner and gs connect unchanged
     ports:
-      - "127.0.0.1:7447:7447"
+      - "127.0.0.1:${PANELNAV_HOST_PORT:-7447}:7447"
       - "14550:14550/udp"  # the autopilot (or MAVProxy --out) sends here; for serial add `devices:`
 
   sensor:
@@ -73,8 +80,8 @@ services:
     depends_on: *bus-host
 
   router:
-    image: eclipse/zenoh:1.10.2
+    <<: *panelnav
     profiles: [router]
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
     ports:
-      - "127.0.0.1:7448:7447"
+      - "127.0.0.1:${PANELNAV_ROUTER_HOST_PORT:-7448}:7447"

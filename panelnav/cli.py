@@ -168,6 +168,48 @@ def _cmd_bridge(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_router(args: argparse.Namespace) -> int:
+    from bridge.bus import BusConfig, BusOpenError, loopback
+    from panelnav.router import run_router
+
+    try:
+        config = BusConfig(mode="router", listen=(args.listen or loopback(args.port),),
+                           connect=(args.connect,) if args.connect else ())
+    except BusOpenError as exc:
+        raise UserError(str(exc)) from None
+    return run_router(config)
+
+
+def _cmd_health(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from panelnav.health import check_health, health_endpoint
+
+    try:
+        argv = Path(f"/proc/{args.pid}/cmdline").read_bytes().decode().split("\0")[:-1]
+    except OSError as exc:
+        print(f"unhealthy: no process {args.pid} ({exc.strerror})")
+        return 1
+    starts = [i for i, a in enumerate(argv) if Path(a).name == "panelnav" or a in ("panelnav", "panelnav.cli")]
+    if not starts:
+        print(f"unhealthy: process {args.pid} is not panelnav: {' '.join(argv)}")
+        return 1
+    try:
+        target = build_parser().parse_args(argv[starts[0] + 1:])
+    except SystemExit:
+        print(f"unhealthy: process {args.pid}'s command line does not parse: {' '.join(argv)}")
+        return 1
+    role = {"record": "recorder"}.get(target.command, target.command)
+    if role not in ("vehicle", "planner", "gs", "bridge", "sensor", "recorder", "router") or \
+            getattr(target, "gs_command", None) or getattr(target, "bridge_command", None):
+        raise UserError(f"`panelnav {target.command}` is not a process on the bus: nothing to check")
+    endpoint = health_endpoint(target.listen, target.connect, target.port)
+    healthy, why = check_health(role, getattr(target, "vehicle", "uav1"), endpoint, args.timeout,
+                                getattr(target, "secure", None))
+    print(("healthy: " if healthy else "unhealthy: ") + why)
+    return 0 if healthy else 1
+
+
 def _bus(args: argparse.Namespace, role: str):
     from panelnav.bus_roles import bus_for
 
@@ -392,6 +434,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--secure", metavar="DIR", help="the whole chain on mutual TLS with access rules "
                                                    "(certificates from `panelnav certs DIR`)")
     p.set_defaults(func=_cmd_up)
+
+    p = sub.add_parser("router", help="run a Zenoh router (what zenohd is) for a chain across containers or hosts")
+    p.add_argument("--port", type=int, default=7447, help="listen on 127.0.0.1:PORT (default 7447)")
+    p.add_argument("--listen", help="listen on this Zenoh endpoint instead (e.g. tcp/0.0.0.0:7447 in a container)")
+    p.add_argument("--connect", help="also link to this router (e.g. tcp/10.0.0.2:7447)")
+    p.set_defaults(func=_cmd_router)
+
+    p = sub.add_parser("health", help="is this container's panelnav process up and on the bus? (the image's "
+                                      "healthcheck; exit 0 if so)")
+    p.add_argument("--pid", type=int, default=1, help="the process to check (default 1, a container's own)")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the bus and the answer")
+    p.set_defaults(func=_cmd_health)
 
     p = sub.add_parser("certs", help="make a CA and one certificate per role for a secured bus (--secure DIR)")
     p.add_argument("dir", help="folder to write ca.pem and <role>.pem / <role>-key.pem into")

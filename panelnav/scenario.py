@@ -133,13 +133,17 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True):
 
 
 AIRCRAFT_DIR = Path(__file__).resolve().parents[1] / "configs" / "aircraft"
+"""The source tree's aircraft files (a checkout, or an editable install)."""
 
 
 def resolve_aircraft(value: str, base: Path) -> Path:
-    """An aircraft reference: a bare name is a file in configs/aircraft/, anything
-    else a path relative to the scenario's folder."""
+    """An aircraft reference: a bare name is a file in configs/aircraft/ — the one
+    beside the scenario's folder (configs/scenarios/ → configs/aircraft/, which is
+    where an installed package, as in the container image, finds it), else the
+    source tree's; anything else is a path relative to the scenario's folder."""
     if "/" not in value and not value.endswith((".yaml", ".yml")):
-        return AIRCRAFT_DIR / f"{value}.yaml"
+        beside = base.resolve().parent / "aircraft" / f"{value}.yaml"
+        return beside if beside.exists() else AIRCRAFT_DIR / f"{value}.yaml"
     return (base / value).resolve()
 
 
