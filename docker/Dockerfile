@@ -27,6 +27,9 @@ RUN useradd --create-home --uid 10001 --user-group panelnav
 WORKDIR /opt/panelnav
 COPY configs ./configs
 USER panelnav
+# compile the numba kernels once, into the image's cache (NUMBA_CACHE_DIR): a container then starts
+# flying in seconds instead of compiling first (the same warm-up .ci/run does)
+RUN panelnav fly configs/scenarios/paper-1.yaml --out /tmp/warm-up > /dev/null && rm -rf /tmp/warm-up
 
 # healthy: the container's own panelnav process holds its place on the bus (its liveliness token;
 # the router answers a session) — see `panelnav health --help`
