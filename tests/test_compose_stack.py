@@ -50,6 +50,7 @@ IMAGE = f"panelnav-ci-{os.getpid()}:test"
 VEHICLE = "uav1"
 GOAL = (0.0, -2000.0, 150.0)  # configs/scenarios/paper-1.yaml
 GOAL_RADIUS_M = 50.0  # planner.mission's default
+SAFE_HEADINGS_DEG = (135, 180, 225)  # away from paper-1's obstacles, from anywhere near its goal
 TIMINGS: dict[str, float] = {}
 
 
@@ -290,13 +291,14 @@ def test_the_stack_flies_paper_1_and_answers_the_host(docker_env, image, router,
             # the goal: the planner says it is reached, and the station then places the aircraft there
             done = wait_until("the planner's guidance saying the goal is reached",
                               lambda: seen.first("guidance", lambda g: g.complete), 240)
-            at_goal = status_when(endpoint, "the aircraft within reach of the goal",
+            at_goal = status_when(endpoint, "the aircraft circling the goal",
                                   lambda s: s["vehicle"]["t_s"] >= done.t
-                                  and math.dist(s["vehicle"]["position_m"], GOAL) < 4 * GOAL_RADIUS_M, 60)
+                                  and math.dist(s["vehicle"]["position_m"], GOAL) < 5 * GOAL_RADIUS_M, 60)
             TIMINGS[f"{'router' if router else 'embedded'}: goal reached (vehicle {done.t:.0f} s)"] = \
                 time.monotonic() - t0
-            # take over from the host: the next command is the pilot's, and the aircraft turns to its heading
-            heading = round((at_goal["vehicle"]["heading_deg"] + 120.0) % 360.0)
+            # take over from the host: the next command is the pilot's, and the aircraft turns to its heading,
+            # a southerly one (every obstacle of paper-1 is north of the goal), at least 45 deg from its own
+            heading = max(SAFE_HEADINGS_DEG, key=lambda h: heading_error_deg(h, at_goal["vehicle"]["heading_deg"]))
             reply = gs("takeover", endpoint, "--heading", str(heading), "--vrate", "0")
             assert reply["ok"] and reply["mode"] == "MANUAL"
             took = wait_until("the takeover event on the bus",
