@@ -17,11 +17,6 @@
 name: panelnav
 
 x-panelnav: &panelnav
-  build:
-    context: ..
-    dockerfile: docker/Dockerfile
-    args:
-      BASE_IMAGE: ${PANELNAV_BASE_IMAGE:-python:3.11-slim}
   image: ${PANELNAV_IMAGE:-panelnav:latest}
   environment:
     PYTHONUNBUFFERED: "1"
@@ -41,6 +36,11 @@ services:
 
   planner:
     <<: *panelnav
+    build:  # the one image of every service, built once: here, as the planner runs in every profile
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        BASE_IMAGE: ${PANELNAV_BASE_IMAGE:-python:3.11-slim}
     command: ["planner", "${PANELNAV_SCENARIO:-configs/scenarios/paper-1.yaml}",
               "--vehicle", "${PANELNAV_VEHICLE:-uav1}", "--connect", "${PANELNAV_CONNECT:-tcp/vehicle:7447}",
               "--mode", "${PANELNAV_MODE:-auto}"]

@@ -64,14 +64,16 @@ def test_the_bus_is_published_on_the_hosts_loopback_only_on_ports_the_environmen
             assert ("vehicle", "127.0.0.1", env.get("PANELNAV_HOST_PORT", "7447")) in published
 
 
-def test_image_and_base_image_come_from_the_environment():
-    default = json.loads(compose_config().stdout)["services"]
-    assert {s["image"] for s in default.values()} == {"panelnav:latest"}
-    assert {s["build"]["args"]["BASE_IMAGE"] for s in default.values()} == {"python:3.11-slim"}
+def test_one_service_builds_the_one_image_every_service_runs_and_the_environment_names_both():
+    for profiles in ("sim", "sim,router", "mavlink"):
+        services = json.loads(compose_config(env={"COMPOSE_PROFILES": profiles}).stdout)["services"]
+        assert {s["image"] for s in services.values()} == {"panelnav:latest"}
+        assert [name for name, s in services.items() if "build" in s] == ["planner"]  # one build, one image
+        assert services["planner"]["build"]["args"]["BASE_IMAGE"] == "python:3.11-slim"
     moved = json.loads(compose_config(env={"PANELNAV_IMAGE": "panelnav-ci:x", "PANELNAV_BASE_IMAGE": "base:y"})
                        .stdout)["services"]
     assert {s["image"] for s in moved.values()} == {"panelnav-ci:x"}
-    assert {s["build"]["args"]["BASE_IMAGE"] for s in moved.values()} == {"base:y"}
+    assert moved["planner"]["build"]["args"]["BASE_IMAGE"] == "base:y"
 
 
 def test_the_mavlink_profile_replaces_the_vehicle_by_the_bridge_and_the_sensor():
