@@ -1,21 +1,30 @@
 """The lifecycle every process shares (as DUNE's Task base class does):
-open the session, hold a liveliness token for the role, set up, loop until
-SIGINT/SIGTERM or the work is done, tear down. Subclasses implement `setup`
-and `tick`; every wait in `tick` is bounded."""
+open the session, hold a liveliness token for the role, set up, loop until a
+stop signal (SIGTERM, SIGINT, SIGHUP: `bridge.stop_signals`) or the work is
+done, tear down. Subclasses implement `setup` and `tick`; every wait in
+`tick` is bounded.
+
+It also logs, for every process alike, the facts a user reading its stderr
+needs: started (role, vehicle, endpoints), each peer of the vehicle that comes
+up or goes away (liveliness), and the shutdown with its reason."""
 
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 import time
 
 import zenoh
 
-from bridge.bus import BusConfig, open_session
+from bridge.bus import BusConfig, BusOpenError, open_session
 from bridge.keys import Keys
+from bridge.messages import Event
+from bridge.stop_signals import signal_name, stop_on_signals
 
-log = logging.getLogger("panelnav.service")
+log = logging.getLogger(__name__)
+
+EVENT_LOG_LEVELS = {"info": logging.INFO, "warning": logging.WARNING, "alarm": logging.ERROR}
+"""An event's level as a log level: an alarm is what a user must not miss."""
 
 
 class Service:
@@ -27,6 +36,7 @@ class Service:
         self.vehicle = vehicle
         self.stopping = threading.Event()
         self.session: zenoh.Session | None = None
+        self.log = logging.getLogger(type(self).__module__)  # the subclass's module: planner.service, ...
 
     def setup(self, session: zenoh.Session) -> None:
         """Declare publishers, subscribers and queryables."""
@@ -41,20 +51,68 @@ class Service:
     def stop(self, *_: object) -> None:
         self.stopping.set()
 
+    def log_event(self, event: Event) -> None:
+        """One log line for an event this process publishes (mode changes, alarms, refusals)."""
+        self.log.log(EVENT_LOG_LEVELS.get(event.level, logging.INFO), "%s%s: %s (t %.1f s)",
+                     "ALARM " if event.level == "alarm" else "", event.kind, event.detail, event.t)
+
+    def describe(self) -> str:
+        """What the start-up line adds for this role (a subclass's settings)."""
+        return ""
+
+    def endpoints(self) -> str:
+        bus = self.bus
+        where = (f"listening on {', '.join(bus.listen)}" if bus.listen else "") + (
+            f"{' and ' if bus.listen else ''}connecting to {', '.join(bus.connect)}" if bus.connect else "")
+        return f"{bus.zenoh_mode} {where}".strip() + (" (TLS)" if bus.secure_dir else "")
+
+    def _on_peer(self, sample: zenoh.Sample) -> None:
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        if role != self.role:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.log.info("peer up: %s", role)
+            else:
+                self.log.warning("peer lost: %s", role)
+
     def run(self, max_wall_s: float | None = None) -> int:
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, self.stop)
-            signal.signal(signal.SIGTERM, self.stop)
-        deadline = None if max_wall_s is None else time.monotonic() + max_wall_s
-        with open_session(self.bus, stop=self.stopping) as session:
-            self.session = session
-            token = session.liveliness().declare_token(self.keys.alive(self.role))
-            self.setup(session)
+        with stop_on_signals(self.stopping) as received:
             try:
-                while not self.stopping.is_set() and (deadline is None or time.monotonic() < deadline):
-                    if not self.tick():
-                        break
-            finally:
-                self.teardown()
-                token.undeclare()
+                session = open_session(self.bus, stop=self.stopping)
+            except BusOpenError:
+                if not self.stopping.is_set():
+                    raise
+                self.log.info("stopped: role %s (%s before the bus host answered)", self.role,
+                              signal_name(received[0]) if received else "stop requested")
+                return 0
+            with session:
+                reason = self._serve(session, max_wall_s, received)
+        self.log.info("stopped: role %s (%s)", self.role, reason)
         return 0
+
+    def _serve(self, session: zenoh.Session, max_wall_s: float | None, received: list[int]) -> str:
+        """Token, setup, the loop, teardown; returns why it ended."""
+        deadline = None if max_wall_s is None else time.monotonic() + max_wall_s
+        reason = "done"
+        self.session = session
+        token = session.liveliness().declare_token(self.keys.alive(self.role))
+        peers = session.liveliness().declare_subscriber(self.keys.alive_all, self._on_peer, history=True)
+        self.setup(session)
+        extra = self.describe()
+        self.log.info("started: role %s, vehicle %s, bus %s%s", self.role, self.vehicle, self.endpoints(),
+                      f"; {extra}" if extra else "")
+        try:
+            while not self.stopping.is_set():
+                if deadline is not None and time.monotonic() >= deadline:
+                    reason = "wall-time limit"
+                    break
+                if not self.tick():
+                    break
+        finally:
+            if received:
+                reason = signal_name(received[0])
+            elif self.stopping.is_set() and reason == "done":
+                reason = "stop requested"
+            self.teardown()
+            peers.undeclare()
+            token.undeclare()
+        return reason

@@ -95,6 +95,7 @@ class GroundStationService(Service):
     def _emit(self, out: Output) -> None:
         """Publish what the station decided: its events in order, then its command."""
         for ev in out.events:
+            self.log_event(ev)
             self.pub_events.publish(ev)
         if out.command is not None:
             self.pub_command.publish(out.command)

@@ -4,8 +4,8 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
-import sys
 
 from bridge.bus import BusConfig
 from panelnav.bus_roles import bus_for
@@ -14,6 +14,8 @@ from panelnav.scenario import Scenario, load_scenario
 
 __all__ = ["LOCKSTEP_START_S", "run_bridge", "run_gs", "run_planner", "run_sensor", "run_vehicle",
            "run_vehicle_mavlink"]
+
+log = logging.getLogger(__name__)
 
 LOCKSTEP_START_S = 120.0
 """In lockstep the vehicle waits this long (wall time) for the planner's first
@@ -99,11 +101,11 @@ def run_bridge(autopilot: str, vehicle: str, port: int, home: str | None, scenar
         if takeoff_m is not None:
             from bridge.takeoff import takeoff
 
-            print(f"panelnav bridge: taking off to {takeoff_m:g} m", file=sys.stderr, flush=True)
+            log.info("taking off to %g m", takeoff_m)
             takeoff(link, who, takeoff_m)
     except LinkError as exc:
         raise UserError(str(exc)) from None
-    print(f"panelnav bridge: {who.autopilot} (system {who.system}) on {spec.device}", file=sys.stderr, flush=True)
+    log.info("autopilot %s (system %d) on %s", who.autopilot, who.system, spec.device)
     return BridgeService(scenario_bus(sc, bus, "bridge", port), vehicle, spec, params, link, who).run()
 
 

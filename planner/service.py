@@ -32,6 +32,8 @@ from planner.safety import Snapshot
 
 SCAN_WAIT_S = 0.5
 REANSWER_S = 0.5
+SUMMARY_EVERY_S = 10.0
+"""Wall seconds between the log's field summary lines (solves are counted, not logged one by one)."""
 
 
 class PlannerService(Service):
@@ -58,6 +60,26 @@ class PlannerService(Service):
         self._last_position: list[float] | None = None
         self._answered_t = -1.0
         self._answered_wall = 0.0
+        self._summary_wall = time.monotonic()
+        self._summary_counts = (0, 0, 0, 0)  # solves, failures, adaptations, guidance sent at the last line
+
+    def describe(self) -> str:
+        return f"guidance at {1.0 / self.period:g} Hz{', lockstep' if self.lockstep else ''}"
+
+    def _log_summary(self, force: bool = False) -> None:
+        """Every `SUMMARY_EVERY_S`: the field's re-solves, failures and adaptations since the last line."""
+        now = time.monotonic()
+        if not force and now - self._summary_wall < SUMMARY_EVERY_S:
+            return
+        p = self.planner
+        counts = (p.solves, p.solve_failures, p.field_adaptations, self.pub_guidance.sent)
+        d = [a - b for a, b in zip(counts, self._summary_counts, strict=True)]
+        self.log.info("field: %d re-solves (%d failed, %d adapted), %d guidance sent in %.0f s; %d known boxes",
+                      d[0], d[1], d[2], d[3], now - self._summary_wall, len(p.known_boxes))
+        self._summary_wall, self._summary_counts = now, counts
+
+    def teardown(self) -> None:
+        self._log_summary(force=True)
 
     def setup(self, session: zenoh.Session) -> None:
         self.pub_guidance = Publisher(session, self.keys.guidance, reliable=True)
@@ -87,6 +109,7 @@ class PlannerService(Service):
     def tick(self) -> bool:
         self._wake.wait(0.1)
         self._wake.clear()
+        self._log_summary()
         with self._lock:
             state, self._state = self._state, None
             goal, self._goal = self._goal, None
@@ -146,8 +169,10 @@ class PlannerService(Service):
         # field events (adapted parameters, no field) and the safety monitor's (an escape starts, changes, ends)
         for ev in [*self.planner.pop_events(), *([g.event] if g.event is not None else [])]:
             self._event_seq += 1  # a sequence of its own: guidance and map keep theirs without gaps
-            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._event_seq, t=state.t, kind=ev.kind,
-                                          detail=ev.detail, level=ev.level))
+            event = Event(vehicle=self.vehicle, seq=self._event_seq, t=state.t, kind=ev.kind, detail=ev.detail,
+                          level=ev.level)
+            self.log_event(event)
+            self.pub_events.publish(event)
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,
                                            vrate_mps=g.vrate_mps, airspeed_mps=g.airspeed_mps,

@@ -35,6 +35,9 @@ class SensorService(Service):
         self._seq = 0
         self.scans = 0
 
+    def describe(self) -> str:
+        return f"scans at {1.0 / self.period:g} Hz of vehicle time"
+
     def setup(self, session: zenoh.Session) -> None:
         self.pub = Publisher(session, self.keys.detections, reliable=False)
         self.sub = Subscriber(session, self.keys.state, State, self._on_state, self.vehicle)

@@ -70,6 +70,7 @@ class VehicleService(Service):
         self.commands_applied = 0
         self.start_timeout_s = start_timeout_s
         self.started = False
+        self._logged_mode = ""
 
     def setup(self, session: zenoh.Session) -> None:
         # lockstep is a replay: nothing may be dropped, and state and scan share
@@ -92,6 +93,13 @@ class VehicleService(Service):
         self._seq += 1
         return self._seq
 
+    def _publish_event(self, event: Event) -> None:
+        self.log_event(event)
+        self.pub_events.publish(event)
+
+    def describe(self) -> str:
+        return f"x{self.speedup:g}{', lockstep' if self.lockstep else ''}, time limit {self.time_limit_s:g} s"
+
     def tick(self) -> bool:
         sim = self.sim
         if sim.t >= self.time_limit_s:
@@ -102,6 +110,8 @@ class VehicleService(Service):
             if commanded or time.monotonic() - self._wall0 > self.start_timeout_s:
                 self.started = True
                 self._wall0 = time.monotonic()
+                self.log.info("clock started: %s", "first command" if commanded else
+                              f"no command within {self.start_timeout_s:g} s, flying anyway")
             else:
                 self._publish(True)
                 self.stopping.wait(0.05)
@@ -116,8 +126,8 @@ class VehicleService(Service):
             result = sim.submit(Command(pending.heading_rad, pending.vrate_mps, pending.airspeed_mps))
             self.commands_applied += result.accepted
             if not result.accepted:
-                self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=sim.t,
-                                              kind="command_refused", detail=result.reason, level="warning"))
+                self._publish_event(Event(vehicle=self.vehicle, seq=self._next_seq(), t=sim.t,
+                                          kind="command_refused", detail=result.reason, level="warning"))
         if not (self.lockstep and tick):
             self._publish(sim.steps % self.scan_every == 0, state=sim.steps % STATE_EVERY == 0)
         sim.step()
@@ -141,9 +151,9 @@ class VehicleService(Service):
                     break
                 self._answered.wait(min(left, 0.05))
         if not self.in_step:
-            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind="lockstep_lost",
-                                          detail=f"no answer within {self.lockstep_timeout_s:g} s: free running "
-                                                 "until commands arrive again", level="warning"))
+            self._publish_event(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind="lockstep_lost",
+                                      detail=f"no answer within {self.lockstep_timeout_s:g} s: free running "
+                                             "until commands arrive again", level="warning"))
         if self.in_step:  # time spent waiting is not made up afterwards in a burst
             self._wall0 = max(self._wall0, time.monotonic() - t / self.speedup)
 
@@ -154,6 +164,11 @@ class VehicleService(Service):
             self._scan_t = sim.t
         if state:
             st = sim.state
+            mode = sim.autopilot.mode.value
+            if mode != self._logged_mode:
+                self.log.info("autopilot mode %s%s (t %.1f s)", f"{self._logged_mode} -> " if self._logged_mode else "",
+                              mode, st.t)
+                self._logged_mode = mode
             self.pub_state.publish(State(
                 vehicle=self.vehicle, seq=self._next_seq(), t=st.t, position_m=st.position.tolist(),
                 velocity_mps=sim.ground_velocity().tolist(), heading_rad=st.heading_rad,
@@ -220,5 +235,5 @@ class MavlinkVehicleService(VehicleService):
         while self._reported_modes < len(changes):
             t, name, why = changes[self._reported_modes]
             self._reported_modes += 1
-            self.pub_events.publish(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind="autopilot_mode",
-                                          detail=f"{name} ({why})", level="info"))
+            self._publish_event(Event(vehicle=self.vehicle, seq=self._next_seq(), t=t, kind="autopilot_mode",
+                                      detail=f"{name} ({why})", level="info"))
