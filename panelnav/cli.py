@@ -28,29 +28,40 @@ def _cmd_field(args: argparse.Namespace) -> int:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
+    import threading
+
+    from bridge.stop_signals import signal_name, stop_on_signals
     from panelnav.flight_io import write_flight
     from panelnav.fly import fly
     from panelnav.plotting import draw_figures
+    from panelnav.progress import Progress
     from panelnav.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     limit = scenario.time_limit_s
+    bar = Progress()
 
     def progress(t: float) -> None:
-        if sys.stderr.isatty():
-            done = int(30 * min(t / limit, 1.0))
-            print(f"\r  [{'#' * done}{'.' * (30 - done)}] t = {t:6.1f} s", end="", file=sys.stderr, flush=True)
+        done = int(30 * min(t / limit, 1.0))
+        bar.update(f"  [{'#' * done}{'.' * (30 - done)}] t = {t:6.1f} s")
 
-    result = fly(scenario, seed=args.seed, progress=progress)
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
-    out = write_flight(result, args.out or f"out/{scenario.name}")
-    columns = {name: result.column(name) for name in ("t_s", "east_m", "north_m", "up_m", "heading_deg",
-                                                       "ref_heading_deg", "vrate_mps", "ref_vrate_mps",
-                                                       "airspeed_mps")}
-    true_boxes = msgspec.to_builtins(scenario.obstacles)
-    draw_figures(columns, true_boxes, scenario.goals, out, scenario.name)
+    stop = threading.Event()
+    with stop_on_signals(stop, "the flight") as received:
+        result = fly(scenario, seed=args.seed, progress=progress, stop=stop)
+        bar.finish()
+        out = write_flight(result, args.out or f"out/{scenario.name}")
+        columns = {name: result.column(name) for name in ("t_s", "east_m", "north_m", "up_m", "heading_deg",
+                                                           "ref_heading_deg", "vrate_mps", "ref_vrate_mps",
+                                                           "airspeed_mps")}
+        true_boxes = msgspec.to_builtins(scenario.obstacles)
+        if result.rows:
+            draw_figures(columns, true_boxes, scenario.goals, out, scenario.name)
     s = result.summary
+    if received:
+        print(f"{scenario.name}: interrupted ({signal_name(received[0])}) at t {s['time_s']:.1f} s"
+              f" over {s['path_length_m']:.0f} m; collisions {s['collisions']}")
+        print(f"  wrote what it flew to {out}/ (summary.json says outcome: interrupted)")
+        return 128 + received[0]
     print(f"{scenario.name}: {'reached the goal' if s['reached_goal'] else 'did NOT reach the goal'}"
           f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
           f" min clearance {s['min_clearance_m']} m, min airspeed {s['min_airspeed_mps']:.1f} m/s"
@@ -79,7 +90,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from panelnav.scenario import load_scenario
 
     if str(args.log).endswith(".mcap"):
-        columns = read_mcap_columns(args.log)
+        notes: list[str] = []
+        columns = read_mcap_columns(args.log, notes)
+        for note in notes:
+            print(f"panelnav plot: {note}", file=sys.stderr)
     else:
         columns, _, _ = read_flight(args.log)
     folder = Path(args.log) if Path(args.log).is_dir() else Path(args.log).parent
@@ -199,11 +213,17 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     s = run_up(args.scenario, args.speedup, args.out, args.vehicle, args.port, args.seed,
-               lockstep=not args.free_run, secure=args.secure)
+               status=True, lockstep=not args.free_run, secure=args.secure)
     outcome = "reached the goal" if s["reached_goal"] else "did NOT reach the goal"
+    if s["outcome"] == "interrupted":
+        outcome = f"interrupted ({s.get('signal', 'stopped')})"
     print(f"{s['scenario']} (up, x{args.speedup:g}): {outcome}"
-          f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
-          f" min clearance {s['min_clearance_m']} m; wrote {s['out']}")
+          f" {'at' if s['outcome'] == 'interrupted' else 'in'} {s['time_s']:.1f} s over {s['path_length_m']:.0f} m;"
+          f" collisions {s['collisions']}, min clearance {s['min_clearance_m']} m; wrote {s['out']}")
+    if "signal" in s:
+        import signal
+
+        return 128 + int(signal.Signals[s["signal"]])
     return 0
 
 
@@ -238,9 +258,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if value is not None and value < (0 if name == "ablation_n" else 1):
             raise UserError(f"--{name.replace('_', '-')} must be at least {0 if name == 'ablation_n' else 1}")
 
+    from panelnav.progress import Progress
+
+    bar = Progress()
+
     def progress(done: int, total: int) -> None:
-        if done % 10 == 0 or done == total:
-            print(f"\r  {done}/{total} flights", end="", file=sys.stderr, flush=True)
+        bar.update(f"  {done}/{total} flights", force=done == total)
 
     variants = None
     if args.variants is not None:
@@ -250,7 +273,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             raise UserError(f"--variants: unknown {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
     summary = evaluate(args.n, args.seed, args.workers, args.out, args.ablation_n, args.base or DEFAULT_BASE,
                        progress=progress, variants=variants)
-    print(file=sys.stderr)
+    bar.finish()
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
 
@@ -285,9 +308,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from panelnav.logs import LEVELS
+
     parser = argparse.ArgumentParser(
         prog="panelnav", description="Panel-method obstacle avoidance for fixed-wing UAVs."
     )
+    parser.add_argument("--log-level", type=str.lower, choices=LEVELS, default=None,
+                        help="what goes to stderr (default info for the chain's processes, record and up, "
+                             "warning for one-shot commands; or $PANELNAV_LOG_LEVEL)")
+    parser.add_argument("--log-json", action="store_true", default=None,
+                        help="log one JSON object per line (or PANELNAV_LOG_JSON=1)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("field", help="solve the potential field of a scenario and print it")
@@ -421,14 +451,45 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+LONG_RUNNING = ("vehicle", "planner", "gs", "sensor", "bridge", "record", "up", "view")
+"""Commands that run until stopped or done: they log at info by default (one-shot ones at warning)."""
+
+
+def _process_name(args: argparse.Namespace) -> str:
+    """How log lines name this process: the command, or ``gs status`` for a verb."""
+    verb = getattr(args, "gs_command", None) or getattr(args, "bridge_command", None)
+    return f"{args.command} {verb}" if verb else args.command
+
+
+def _setup(args: argparse.Namespace) -> None:
+    """Logging, stop signals and (for a child of `up`) following the parent, before any work."""
+    import os
+
+    from bridge.stop_signals import install_early_exit
+    from panelnav.logs import default_json, default_level, setup_logging
+    from panelnav.parent_death import follow_parent
+
+    long_running = args.command in LONG_RUNNING and _process_name(args) == args.command
+    level = args.log_level or (default_level() if long_running or "PANELNAV_LOG_LEVEL" in os.environ
+                               else "warning")
+    setup_logging(_process_name(args), level, default_json() if args.log_json is None else args.log_json)
+    install_early_exit()
+    follow_parent()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from bridge.bus import BusOpenError
+    from bridge.stop_signals import StopRequested
     from planner.errors import FieldError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _setup(args)
         return int(args.func(args))
+    except StopRequested as exc:
+        print(f"panelnav: stopped by {exc}", file=sys.stderr)
+        return exc.exit_status
     except (UserError, BusOpenError) as exc:
         print(f"panelnav: error: {exc}", file=sys.stderr)
         return 2

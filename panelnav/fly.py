@@ -12,6 +12,7 @@ mission's guidance rate (10 Hz by default), both on that clock.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -94,7 +95,7 @@ def guidance_step_s(scenario: Scenario) -> float:
 
 
 def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float], None] | None = None,
-        stop_on_collision: bool = True) -> FlightResult:
+        stop_on_collision: bool = True, stop: threading.Event | None = None) -> FlightResult:
     """Fly ``scenario`` and return the log and summary. ``progress`` gets the
     simulated time now and then.
 
@@ -103,7 +104,9 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
     goal is not reached (a last log row is written at the point of contact).
     `panelnav eval` and `panelnav fly` share this one behaviour;
     ``stop_on_collision=False`` flies on through the box, for analysis only
-    (the outcome is still ``collision``)."""
+    (the outcome is still ``collision``). ``stop`` set (a stop signal) ends
+    the flight at the next guidance step: outcome ``interrupted``, the log
+    and summary as far as it flew."""
     seed = scenario.seed if seed is None else seed
     ap = scenario.aircraft_params
     assert ap is not None, "load scenarios with panelnav.scenario.load_scenario"
@@ -118,7 +121,7 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
     scan_every = max(1, round(1.0 / (scenario.sensor.rate_hz * DT_S)))
     guide_every = max(1, round(1.0 / (scenario.mission.guidance_rate_hz * DT_S)))
     n_steps = math.ceil(scenario.time_limit_s / DT_S)
-    last_hits, reached = 0, False
+    last_hits, reached, interrupted = 0, False, False
     monitor.sample(state.position, vehicle.indicated_airspeed(), state.vrate_mps)
     for k in range(n_steps + 1):
         t = state.t
@@ -128,6 +131,9 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
             last_hits = scan.count
             planner.on_scan(scan)
         if k % guide_every == 0:
+            if stop is not None and stop.is_set():
+                interrupted = True
+                break
             ground_velocity = vehicle.ground_velocity()
             g = planner.guidance(t, pos, ground_velocity, aircraft=Snapshot(
                 pos.copy(), state.heading_rad, state.bank_rad, state.airspeed_mps, state.vrate_mps, ground_velocity))
@@ -159,7 +165,8 @@ def fly(scenario: Scenario, seed: int | None = None, progress: Callable[[float],
                     count=False)
             break
 
-    result.summary = flight_summary(scenario, seed, reached, state.t, monitor, log.vrate_saturated_s) | {
+    result.summary = flight_summary(scenario, seed, reached, state.t, monitor, log.vrate_saturated_s,
+                                    interrupted) | {
         "field_solves": planner.solves,
         "field_solve_failures": planner.solve_failures,
         "field_adaptations": planner.field_adaptations,
@@ -207,14 +214,14 @@ def station_limits(scenario: Scenario) -> Limits:
 
 
 def flight_summary(scenario: Scenario, seed: int, reached: bool, time_s: float, monitor: FlightMonitor,
-                   vrate_saturated_s: float) -> dict[str, Any]:
+                   vrate_saturated_s: float, interrupted: bool = False) -> dict[str, Any]:
     """The summary keys every flight reports (fly and up alike)."""
     assert scenario.aircraft_params is not None
     return {
         "scenario": scenario.name,
         "seed": seed,
         "outcome": flight_outcome(reached, monitor.collisions, monitor.min_airspeed,
-                                  scenario.aircraft_params.stall_speed_mps),
+                                  scenario.aircraft_params.stall_speed_mps, interrupted),
         "reached_goal": reached and not monitor.collisions,
         "time_s": round(time_s, 3),
         "path_length_m": round(monitor.path_m, 2),
@@ -227,15 +234,19 @@ def flight_summary(scenario: Scenario, seed: int, reached: bool, time_s: float, 
     }
 
 
-def flight_outcome(reached: bool, collisions: int, min_airspeed_mps: float, stall_speed_mps: float) -> str:
+def flight_outcome(reached: bool, collisions: int, min_airspeed_mps: float, stall_speed_mps: float,
+                   interrupted: bool = False) -> str:
     """One word for how a flight ended, worst first: ``collision`` (any contact
     with a true obstacle, whatever came after), ``stall`` (indicated airspeed
-    below stall), ``reached`` (every goal), else ``timeout``."""
+    below stall), ``reached`` (every goal), ``interrupted`` (stopped by a
+    signal before the goal or the time limit), else ``timeout``."""
     if collisions:
         return "collision"
     if min_airspeed_mps < stall_speed_mps:
         return "stall"
-    return "reached" if reached else "timeout"
+    if reached:
+        return "reached"
+    return "interrupted" if interrupted else "timeout"
 
 
 

@@ -4,27 +4,39 @@ Every message of a vehicle (``panelnav/<vehicle>/**``) is written as JSON on a
 channel named by its key, with the message type's JSON Schema (from msgspec)
 registered once, so Foxglove shows typed fields. Log time is the wall clock
 at reception; publish time is the message's vehicle time ``t``.
+
+`record` finishes its file on SIGTERM, SIGINT and SIGHUP alike. A file that
+was not finished (its recorder killed with SIGKILL, a power cut) has no
+summary or footer; `read_mcap_columns` then reads it front to back and keeps
+every message up to the cut, and says so.
 """
 
 from __future__ import annotations
 
 import collections
 import json
+import logging
+import struct
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import msgspec
 import numpy as np
 import zenoh
-from mcap.reader import make_reader
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import Writer
 
-from bridge.bus import BusConfig, open_session
+from bridge.bus import BusConfig, BusOpenError, open_session
 from bridge.keys import Keys
 from bridge.messages import Message, MessageError, decode
+from bridge.stop_signals import stop_on_signals
 from panelnav.errors import UserError
+
+log = logging.getLogger(__name__)
 
 
 class McapRecorder:
@@ -103,45 +115,80 @@ class McapRecorder:
 
 def record(out: str | Path, vehicle: str, bus: BusConfig, duration_s: float | None = None,
            stop: threading.Event | None = None) -> dict[str, Any]:
-    """Record until ``duration_s`` of wall time passes or ``stop`` is set."""
+    """Record until ``duration_s`` of wall time passes, ``stop`` is set or a stop signal arrives."""
     recorder = McapRecorder(out)
     stop = stop or threading.Event()
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:
-        with open_session(bus, stop=stop) as session:
-            sub = session.declare_subscriber(Keys(vehicle).everything, recorder.on_sample)
-            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
-                stop.wait(0.1)
-            sub.undeclare()
+        with stop_on_signals(stop, "the recording"):
+            try:
+                session = open_session(bus, stop=stop)
+            except BusOpenError:
+                if not stop.is_set():
+                    raise
+                session = None  # stopped before the bus host answered: an empty, finished file
+            if session is not None:
+                with session:
+                    sub = session.declare_subscriber(Keys(vehicle).everything, recorder.on_sample)
+                    log.info("started: recording vehicle %s (bus %s) to %s", vehicle,
+                             ", ".join(bus.connect or bus.listen), recorder.path)
+                    while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                        stop.wait(0.1)
+                    sub.undeclare()
     finally:
         recorder.close()
+        log.info("stopped: %s finished, %d messages (%d rejected)", recorder.path, recorder.written,
+                 recorder.rejected)
     return {"out": str(recorder.path), "messages": recorder.written, "rejected": recorder.rejected}
 
 
-def read_mcap_columns(path: str | Path) -> dict[str, np.ndarray]:
+def iter_recording(path: str | Path, notes: list[str] | None = None) -> Iterator[tuple[str, bytes]]:
+    """(topic, data) of every message in log-time order; an unfinished file is
+    read front to back up to its cut, and ``notes`` gets one line saying so."""
+    with Path(path).open("rb") as fh:
+        try:
+            messages = [(m.log_time, c.topic, m.data) for _, c, m in make_reader(fh).iter_messages()]
+        except (McapError, EOFError, ValueError, struct.error):
+            fh.seek(0)
+            messages = []
+            try:
+                for _, c, m in NonSeekingReader(fh, record_size_limit=1 << 28).iter_messages(log_time_order=False):
+                    messages.append((m.log_time, c.topic, m.data))
+            except (McapError, EOFError, ValueError, struct.error):
+                pass  # the cut: everything before it is kept
+            if notes is not None:
+                notes.append(f"{path} was not finished (its recorder was killed?): read the {len(messages)} "
+                             "messages written before the cut")
+    messages.sort(key=lambda entry: entry[0])
+    for _, topic, data in messages:
+        yield topic, data
+
+
+def read_mcap_columns(path: str | Path, notes: list[str] | None = None) -> dict[str, np.ndarray]:
     """The flight-log columns `panelnav plot` needs, rebuilt from a recording's
-    state, guidance and command channels."""
+    state, guidance and command channels (an unfinished recording up to its
+    cut, with a line in ``notes``)."""
     states: list[dict[str, Any]] = []
     latest: dict[str, dict[str, Any]] = {}
     rows: list[dict[str, float]] = []
     try:
-        with Path(path).open("rb") as fh:
-            for _, channel, message in make_reader(fh).iter_messages():
-                topic = channel.topic.rsplit("/", 1)[-1]
-                data = json.loads(message.data)
-                if topic in ("guidance", "command"):
-                    latest[topic] = data
-                elif topic == "state":
-                    states.append(data)
-                    g = latest.get("guidance")
-                    if g is not None:
-                        rows.append({
-                            "t_s": data["t"], "east_m": data["position_m"][0], "north_m": data["position_m"][1],
-                            "up_m": data["position_m"][2], "heading_deg": np.degrees(data["heading_rad"]),
-                            "airspeed_mps": data["airspeed_mps"], "vrate_mps": data["vrate_mps"],
-                            "ref_heading_deg": np.degrees(g["heading_rad"]), "ref_vrate_mps": g["vrate_mps"]})
+        for topic, raw in iter_recording(path, notes):
+            topic = topic.rsplit("/", 1)[-1]
+            data = json.loads(raw)
+            if topic in ("guidance", "command"):
+                latest[topic] = data
+            elif topic == "state":
+                states.append(data)
+                g = latest.get("guidance")
+                if g is not None:
+                    rows.append({
+                        "t_s": data["t"], "east_m": data["position_m"][0], "north_m": data["position_m"][1],
+                        "up_m": data["position_m"][2], "heading_deg": np.degrees(data["heading_rad"]),
+                        "airspeed_mps": data["airspeed_mps"], "vrate_mps": data["vrate_mps"],
+                        "ref_heading_deg": np.degrees(g["heading_rad"]), "ref_vrate_mps": g["vrate_mps"]})
     except (OSError, ValueError, KeyError) as exc:
         raise UserError(f"cannot read recording {path}: {exc}") from None
     if not rows:
-        raise UserError(f"recording {path} holds no state with guidance to plot")
+        raise UserError(f"recording {path} holds no state with guidance to plot"
+                        + (" (it was not finished: cut before any)" if notes else ""))
     return {key: np.array([r[key] for r in rows], dtype=float) for key in rows[0]}

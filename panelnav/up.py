@@ -1,10 +1,15 @@
 """`panelnav up`: the chain as separate processes, watched from a bus client
-that records the flight and leaves the same files as `panelnav fly`."""
+that records the flight and leaves the same files as `panelnav fly`.
+
+A stop signal (SIGTERM, SIGINT, SIGHUP) ends the watch at once: the children
+are stopped (by PID, in order), the recording is finished, and the flight so
+far is written as usual with ``outcome: interrupted``."""
 
 from __future__ import annotations
 
+import logging
 import math
-import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -15,21 +20,37 @@ import numpy as np
 from bridge.bus import DEFAULT_PORT, Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Detections, Guidance, KnownBoxes, State
+from bridge.stop_signals import signal_name, stop_on_signals
 from panelnav.bus_roles import bus_for
 from panelnav.errors import UserError
 from panelnav.processes import LOCKSTEP_START_S, scenario_bus
+from panelnav.progress import Progress
 from panelnav.scenario import load_scenario
 from panelnav.supervisor import ChainProcesses, port_open
 
 __all__ = ["run_up"]
 
+log = logging.getLogger(__name__)
+
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
            seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True,
-           mavlink: tuple[str | list[str], str] | None = None, secure: str | None = None) -> dict[str, Any]:
+           mavlink: tuple[str | list[str], str] | None = None, secure: str | None = None,
+           stop: threading.Event | None = None) -> dict[str, Any]:
     """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`.
 
     Lockstep by default (the vehicle waits for each answer), so `up` and `fly`
-    see the same flight in vehicle time whatever the machine's speed."""
+    see the same flight in vehicle time whatever the machine's speed. A stop
+    signal, or ``stop`` set, ends it early with ``outcome: interrupted``
+    (``summary["signal"]`` names the signal)."""
+    stop = stop or threading.Event()
+    with stop_on_signals(stop, "the chain") as received:
+        return _run_up(scenario_path, speedup, out, vehicle, port, seed, status, record, lockstep, mavlink,
+                       secure, stop, received)
+
+
+def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, port: int, seed: int | None,
+            status: bool, record: bool, lockstep: bool, mavlink: tuple[str | list[str], str] | None,
+            secure: str | None, stop: threading.Event, received: list[int]) -> dict[str, Any]:
     from panelnav.flight_io import write_flight
     from panelnav.fly import LOG_COLUMNS, FlightLog, FlightResult, flight_summary, guidance_step_s
     from panelnav.plotting import draw_figures
@@ -44,7 +65,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     keys = Keys(vehicle)
     result = FlightResult(sc)
     step_s = guidance_step_s(sc)
-    log = FlightLog(result, sc.vrate_limit_mps(), step_s)
+    flight_log = FlightLog(result, sc.vrate_limit_mps(), step_s)
     monitor = FlightMonitor(sc.boxes())
     latest: dict[str, Any] = {"guidance": None, "command": None, "complete": False}
     states: list[State] = []
@@ -61,7 +82,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
         latest["command"] = m
 
     def on_map(m: KnownBoxes) -> None:
-        log.boxes(m.t, [box_from_spec(b) for b in m.boxes])
+        flight_log.boxes(m.t, [box_from_spec(b) for b in m.boxes])
 
     def on_detections(m: Detections) -> None:
         scan_hits[m.t] = len(m.range_m)
@@ -71,65 +92,70 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     out_path = Path(out or f"out/{sc.name}-up")
     recorder = McapRecorder(out_path / "flight.mcap") if record else None
     wall0 = time.monotonic()
-    chain.start_all()
+    progress = Progress() if status else None
     processed = 0
-    last_status = 0.0
     last_row_t = -math.inf
     hits = 0
+    log.info("up: %s at x%g on tcp/127.0.0.1:%d, vehicle %s, writing %s", sc.name, speedup, port, vehicle, out_path)
     try:
-        with open_session(scenario_bus(sc, bus_for("recorder", port, secure=secure), "recorder", port)) as session:
-            subs = [Subscriber(session, keys.state, State, on_state, vehicle),
-                    Subscriber(session, keys.guidance, Guidance, on_guidance, vehicle),
-                    Subscriber(session, keys.command, Command, on_command, vehicle),
-                    Subscriber(session, keys.map, KnownBoxes, on_map, vehicle),
-                    Subscriber(session, keys.detections, Detections, on_detections, vehicle)]
-            if recorder is not None:
-                subs.append(session.declare_subscriber(keys.everything, recorder.on_sample))
-            # lockstep may run slower than `speedup`: allow it down to real time
-            slack = LOCKSTEP_START_S + sc.time_limit_s if lockstep else 60.0
-            wall_limit = time.monotonic() + sc.time_limit_s / speedup + slack
-            while time.monotonic() < wall_limit:
-                time.sleep(0.05)
-                new, processed = states[processed:], len(states)
-                for st in new:
-                    pos = np.array(st.position_m)
-                    d = monitor.sample(pos, st.airspeed_mps, st.vrate_mps)
-                    g, c = latest["guidance"], latest["command"]
-                    if st.t - last_row_t >= step_s - 1e-9 and g is not None:
-                        last_row_t = st.t
-                        if st.scan_t is not None:  # the newest scan before this state (the vehicle's own sensor)
-                            hits = scan_hits.get(st.scan_t, hits)
-                        elif scan_hits:  # a separate sensor process (behind a bridge): the newest scan received
-                            hits = next(reversed(scan_hits.values()))
-                        log.row(st.t, st.position_m, st.heading_rad, st.airspeed_mps, st.vrate_mps, st.bank_rad,
+        chain.start_all(stop=stop)
+        if not stop.is_set():  # a stop signal during the start: nothing to watch
+            with open_session(scenario_bus(sc, bus_for("recorder", port, secure=secure), "recorder", port),
+                              stop=stop) as session:
+                subs = [Subscriber(session, keys.state, State, on_state, vehicle),
+                        Subscriber(session, keys.guidance, Guidance, on_guidance, vehicle),
+                        Subscriber(session, keys.command, Command, on_command, vehicle),
+                        Subscriber(session, keys.map, KnownBoxes, on_map, vehicle),
+                        Subscriber(session, keys.detections, Detections, on_detections, vehicle)]
+                if recorder is not None:
+                    subs.append(session.declare_subscriber(keys.everything, recorder.on_sample))
+                # lockstep may run slower than `speedup`: allow it down to real time
+                slack = LOCKSTEP_START_S + sc.time_limit_s if lockstep else 60.0
+                wall_limit = time.monotonic() + sc.time_limit_s / speedup + slack
+                while time.monotonic() < wall_limit and not stop.is_set():
+                    stop.wait(0.05)
+                    new, processed = states[processed:], len(states)
+                    for st in new:
+                        pos = np.array(st.position_m)
+                        d = monitor.sample(pos, st.airspeed_mps, st.vrate_mps)
+                        g, c = latest["guidance"], latest["command"]
+                        if st.t - last_row_t >= step_s - 1e-9 and g is not None:
+                            last_row_t = st.t
+                            if st.scan_t is not None:  # the newest scan before this state (the vehicle's own sensor)
+                                hits = scan_hits.get(st.scan_t, hits)
+                            elif scan_hits:  # a separate sensor process (behind a bridge): the newest scan received
+                                hits = next(reversed(scan_hits.values()))
+                            flight_log.row(
+                                st.t, st.position_m, st.heading_rad, st.airspeed_mps, st.vrate_mps, st.bank_rad,
                                 (g.heading_rad, g.vrate_mps, g.airspeed_mps),
                                 (c.heading_rad, c.vrate_mps, c.airspeed_mps) if c else (math.nan,) * 3, hits,
                                 g.known_boxes, g.goal_index, d, st.mode)
-                if status and states and time.monotonic() - last_status > 0.5:
-                    last_status = time.monotonic()
-                    st = states[-1]
-                    dist = float(np.linalg.norm(np.array(st.position_m) - np.array(sc.goals[-1])))
-                    mode = latest["command"].source if latest["command"] else "-"
-                    print(f"\r  t {st.t:6.1f} s  pos ({st.position_m[0]:7.1f}, {st.position_m[1]:7.1f},"
-                          f" {st.position_m[2]:6.1f})  cmd {mode:<7}  to goal {dist:6.0f} m", end="",
-                          file=sys.stderr, flush=True)
-                if latest["complete"] or (states and states[-1].t >= sc.time_limit_s - 0.05):
-                    break
-                if chain.dead():
-                    raise UserError(f"chain process(es) exited early: {', '.join(chain.dead())}")
-            for sub in subs:
-                sub.undeclare()
+                    if progress is not None and states:
+                        st = states[-1]
+                        dist = float(np.linalg.norm(np.array(st.position_m) - np.array(sc.goals[-1])))
+                        mode = latest["command"].source if latest["command"] else "-"
+                        progress.update(f"  t {st.t:6.1f} s  pos ({st.position_m[0]:7.1f}, {st.position_m[1]:7.1f},"
+                                        f" {st.position_m[2]:6.1f})  cmd {mode:<7}  to goal {dist:6.0f} m")
+                    if latest["complete"] or (states and states[-1].t >= sc.time_limit_s - 0.05):
+                        break
+                    if chain.dead() and not stop.is_set():
+                        raise UserError(f"chain process(es) exited early: {', '.join(chain.dead())}")
+                for sub in subs:
+                    sub.undeclare()
     finally:
+        if progress is not None:
+            progress.finish()
         chain.stop_all()
         if recorder is not None:
             recorder.close()
-        if status:
-            print(file=sys.stderr)
+    interrupted = stop.is_set() and not latest["complete"]
+    if interrupted:
+        log.warning("up: interrupted at vehicle time %.1f s; writing the flight so far", states[-1].t if states else 0)
     time_s = states[-1].t if states else 0.0
     result.summary = flight_summary(sc, sc.seed if seed is None else seed, bool(latest["complete"]), time_s,
-                                    monitor, log.vrate_saturated_s) | {
+                                    monitor, flight_log.vrate_saturated_s, interrupted) | {
         "speedup": speedup, "lockstep": lockstep, "wall_s": round(time.monotonic() - wall0, 2),
-        "processes": list(chain.commands)}
+        "processes": list(chain.commands)} | ({"signal": signal_name(received[0])} if received else {})
     out_dir = write_flight(result, out_path)
     if result.rows:
         cols = {name: result.column(name) for name in LOG_COLUMNS if name != "autopilot_mode"}
