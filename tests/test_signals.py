@@ -250,3 +250,41 @@ def test_sighup_stops_a_chain_process_cleanly(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+
+
+def test_an_interrupted_fly_writes_what_it_flew(tmp_path):
+    """SIGINT during `panelnav fly` (its first progress line: the flight has some 150 s of
+    vehicle time left): summary interrupted, flight.csv and figures, exit 130."""
+    err, out = tmp_path / "fly.err", tmp_path / "fly.out"
+    with err.open("w") as fh, out.open("w") as fo:
+        proc = subprocess.Popen([*CLI, "fly", PAPER_1, "--out", str(tmp_path / "fly")], stdin=subprocess.DEVNULL,
+                                stdout=fo, stderr=fh)
+    try:
+        assert wait_for(lambda: "t =" in _text(err), 120.0), _text(err)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 128 + signal.SIGINT, _text(err)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert "interrupted (SIGINT)" in _text(out) and "Traceback" not in _text(err)
+    summary = json.loads((tmp_path / "fly" / "summary.json").read_text())
+    assert summary["outcome"] == "interrupted" and summary["reached_goal"] is False
+    assert 0 < summary["time_s"] < 140
+    assert len((tmp_path / "fly" / "flight.csv").read_text().splitlines()) >= 2
+    assert (tmp_path / "fly" / "top.png").exists()
+
+
+def test_progress_off_a_terminal_is_one_line_every_few_seconds(tmp_path):
+    """No carriage returns in a file: whole lines, at most one per period, and the last one."""
+    import io
+
+    from panelnav.progress import Progress
+
+    stream = io.StringIO()
+    progress = Progress(stream, every_s=3600.0)
+    for i in range(1000):
+        progress.update(f"  step {i}")
+    progress.finish()
+    assert "\r" not in stream.getvalue()
+    assert stream.getvalue().splitlines() == ["step 0", "step 999"]
