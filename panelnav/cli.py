@@ -487,8 +487,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _setup(args)
         return int(args.func(args))
-    except StopRequested as exc:
-        print(f"panelnav: stopped by {exc}", file=sys.stderr)
+    except StopRequested as exc:  # a signal before (or after) the part that stops cleanly
+        import logging
+
+        logging.getLogger(__name__).warning("stopped by %s", exc)
         return exc.exit_status
     except (UserError, BusOpenError) as exc:
         print(f"panelnav: error: {exc}", file=sys.stderr)
