@@ -490,7 +490,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except StopRequested as exc:  # a signal before (or after) the part that stops cleanly
         import logging
 
-        logging.getLogger(__name__).warning("stopped by %s", exc)
+        logging.getLogger("panelnav.cli").warning("stopped by %s", exc)
         return exc.exit_status
     except (UserError, BusOpenError) as exc:
         print(f"panelnav: error: {exc}", file=sys.stderr)
