@@ -3,7 +3,8 @@ that records the flight and leaves the same files as `panelnav fly`.
 
 A stop signal (SIGTERM, SIGINT, SIGHUP) ends the watch at once: the children
 are stopped (by PID, in order), the recording is finished, and the flight so
-far is written as usual with ``outcome: interrupted``."""
+far is written as usual with ``outcome: interrupted``. So is a flight whose
+chain lost a process (``failure`` says which; `up` then exits with an error)."""
 
 from __future__ import annotations
 
@@ -96,6 +97,7 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
     processed = 0
     last_row_t = -math.inf
     hits = 0
+    failure = ""
     log.info("up: %s at x%g on tcp/127.0.0.1:%d, vehicle %s, writing %s", sc.name, speedup, port, vehicle, out_path)
     try:
         chain.start_all(stop=stop)
@@ -139,7 +141,8 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
                     if latest["complete"] or (states and states[-1].t >= sc.time_limit_s - 0.05):
                         break
                     if chain.dead() and not stop.is_set():
-                        raise UserError(f"chain process(es) exited early: {', '.join(chain.dead())}")
+                        failure = f"chain process(es) exited early: {', '.join(chain.dead())}"
+                        break
                 for sub in subs:
                     sub.undeclare()
     finally:
@@ -148,14 +151,15 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
         chain.stop_all()
         if recorder is not None:
             recorder.close()
-    interrupted = stop.is_set() and not latest["complete"]
+    interrupted = (stop.is_set() or bool(failure)) and not latest["complete"]
     if interrupted:
         log.warning("up: interrupted at vehicle time %.1f s; writing the flight so far", states[-1].t if states else 0)
     time_s = states[-1].t if states else 0.0
     result.summary = flight_summary(sc, sc.seed if seed is None else seed, bool(latest["complete"]), time_s,
                                     monitor, flight_log.vrate_saturated_s, interrupted) | {
         "speedup": speedup, "lockstep": lockstep, "wall_s": round(time.monotonic() - wall0, 2),
-        "processes": list(chain.commands)} | ({"signal": signal_name(received[0])} if received else {})
+        "processes": list(chain.commands)} | ({"signal": signal_name(received[0])} if received else {}) | (
+        {"failure": failure} if failure else {})
     out_dir = write_flight(result, out_path)
     if result.rows:
         cols = {name: result.column(name) for name in LOG_COLUMNS if name != "autopilot_mode"}
@@ -164,4 +168,6 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
     result.summary["out"] = str(out_dir)
     if recorder is not None:
         result.summary["recorded_messages"] = recorder.written
+    if failure:
+        raise UserError(f"{failure}; wrote the flight so far to {out_dir}")
     return result.summary

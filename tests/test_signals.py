@@ -288,3 +288,27 @@ def test_progress_off_a_terminal_is_one_line_every_few_seconds(tmp_path):
     progress.finish()
     assert "\r" not in stream.getvalue()
     assert stream.getvalue().splitlines() == ["step 0", "step 999"]
+
+
+def test_up_whose_planner_dies_still_writes_the_flight_so_far(tmp_path):
+    """A chain process gone (SIGKILL): `up` stops the rest, writes what it has, exits with one error line."""
+    port = free_port()
+    proc, err = _start_up(tmp_path, port)
+    children: list[int] = []
+    try:
+        assert wait_for(lambda: len(_children(proc.pid)) == 3, 60.0), _text(err)
+        children = _children(proc.pid)
+        assert wait_for(lambda: _flying(err), 120.0), _text(err)
+        planner = next(pid for pid in children if b" planner " in Path(f"/proc/{pid}/cmdline").read_bytes()
+                       .replace(b"\0", b" "))
+        os.kill(planner, signal.SIGKILL)
+        assert proc.wait(60) == 2, _text(err)
+        assert not [pid for pid in children if _alive(pid)]
+    finally:
+        _kill([proc.pid, *children])
+        proc.wait(10)
+    errors = [line for line in _text(err).splitlines() if line.startswith("panelnav: error:")]
+    assert len(errors) == 1 and "planner" in errors[0] and "wrote the flight so far" in errors[0]
+    summary = json.loads((tmp_path / "up" / "summary.json").read_text())
+    assert summary["outcome"] == "interrupted" and "planner" in summary["failure"]
+    assert (tmp_path / "up" / "flight.csv").exists() and (tmp_path / "up" / "top.png").exists()
