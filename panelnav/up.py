@@ -153,7 +153,8 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
             recorder.close()
     interrupted = (stop.is_set() or bool(failure)) and not latest["complete"]
     if interrupted:
-        log.warning("up: interrupted at vehicle time %.1f s; writing the flight so far", states[-1].t if states else 0)
+        log.warning("up: interrupted at vehicle time %.1f s (%s); writing the flight so far",
+                    states[-1].t if states else 0.0, failure or (signal_name(received[0]) if received else "stop"))
     time_s = states[-1].t if states else 0.0
     result.summary = flight_summary(sc, sc.seed if seed is None else seed, bool(latest["complete"]), time_s,
                                     monitor, flight_log.vrate_saturated_s, interrupted) | {
