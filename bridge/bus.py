@@ -202,10 +202,12 @@ class Publisher:
 
 class Subscriber:
     """Decodes every sample on ``key`` as ``kind`` and hands valid ones to
-    ``handler``; rejects are counted and logged, never raised."""
+    ``handler``; rejects are counted and logged, never raised. ``remote_only``:
+    not what this very session publishes on the key (a process that also
+    publishes there already knows its own messages)."""
 
     def __init__(self, session: zenoh.Session, key: str, kind: type, handler: Callable[[Message], None],
-                 vehicle: str | None = None) -> None:
+                 vehicle: str | None = None, remote_only: bool = False) -> None:
         self.key = key
         self.kind = kind
         self.vehicle = vehicle
@@ -214,7 +216,8 @@ class Subscriber:
         self.last_reject = ""
         self._handler = handler
         self._lock = threading.Lock()
-        self._sub = session.declare_subscriber(key, self._on_sample)
+        origin = zenoh.Locality.REMOTE if remote_only else None
+        self._sub = session.declare_subscriber(key, self._on_sample, allowed_origin=origin)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:

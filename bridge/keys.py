@@ -25,10 +25,11 @@ GS_VERBS = {
     "takeover": "pilot takes control (next command is the pilot's)",
     "pilot": "change the manual command",
     "release": "back to planner guidance",
+    "ack": "acknowledge an autopilot-side mode change (its alarm ends)",
     "goal": "send a new goal to the planner",
 }
 """The ground station's queryables, with what each does."""
-PILOT_VERBS = ("takeover", "pilot", "release", "goal")
+PILOT_VERBS = ("takeover", "pilot", "release", "ack", "goal")
 """The ground-station verbs only the pilot's identity may call."""
 BRIDGE_VERBS = {
     "status": "link, autopilot, mode, counters",

@@ -4,7 +4,10 @@ The decisions (AUTO, HOLD, MANUAL, EMERGENCY, the watchdog and its timings)
 are `ground_station.station.Station`'s; this module only wires it to Zenoh:
 state, guidance, liveliness and the bridge's events in; commands and events
 out; queryables under ``panelnav/<vehicle>/gs/``: status, takeover, pilot,
-release, goal (JSON in, JSON out).
+release, ack, goal (JSON in, JSON out). What the pilot is told (the
+autopilot's own mode, the bridge's engagement, links, alarms with their
+times) is `ground_station.situation.Situation`'s, fed from the same inputs
+and from every other process's events.
 
 The planner's safety monitor flies its escape manoeuvres as guidance and
 announces each with an ``emergency`` event: the station shows it in status
@@ -17,8 +20,10 @@ escape it is given, is kept for a monitor beside the autopilot.)
 from __future__ import annotations
 
 import json
+import logging
 import math
 import threading
+import time
 from typing import Any
 
 import zenoh
@@ -27,7 +32,10 @@ from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.keys import GS_VERBS
 from bridge.messages import Event, Goal, Guidance, MessageError, State, encode
 from bridge.service import Service
+from ground_station.situation import Situation
 from ground_station.station import Limits, Output, Station, StationParams
+
+log = logging.getLogger(__name__)
 
 
 class GroundStationService(Service):
@@ -37,6 +45,7 @@ class GroundStationService(Service):
                  params: StationParams | None = None) -> None:
         super().__init__(bus, vehicle)
         self.station = Station(limits, params, cruise_airspeed_mps, vehicle, self._next_seq)
+        self.situation = Situation(self.station.params.startup_grace_s)
         self._lock = threading.RLock()
         self.state: State | None = None
         self.emergency: dict[str, Any] | None = None  # the planner's safety monitor, while it flies an escape
@@ -50,7 +59,7 @@ class GroundStationService(Service):
         self.subs = [
             Subscriber(session, self.keys.state, State, self._on_state, self.vehicle),
             Subscriber(session, self.keys.guidance, Guidance, self._on_guidance, self.vehicle),
-            Subscriber(session, self.keys.events, Event, self._on_event, self.vehicle),
+            Subscriber(session, self.keys.events, Event, self._on_event, self.vehicle, remote_only=True),
         ]
         self._alive_sub = session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True)
         self._queryables = [session.declare_queryable(self.keys.gs(verb), self._make_handler(verb))
@@ -58,25 +67,29 @@ class GroundStationService(Service):
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = str(sample.key_expr).rsplit("/", 1)[-1]
+        alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            self.station.on_liveliness(role, sample.kind == zenoh.SampleKind.PUT)
+            self.station.on_liveliness(role, alive)
+            self._tell(lambda: self.situation.on_liveliness(role, alive, time.time()))
 
     def _on_state(self, m: State) -> None:
         with self._lock:
             self.state = m
             self.station.observe(m.t, m.heading_rad)
+            self._tell(lambda: self.situation.on_state(m.t, m.mode, m.armed, time.time()))
 
     def _on_guidance(self, m: Guidance) -> None:
         with self._lock:
             self._emit(self.station.on_guidance(m.t, m.heading_rad, m.vrate_mps, m.airspeed_mps))
 
     def _on_event(self, m: Event) -> None:
-        """The bridge's autopilot-side events go to the station; the planner's
-        safety monitor's escapes are an alarm, shown in status."""
+        """Another process's event: the bridge's autopilot-side events go to the
+        station; the planner's safety monitor's escapes are shown in status; all
+        of them to the situation (alarms, the event log)."""
         with self._lock:
+            self._tell(lambda: self.situation.on_event(m, time.time()))
             if m.kind == "emergency":
                 self.emergency = {"since_t_s": round(m.t, 2), "detail": m.detail}
-                self.station.alarms.append(f"t={m.t:.1f}s emergency: {m.detail}")
             elif m.kind == "emergency_cleared":
                 self.emergency = None
             else:
@@ -86,7 +99,18 @@ class GroundStationService(Service):
         self.stopping.wait(0.02)
         with self._lock:
             self._emit(self.station.tick())
+            self._tell(lambda: self.situation.tick(time.time()))
         return True
+
+    def _tell(self, update) -> None:
+        """Update the situation and log the alarms it raised or ended."""
+        before = dict(self.situation.active)
+        update()
+        for kind, alarm in self.situation.active.items():
+            if before.get(kind) is None:
+                log.warning("ALARM %s: %s", kind, alarm.detail)
+        for kind in before.keys() - self.situation.active.keys():
+            log.info("alarm ended: %s", kind)
 
     def _next_seq(self) -> int:
         self._seq += 1
@@ -96,6 +120,7 @@ class GroundStationService(Service):
         """Publish what the station decided: its events in order, then its command."""
         for ev in out.events:
             self.pub_events.publish(ev)
+            self._tell(lambda ev=ev: self.situation.on_event(ev, time.time()))
         if out.command is not None:
             self.pub_command.publish(out.command)
 
@@ -140,8 +165,8 @@ class GroundStationService(Service):
                     "t_s": round(st.t, 2), "position_m": [round(v, 1) for v in st.position_m],
                     "altitude_m": round(st.position_m[2], 1), "airspeed_mps": round(st.airspeed_mps, 1),
                     "heading_deg": round(math.degrees(st.heading_rad), 1)},
-                "alarms": station.alarms[-10:],
                 "emergency": self.emergency,
+                **self.situation.status(),
             }
 
     def _q_takeover(self, args: dict[str, Any]) -> dict[str, Any]:
@@ -160,6 +185,12 @@ class GroundStationService(Service):
         with self._lock:
             self._emit(self.station.release())
             return {"ok": True, "mode": "AUTO"}
+
+    def _q_ack(self, args: dict[str, Any]) -> dict[str, Any]:
+        kind = args.get("kind")
+        with self._lock:
+            cleared = self.situation.acknowledge(None if kind is None else str(kind))
+            return {"ok": True, "acknowledged": cleared}
 
     def _q_goal(self, args: dict[str, Any]) -> dict[str, Any]:
         position = [float(args["east_m"]), float(args["north_m"]), float(args["up_m"])]

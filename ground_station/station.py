@@ -90,6 +90,9 @@ class StationParams(Params, frozen=True):
         gt=0.0, le=60.0, description="guidance older than this against the vehicle's state is stale: hold")] = 1.0
     command_period_s: Annotated[float, msgspec.Meta(
         gt=0.0, le=1.0, description="hold, pilot and escape commands are repeated at this period")] = 0.1
+    startup_grace_s: Annotated[float, msgspec.Meta(
+        ge=0.0, le=600.0, description="wall time after start before a process never seen is an alarm "
+                                      "(`ground_station.situation`)")] = 10.0
 
 
 @dataclass

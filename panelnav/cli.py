@@ -140,6 +140,12 @@ def _cmd_gs(args: argparse.Namespace) -> int:
                 payload[key] = value
     if verb == "goal":
         payload = {"east_m": args.east, "north_m": args.north, "up_m": args.up}
+    if verb == "ack" and args.kind:
+        payload = {"kind": args.kind}
+    if verb == "watch":
+        from panelnav.gs_watch import watch
+
+        return watch(args.vehicle, args.port, args.connect, args.secure, args.duration)
     reply = gs_request(verb, payload, args.vehicle, args.port, args.timeout, args.connect, args.secure)
     if not reply.get("ok"):
         raise UserError(f"ground station refused: {reply.get('error', 'no reason given')}")
@@ -177,20 +183,9 @@ def _bus(args: argparse.Namespace, role: str):
 def _format_gs(verb: str, reply: dict) -> str:
     if verb != "status":
         return " ".join(f"{k}: {v}" for k, v in reply.items() if k != "ok")
-    lines = [f"mode {reply['mode']}" + ("  (HOLDING: planner lost)" if reply.get("holding") else "")
-             + (f"  (EMERGENCY since t {reply['emergency']['since_t_s']} s: {reply['emergency']['detail']})"
-                if reply.get("emergency") else "")]
-    lines.append("links: " + ", ".join(f"{k} {v}" for k, v in reply["links"].items()))
-    if reply.get("vehicle"):
-        v = reply["vehicle"]
-        lines.append(f"vehicle t {v['t_s']} s  position {v['position_m']}  altitude {v['altitude_m']} m"
-                     f"  airspeed {v['airspeed_mps']} m/s  heading {v['heading_deg']} deg")
-    if reply.get("last_command"):
-        c = reply["last_command"]
-        lines.append(f"last command ({c['source']}): heading {c['heading_deg']} deg, vrate {c['vrate_mps']} m/s,"
-                     f" airspeed {c['airspeed_mps']} m/s at t {c['t_s']} s")
-    lines.append("alarms: " + ("; ".join(reply["alarms"]) if reply["alarms"] else "none"))
-    return "\n".join(lines)
+    from panelnav.gs_watch import status_lines
+
+    return "\n".join(status_lines(reply))
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
@@ -379,6 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
         if verb == "goal":
             for name in ("east", "north", "up"):
                 v.add_argument(name, type=float, help="metres (local ENU)")
+        if verb == "ack":
+            v.add_argument("--kind", help="the alarm to acknowledge (default: every acknowledgeable one)")
+    v = verbs.add_parser("watch", help="live view: mode, position, reference vs actual, boxes, alarms, events")
+    _bus_args(v)
+    v.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
 
     p = sub.add_parser("up", help="start vehicle, planner and gs as processes, watch, stop, write the flight")
     p.add_argument("scenario")

@@ -154,9 +154,40 @@ def test_gs_cli_against_a_running_chain_and_against_none(chain):
     assert bad.returncode != 0 and "Traceback" not in bad.stderr
     none = run_cli("gs", "status", "--port", str(free_port()))
     assert none.returncode != 0 and "no chain is running" in none.stderr and "Traceback" not in none.stderr
-    for verb in ("takeover", "pilot", "release"):
+    for verb in ("takeover", "pilot", "release", "ack", "watch"):
         r = run_cli("gs", verb, "--port", str(free_port()))
         assert r.returncode != 0 and "Traceback" not in r.stderr
+
+
+def test_gs_watch_shows_the_flight_live_and_ends_cleanly_on_ctrl_c(chain, tap):
+    port = str(chain.port)
+    seen = run_cli("gs", "watch", "--port", port, "--duration", "5")
+    assert seen.returncode == 0, seen.stderr
+    frames = seen.stdout.split("== panelnav gs watch: uav1")
+    assert len(frames) >= 3 and "\r" not in seen.stdout  # a plain frame every 2 s when not on a terminal
+    last = frames[-1]
+    for line in ("mode AUTO", "autopilot GUIDED", "links: ", "heading  actual", "vrate    actual", "known boxes: ",
+                 "alarms: none", "events:"):
+        assert line in last, (line, last)
+    assert "command " in last and "(planner)" in last
+    watcher = subprocess.Popen([sys.executable, "-m", "panelnav.cli", "gs", "watch", "--port", port],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: watcher.poll() is None and _has_output(watcher), 20.0)
+        watcher.send_signal(signal.SIGINT)
+        _, err = watcher.communicate(timeout=15)
+        assert watcher.returncode == 0 and "Traceback" not in err, err
+    finally:
+        if watcher.poll() is None:
+            watcher.kill()
+            watcher.wait(10)
+
+
+def _has_output(proc: subprocess.Popen) -> bool:
+    """Whether ``proc`` has written to its stdout yet (without consuming it)."""
+    import select
+
+    return bool(select.select([proc.stdout], [], [], 0)[0])
 
 
 def test_gs_request_without_chain_is_a_user_error():

@@ -9,8 +9,8 @@ from ground_station.service import GroundStationService
 from ground_station.station import Limits
 
 
-def _event(kind: str, t: float, detail: str = "") -> Event:
-    return Event(vehicle="uav1", seq=1, t=t, kind=kind, detail=detail, level="alarm")
+def _event(kind: str, t: float, detail: str = "", level: str = "alarm") -> Event:
+    return Event(vehicle="uav1", seq=1, t=t, kind=kind, detail=detail, level=level)
 
 
 def test_emergency_event_is_shown_in_status_and_raised_as_alarm_until_cleared():
@@ -19,8 +19,11 @@ def test_emergency_event_is_shown_in_status_and_raised_as_alarm_until_cleared():
     gs._on_event(_event("emergency", 12.3, "climb_left: nominal reference leaves no escape"))
     status = gs._q_status({})
     assert status["emergency"] == {"since_t_s": 12.3, "detail": "climb_left: nominal reference leaves no escape"}
-    assert any("emergency" in a and "climb_left" in a for a in status["alarms"])
-    gs._on_event(_event("emergency_cleared", 15.0, "back to the field"))
-    assert gs._q_status({})["emergency"] is None
+    assert [(a["kind"], a["t_s"]) for a in status["alarms"]] == [("emergency", 12.3)]
+    assert "climb_left" in status["alarms"][0]["detail"]
+    gs._on_event(_event("emergency_cleared", 15.0, "back to the field", "info"))
+    status = gs._q_status({})
+    assert status["emergency"] is None and status["alarms"] == []
+    assert [a["kind"] for a in status["alarm_log"]] == ["emergency"]  # it happened, with its time
     gs._on_event(_event("takeover", 16.0))  # the station's own events change nothing here
     assert gs._q_status({})["emergency"] is None

@@ -152,10 +152,19 @@ def test_refused_command_pilot_mode_change_and_link_cut_are_reported_and_respect
     assert wait_for(lambda: _event(tap, "pilot_mode_change", n) is not None, 10.0)
     assert _event(tap, "pilot_mode_change", n).level == "alarm"
     assert _status(chain)["engaged"] is False
+    # the ground station tells the pilot: the autopilot's own mode, the bridge not commanding, an alarm
+    assert wait_for(lambda: _gs_alarm(chain, "pilot_mode_change") is not None, 10.0)
+    gs = _gs(chain)
+    assert gs["autopilot"]["mode"] == "LOITER" and gs["autopilot"]["bridge_engaged"] is False
+    assert "bridge NOT commanding" in _gs_text(chain)
     time.sleep(0.5)  # commands already on the wire land
     before = _sent_total(chain)
     time.sleep(2.0)
     assert _sent_total(chain) == before
+    # the pilot acknowledges it: the alarm ends, the bridge still does not command
+    assert gs_request("ack", {}, "uav1", chain.port)["acknowledged"] == ["pilot_mode_change"]
+    assert _gs_alarm(chain, "pilot_mode_change") is None
+    assert _gs(chain)["autopilot"]["bridge_engaged"] is False
     # ... and commands again once GUIDED is chosen on that side
     n = len(tap.events)
     pilot.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODES["GUIDED"])
@@ -168,6 +177,7 @@ def test_refused_command_pilot_mode_change_and_link_cut_are_reported_and_respect
     t_cut = time.monotonic()
     assert wait_for(lambda: _event(tap, "link_lost", n) is not None, 10.0)
     assert time.monotonic() - t_cut < 6.0
+    assert wait_for(lambda: _gs_alarm(chain, "link_lost") is not None, 5.0)
     time.sleep(max(0.0, 6.0 - (time.monotonic() - t_cut)))
     modem.restore()
     assert wait_for(lambda: _event(tap, "link_restored", n) is not None, 10.0)
@@ -179,7 +189,30 @@ def test_refused_command_pilot_mode_change_and_link_cut_are_reported_and_respect
                            capture_output=True, text=True, timeout=30, env=os.environ)
     assert reply.returncode == 0, reply.stderr
     assert wait_for(lambda: any(s.mode == "GUIDED" for s in tap.states[-5:]), 15.0)
+    assert _gs_alarm(chain, "link_lost") is None
     assert not chain.dead()
+
+    # 4. the bridge stops: its lost link is an alarm, with its time, and the status says so
+    chain.stop("bridge")
+    assert wait_for(lambda: _gs_alarm(chain, "bridge_lost") is not None, 10.0)
+    assert _gs(chain)["links"]["bridge"] == "lost"
+    assert "bridge lost since" in _gs_text(chain) and "alarms: none" not in _gs_text(chain)
+
+
+def _gs(chain) -> dict:
+    return gs_request("status", {}, "uav1", chain.port, timeout_s=3.0)
+
+
+def _gs_alarm(chain, kind: str) -> dict | None:
+    return next((a for a in _gs(chain)["alarms"] if a["kind"] == kind), None)
+
+
+def _gs_text(chain) -> str:
+    """`panelnav gs status` as a pilot reads it."""
+    reply = subprocess.run([sys.executable, "-m", "panelnav.cli", "gs", "status", "--port", str(chain.port)],
+                           capture_output=True, text=True, timeout=30, env=os.environ)
+    assert reply.returncode == 0, reply.stderr
+    return reply.stdout
 
 
 def test_the_bridge_loiters_when_the_ground_station_and_planner_die_though_mavproxy_is_connected(tmp_path):
