@@ -37,9 +37,9 @@ FRAME_S = 2.0  # a plain frame's period when the output is not a terminal
 STATUS_S = 1.0  # how often the ground station is asked for its status
 
 
-def status_lines(reply: dict) -> list[str]:
-    """`gs status` as text (also the head of `gs watch`): what is wrong comes first and is never 'none'
-    while an alarm is active."""
+def status_lines(reply: dict, flight: bool = True) -> list[str]:
+    """`gs status` as text (also the head of `gs watch`, which draws the flight itself: ``flight``
+    False leaves out the vehicle and the last command); "alarms: none" only when none is active."""
     ap = reply.get("autopilot") or {}
     engaged = {True: "bridge engaged", False: "bridge NOT commanding", None: ""}[ap.get("bridge_engaged")]
     lines = [f"mode {reply['mode']}" + ("  (HOLDING: planner lost)" if reply.get("holding") else "")
@@ -51,11 +51,11 @@ def status_lines(reply: dict) -> list[str]:
     links = [f"{role} {state}" + (f" since {since[role]}" if state == "lost" and since.get(role) else "")
              for role, state in reply["links"].items()]
     lines.append("links: " + (", ".join(links) or "none seen yet"))
-    if reply.get("vehicle"):
+    if flight and reply.get("vehicle"):
         v = reply["vehicle"]
         lines.append(f"vehicle t {v['t_s']} s  position {v['position_m']}  altitude {v['altitude_m']} m"
                      f"  airspeed {v['airspeed_mps']} m/s  heading {v['heading_deg']} deg")
-    if reply.get("last_command"):
+    if flight and reply.get("last_command"):
         c = reply["last_command"]
         lines.append(f"last command ({c['source']}): heading {c['heading_deg']} deg, vrate {c['vrate_mps']} m/s,"
                      f" airspeed {c['airspeed_mps']} m/s at t {c['t_s']} s")
@@ -106,7 +106,7 @@ class Telemetry:
         with self._lock:
             st, g, c, boxes, events = self.state, self.guidance, self.command, self.boxes, list(self.events)
             status, error = self.status, self.status_error
-        out = status_lines(status) if status else [f"ground station: {error or 'no answer yet'}"]
+        out = status_lines(status, flight=False) if status else [f"ground station: {error or 'no answer yet'}"]
         if st is not None:
             e, n, u = st.position_m
             out.append(f"vehicle t {st.t:.1f} s  E {e:.0f} N {n:.0f} U {u:.0f} m  airspeed {st.airspeed_mps:.1f} m/s"
