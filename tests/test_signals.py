@@ -312,3 +312,26 @@ def test_up_whose_planner_dies_still_writes_the_flight_so_far(tmp_path):
     summary = json.loads((tmp_path / "up" / "summary.json").read_text())
     assert summary["outcome"] == "interrupted" and "planner" in summary["failure"]
     assert (tmp_path / "up" / "flight.csv").exists() and (tmp_path / "up" / "top.png").exists()
+
+
+def test_up_started_with_sigint_ignored_stops_its_chain_on_sigint(tmp_path):
+    """The case of the issue: `up` from a script in the background (SIGINT inherited ignored)."""
+    port = free_port()
+    err = tmp_path / "up.err"
+    shell = "trap '' INT; exec \"$@\""
+    with err.open("w") as fh:
+        proc = subprocess.Popen(["sh", "-c", shell, "sh", *CLI, "up", PAPER_1, "--speedup", "5", "--port", str(port),
+                                 "--out", str(tmp_path / "up")], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=fh)
+    children: list[int] = []
+    try:
+        assert wait_for(lambda: len(_children(proc.pid)) == 3, 60.0), _text(err)
+        children = _children(proc.pid)
+        assert wait_for(lambda: all(f"started: role {r}" in _text(err) for r in CHAIN_ROLES), 120.0), _text(err)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 128 + signal.SIGINT, _text(err)
+        assert not [pid for pid in children if _alive(pid)]
+    finally:
+        _kill([proc.pid, *children])
+        proc.wait(10)
+    assert json.loads((tmp_path / "up" / "summary.json").read_text())["outcome"] == "interrupted"
