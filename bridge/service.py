@@ -21,8 +21,6 @@ from bridge.keys import Keys
 from bridge.messages import Event
 from bridge.stop_signals import signal_name, stop_on_signals
 
-log = logging.getLogger(__name__)
-
 EVENT_LOG_LEVELS = {"info": logging.INFO, "warning": logging.WARNING, "alarm": logging.ERROR}
 """An event's level as a log level: an alarm is what a user must not miss."""
 
