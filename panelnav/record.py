@@ -38,6 +38,9 @@ from panelnav.errors import UserError
 
 log = logging.getLogger(__name__)
 
+CHUNK_BYTES = 128 * 1024
+"""MCAP chunk size (mcap's default is 1 MiB: some 30 s of a flight's bus traffic)."""
+
 
 class McapRecorder:
     """Thread-safe MCAP writer for bus messages.
@@ -55,7 +58,8 @@ class McapRecorder:
             self._file = self.path.open("wb")
         except OSError as exc:
             raise UserError(f"cannot write recording {self.path}: {exc.strerror}") from None
-        self._writer = Writer(self._file)
+        # small chunks: a recorder killed outright (SIGKILL) loses only its open chunk, a few seconds of flight
+        self._writer = Writer(self._file, chunk_size=CHUNK_BYTES)
         self._writer.start(profile="", library="panelnav")
         self._schemas: dict[type, int] = {}
         self._channels: dict[str, int] = {}
