@@ -119,6 +119,8 @@ class GroundStationService(Service):
     def _emit(self, out: Output) -> None:
         """Publish what the station decided: its events in order, then its command."""
         for ev in out.events:
+            if ev.level != "alarm":  # alarms are logged once, by `_tell`, as the situation raises them
+                self.log_event(ev)
             self.pub_events.publish(ev)
             self._tell(lambda ev=ev: self.situation.on_event(ev, time.time()))
         if out.command is not None:
