@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -64,6 +65,34 @@ def sitl_home(sc: Scenario) -> tuple[float, float, float, float]:
     return lat, lon, alt, sc.start.heading_deg % 360.0
 
 
+AUTOPILOT_URL = {"arduplane": "tcp:127.0.0.1:5760", "px4": "udpin:127.0.0.1:14540"}
+
+
+def recipe(kind: str, scenario_path: str, speedup: float = 1.0, takeoff: bool = True) -> list[str]:
+    """The README's recipe for ``kind`` ("arduplane" or "px4"), as the shell lines
+    a user types in the repository's folder. `SitlChain` runs exactly these
+    lines (the binaries' paths and the bus port filled in), and
+    tests/test_sitl_recipes.py holds the README to them, so the two cannot drift."""
+    path = Path(scenario_path)
+    sc = load_scenario(path if path.is_absolute() else Path(__file__).resolve().parents[1] / path)
+    lat, lon, alt, hdg = sitl_home(sc)
+    if kind == "arduplane":
+        autopilot = (f"arduplane --model plane --home {lat:.6f},{lon:.6f},{alt:.2f},{hdg:g} -I0 --speedup {speedup:g}"
+                     " -w --defaults plane.parm &")
+    else:  # SIH takes its home in 1e-7 degrees; its ground stays at SIH_LOC_H0
+        autopilot = (f"PX4_SIM_MODEL=sihsim_airplane PX4_SIMULATOR=sihsim PX4_HOME_LAT={round(lat * 1e7)} "
+                     f"PX4_HOME_LON={round(lon * 1e7)} px4 -d &")
+    take = f" --takeoff {sc.start.position_m[2]:g}" if takeoff else ""
+    if kind == "px4" and takeoff:  # the scenario's home on SIH's ground
+        take += f" --home={sc.home.lat_deg},{sc.home.lon_deg},{PX4_GROUND_AMSL_M}"
+    return [autopilot,
+            f"panelnav bridge --autopilot {AUTOPILOT_URL[kind]}{take} --scenario {scenario_path} "
+            "--heartbeat-timeout 60 &",
+            f"panelnav sensor {scenario_path} &",
+            f"panelnav planner {scenario_path} &",
+            f"panelnav gs --scenario {scenario_path} &"]
+
+
 def stop_group(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
     """SIGINT to the process group, SIGKILL if it lingers; bounded."""
     if proc.poll() is not None:
@@ -103,46 +132,46 @@ class SitlChain:
         self.tap: Tap | None = None
         self.guidance: list[Guidance] = []
 
-    # -- the autopilot ----------------------------------------------------------
-    def _start_arduplane(self) -> str:
-        assert ARDUPLANE is not None
-        lat, lon, alt, hdg = sitl_home(self.sc)
-        defaults = os.environ.get("PANELNAV_SITL_DEFAULTS") or str(
-            Path(ARDUPLANE).resolve().parents[3] / "Tools" / "autotest" / "models" / "plane.parm")
-        cmd = [ARDUPLANE, "--model", "plane", "--home", f"{lat:.7f},{lon:.7f},{alt:.2f},{hdg:.0f}", "-I0",
-               "--speedup", f"{self.speedup:g}", "-w", "--defaults", defaults]
-        self.procs["autopilot"] = subprocess.Popen(cmd, cwd=self.workdir, start_new_session=True,
-                                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        assert wait_port(5760, 60.0), "ArduPlane SITL did not open tcp:127.0.0.1:5760"
-        return "tcp:127.0.0.1:5760"
+    # -- the recipe, run --------------------------------------------------------
+    def _argv(self, line: str) -> tuple[list[str], dict[str, str]]:
+        """One recipe line as an argv and its environment: ``panelnav`` is this
+        interpreter's CLI on the test's port, the autopilot its binary."""
+        words = shlex.split(line.removesuffix("&"))
+        env = dict(os.environ)
+        while "=" in words[0]:
+            name, value = words.pop(0).split("=", 1)
+            env[name] = value
+        if words[0] == "panelnav":
+            return [sys.executable, "-m", "panelnav.cli", *words[1:], "--port", str(self.port)], env
+        if words[0] == "arduplane":
+            assert ARDUPLANE is not None
+            defaults = os.environ.get("PANELNAV_SITL_DEFAULTS") or str(
+                Path(ARDUPLANE).resolve().parents[3] / "Tools" / "autotest" / "models" / "plane.parm")
+            return [ARDUPLANE, *[defaults if w == "plane.parm" else w for w in words[1:]]], env
+        assert words[0] == "px4" and PX4 is not None
+        return [str(Path(PX4).resolve()), *words[1:]], env
 
-    def _start_px4(self) -> str:
-        assert PX4 is not None
-        root = self.workdir / "px4-rootfs"
-        shutil.rmtree(root, ignore_errors=True)
-        shutil.copytree(Path(PX4).resolve().parents[1] / "rootfs", root, dirs_exist_ok=True, symlinks=True)
-        for stale in ("parameters.bson", "parameters_backup.bson", "dataman"):
-            (root / stale).unlink(missing_ok=True)
-        lat, lon, _, _ = sitl_home(self.sc)
-        # SIH takes its home as SIH_LOC_LAT0/LON0 in 1e-7 degrees; its ground stays at SIH_LOC_H0
-        env = {**os.environ, "PX4_SIM_MODEL": "sihsim_airplane", "PX4_SIMULATOR": "sihsim",
-               "PX4_HOME_LAT": str(round(lat * 1e7)), "PX4_HOME_LON": str(round(lon * 1e7))}
-        self.procs["autopilot"] = subprocess.Popen([str(Path(PX4).resolve()), "-d"], cwd=root, env=env,
-                                                   start_new_session=True, stdout=subprocess.DEVNULL,
-                                                   stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
-        return "udpin:127.0.0.1:14540"
+    def _start_autopilot(self, line: str) -> None:
+        argv, env = self._argv(line)
+        cwd = self.workdir
+        if self.kind == "px4":  # in a fresh copy of its rootfs
+            cwd = self.workdir / "px4-rootfs"
+            shutil.rmtree(cwd, ignore_errors=True)
+            shutil.copytree(Path(PX4).resolve().parents[1] / "rootfs", cwd, dirs_exist_ok=True, symlinks=True)
+            for stale in ("parameters.bson", "parameters_backup.bson", "dataman"):
+                (cwd / stale).unlink(missing_ok=True)
+        self.procs["autopilot"] = subprocess.Popen(argv, cwd=cwd, env=env, start_new_session=True,
+                                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                                   stdin=subprocess.DEVNULL)
+        if self.kind == "arduplane":
+            assert wait_port(5760, 60.0), "ArduPlane SITL did not open tcp:127.0.0.1:5760"
 
-    # -- the chain ----------------------------------------------------------------
     def start(self, takeoff: bool = True, timeout_s: float = 300.0) -> None:
-        url = self._start_arduplane() if self.kind == "arduplane" else self._start_px4()
-        base = [sys.executable, "-m", "panelnav.cli"]
-        common = ["--port", str(self.port)]
-        take = ["--takeoff", f"{self.sc.start.position_m[2]:g}"] if takeoff else []
-        if self.kind == "px4":  # the scenario's home on SIH's ground
-            take.append(f"--home={self.sc.home.lat_deg},{self.sc.home.lon_deg},{PX4_GROUND_AMSL_M}")
-        # the README's recipe: the bridge hosts the bus, the others connect to it
-        bridge = subprocess.Popen([*base, "bridge", "--autopilot", url, *take, "--scenario", self.scenario_path,
-                                   "--heartbeat-timeout", "60", *common], start_new_session=True)
+        autopilot, bridge_line, *others = recipe(self.kind, self.scenario_path, self.speedup, takeoff)
+        self._start_autopilot(autopilot)
+        # the bridge hosts the bus, the others connect to it
+        argv, env = self._argv(bridge_line)
+        bridge = subprocess.Popen(argv, env=env, start_new_session=True)
         self.procs["bridge"] = bridge
         assert wait_for(lambda: wait_port(self.port, 0.1) or bridge.poll() is not None, timeout_s)
         assert bridge.poll() is None, "the bridge exited before it joined the bus (its error is above)"
@@ -150,10 +179,9 @@ class SitlChain:
         from bridge.bus import Subscriber
 
         Subscriber(self.tap.session, Keys("uav1").guidance, Guidance, self.guidance.append, "uav1")
-        for role, args in (("sensor", ["sensor", self.scenario_path]), ("planner", ["planner", self.scenario_path]),
-                           ("gs", ["gs", "--scenario", self.scenario_path])):
-            self.procs[role] = subprocess.Popen([*base, *args, *common], start_new_session=True,
-                                                stdin=subprocess.DEVNULL)
+        for role, line in zip(("sensor", "planner", "gs"), others, strict=True):
+            argv, env = self._argv(line)
+            self.procs[role] = subprocess.Popen(argv, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
 
     def fly_to_goal(self, timeout_s: float) -> Flight:
         assert self.tap is not None
