@@ -1,0 +1,372 @@
+"""Bus messages → Foxglove's well-known messages, as plain JSON-ready dicts (no I/O).
+
+One conversion serves both places a flight is looked at: `panelnav view`
+serves these dicts live over the Foxglove SDK's WebSocket server, and the
+recorder (`panelnav.record`) writes the very same dicts into the MCAP beside
+the bus's own channels, so one layout (configs/foxglove/) opens both.
+
+Why JSON and not the SDK's protobuf channels: the recording must stay
+readable by `panelnav plot` (its reader decodes every message as JSON) and
+by Foxglove, which recognises the well-known schemas by name in either
+encoding (schema encoding ``jsonschema``, message encoding ``json``). The
+JSON Schemas are Foxglove's own, shipped in ``panelnav/foxglove_schemas``.
+
+Frames: ``world`` is the scenario's local ENU (x East, y North, z Up: the
+3D panel's own right-handed z-up convention, so no axis swap), ``aircraft``
+is the body frame (x forward, y left, z up) placed by a FrameTransform from
+the state. Timestamps are the wall clock at reception (``stamp_ns``), the
+clock the recording's log times use, so the 3D panel's transform look-ups
+and the MCAP's time line agree; vehicle time is in the references channel.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from bridge.geodesy import LocalFrame
+from bridge.messages import Command, Event, Goal, Guidance, KnownBoxes, Message, State
+from planner.obstacles import Box, box_from_spec
+
+if TYPE_CHECKING:
+    from panelnav.scenario import Scenario
+
+__all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "FlightScene", "VizChannel", "box_entity",
+           "frame_transform", "location_fix", "log_entry", "quaternion", "references", "scene_for_scenario",
+           "schema_bytes", "viz_topic"]
+
+WORLD_FRAME = "world"
+AIRCRAFT_FRAME = "aircraft"
+SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
+
+Json = dict[str, Any]
+
+REFERENCES_SCHEMA: Json = {
+    "title": "panelnav.References",
+    "description": "The aircraft's heading, vertical rate and airspeed beside the planner's reference "
+                   "(guidance) and the ground station's command, as plottable numbers (null: none yet).",
+    "type": "object",
+    "properties": {
+        "t_s": {"type": "number", "description": "vehicle time, s"},
+        **{f"{who}{name}": {"type": ["number", "null"], "description": f"{label} {name.strip('_')}"}
+           for who, label in (("", "actual"), ("ref_", "planner reference"), ("cmd_", "ground-station command"))
+           for name in ("heading_deg", "vrate_mps", "airspeed_mps")},
+        "heading_error_deg": {"type": ["number", "null"],
+                              "description": "reference minus actual heading, wrapped to [-180, 180)"},
+        "up_m": {"type": "number", "description": "height above home, m"},
+        "cmd_source": {"type": ["string", "null"], "description": "planner, pilot, hold or emergency"},
+        "known_boxes": {"type": ["integer", "null"]},
+        "goal_index": {"type": ["integer", "null"]},
+        "emergency": {"type": "boolean", "description": "the planner's monitor flies an escape"},
+    },
+}
+
+
+@dataclass(frozen=True)
+class VizChannel:
+    """One Foxglove channel: its topic suffix and its schema's name and file."""
+
+    suffix: str
+    schema_name: str
+    schema_file: str | None  # in SCHEMA_DIR; None: REFERENCES_SCHEMA
+
+
+CHANNELS: dict[str, VizChannel] = {
+    "scene": VizChannel("viz/scene", "foxglove.SceneUpdate", "SceneUpdate.json"),
+    "tf": VizChannel("viz/tf", "foxglove.FrameTransform", "FrameTransform.json"),
+    "path": VizChannel("viz/path", "foxglove.PosesInFrame", "PosesInFrame.json"),
+    "fix": VizChannel("viz/fix", "foxglove.LocationFix", "LocationFix.json"),
+    "log": VizChannel("viz/log", "foxglove.Log", "Log.json"),
+    "references": VizChannel("viz/references", "panelnav.References", None),
+}
+"""What the view serves and the recorder adds, by short name. Topics are
+``panelnav/<vehicle>/viz/<name>``: beside the bus's own channels in a
+recording, and never ending in a bus topic's name (the MCAP reader keys on
+that last segment)."""
+
+
+def viz_topic(vehicle: str, name: str) -> str:
+    """The Foxglove topic of channel ``name`` for ``vehicle``."""
+    return f"panelnav/{vehicle}/{CHANNELS[name].suffix}"
+
+
+@functools.cache
+def schema_bytes(name: str) -> bytes:
+    """The JSON Schema of channel ``name``, as a channel registers it."""
+    spec = CHANNELS[name]
+    if spec.schema_file is None:
+        return json.dumps(REFERENCES_SCHEMA).encode()
+    return (SCHEMA_DIR / spec.schema_file).read_bytes()
+
+
+def stamp(ns: int) -> Json:
+    """Foxglove's time: seconds and nanoseconds."""
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def quaternion(yaw_rad: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> Json:
+    """Rotation z-y'-x'' (yaw about Up, then pitch about the new y, then roll about the new x)."""
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    return {"x": sr * cp * cy - cr * sp * sy, "y": cr * sp * cy + sr * cp * sy,
+            "z": cr * cp * sy - sr * sp * cy, "w": cr * cp * cy + sr * sp * sy}
+
+
+def _vec(x: float, y: float, z: float) -> Json:
+    return {"x": float(x), "y": float(y), "z": float(z)}
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> Json:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def _pose(position: Sequence[float], orientation: Json | None = None) -> Json:
+    return {"position": _vec(*position), "orientation": orientation or quaternion(0.0)}
+
+
+def direction_quaternion(east: float, north: float, up: float) -> Json:
+    """The rotation taking +x (where an arrow points) onto (east, north, up)."""
+    return quaternion(math.atan2(north, east), -math.atan2(up, math.hypot(east, north)))
+
+
+def attitude(state: State) -> Json:
+    """The aircraft's orientation in ENU: heading (clockwise from North) as
+    yaw, the flight-path angle as pitch (the bus carries no body pitch), bank
+    as roll (positive: right wing down)."""
+    vx, vy, vz = state.velocity_mps
+    gamma = math.atan2(vz, math.hypot(vx, vy)) if (vx or vy or vz) else 0.0
+    return quaternion(math.pi / 2 - state.heading_rad, -gamma, state.bank_rad)
+
+
+def frame_transform(state: State, stamp_ns: int) -> Json:
+    """world → aircraft, from the state's position and attitude."""
+    return {"timestamp": stamp(stamp_ns), "parent_frame_id": WORLD_FRAME, "child_frame_id": AIRCRAFT_FRAME,
+            "translation": _vec(*state.position_m), "rotation": attitude(state)}
+
+
+def location_fix(state: State, home: LocalFrame, stamp_ns: int) -> Json:
+    """The position on WGS-84 for the Map panel (altitude AMSL, as home's)."""
+    lat, lon, alt = home.to_geodetic(*state.position_m)
+    return {"timestamp": stamp(stamp_ns), "frame_id": AIRCRAFT_FRAME, "latitude": lat, "longitude": lon,
+            "altitude": alt, "position_covariance": [0.0] * 9, "position_covariance_type": 0,
+            "heading": state.heading_rad, "velocity": _vec(*state.velocity_mps)}
+
+
+_EPS_S = 1e-6
+"""Slack on the vehicle-time periods (states come at multiples of a float step)."""
+
+_LOG_LEVEL = {"info": 2, "warning": 3, "alarm": 4}  # foxglove.LogLevel: INFO, WARNING, ERROR
+
+
+def log_entry(event: Event, stamp_ns: int) -> Json:
+    """A bus event as a foxglove.Log line (the Log panel filters by level)."""
+    text = f"{event.kind}: {event.detail}" if event.detail else event.kind
+    return {"timestamp": stamp(stamp_ns), "level": _LOG_LEVEL.get(event.level, 0),
+            "message": f"t {event.t:.1f} s  {text}", "name": event.vehicle, "file": "", "line": 0}
+
+
+def _wrap_deg(angle: float) -> float:
+    return (angle + 180.0) % 360.0 - 180.0
+
+
+def references(state: State, guidance: Guidance | None, command: Command | None, emergency: bool) -> Json:
+    """Actual, reference and command side by side, in degrees and m/s (plottable)."""
+    out: Json = {"t_s": state.t, "heading_deg": math.degrees(state.heading_rad), "vrate_mps": state.vrate_mps,
+                 "airspeed_mps": state.airspeed_mps, "up_m": state.position_m[2], "emergency": emergency}
+    for prefix, m in (("ref_", guidance), ("cmd_", command)):
+        out[f"{prefix}heading_deg"] = None if m is None else math.degrees(m.heading_rad)
+        out[f"{prefix}vrate_mps"] = None if m is None else m.vrate_mps
+        out[f"{prefix}airspeed_mps"] = None if m is None else m.airspeed_mps
+    out["heading_error_deg"] = None if guidance is None else _wrap_deg(out["ref_heading_deg"] - out["heading_deg"])
+    out["cmd_source"] = None if command is None else command.source
+    out["known_boxes"] = None if guidance is None else guidance.known_boxes
+    out["goal_index"] = None if guidance is None else guidance.goal_index
+    return out
+
+
+_PRIMITIVES = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
+
+
+def _entity(entity_id: str, stamp_ns: int, frame: str = WORLD_FRAME, **primitives: list[Json]) -> Json:
+    """A scene entity (lifetime 0: until replaced or deleted; locked to its frame
+    unless in the world's). Every primitive list is present, as the schema requires."""
+    return {"timestamp": stamp(stamp_ns), "frame_id": frame, "id": entity_id, "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": frame != WORLD_FRAME, "metadata": [],
+            **{kind: primitives.get(kind, []) for kind in _PRIMITIVES}}
+
+
+def box_entity(box: Box, entity_id: str, stamp_ns: int, color: Json, grow_m: float = 0.0) -> Json:
+    """A box standing on the ground as a cube; ``grow_m`` moves every face
+    out by that much and the top up (the planner's expansion by the
+    wingspan, Eq. 23, drawn above ground only: its mirror below is not shown)."""
+    length, width = box.size[0] + 2 * grow_m, box.size[1] + 2 * grow_m
+    height = box.height + grow_m
+    cube = {"pose": _pose((box.center[0], box.center[1], height / 2), quaternion(math.radians(box.yaw_deg))),
+            "size": _vec(length, width, height), "color": color}
+    return _entity(entity_id, stamp_ns, cubes=[cube])
+
+
+TRUE_COLOR = _color(0.55, 0.55, 0.6, 0.45)
+KNOWN_COLOR = _color(1.0, 0.5, 0.0, 0.7)
+EXPANDED_COLOR = _color(1.0, 0.5, 0.0, 0.15)
+AIRCRAFT_COLOR = _color(0.1, 0.4, 1.0, 1.0)
+PATH_COLOR = _color(0.0, 0.8, 1.0, 1.0)
+FLOW_COLOR = _color(0.1, 0.9, 0.2, 1.0)
+EMERGENCY_COLOR = _color(1.0, 0.0, 0.0, 0.35)
+GOAL_COLOR = _color(0.1, 0.8, 0.2, 0.6)
+GLYPH_M = 40.0
+"""Size of the aircraft and flow glyphs: far larger than the airframe, so
+they show on a map of a few kilometres."""
+
+
+def aircraft_entity(stamp_ns: int) -> Json:
+    """An arrow and a wing (to show bank) in the aircraft's frame, locked to it."""
+    arrow = {"pose": _pose((-GLYPH_M / 2, 0.0, 0.0)), "shaft_length": GLYPH_M * 0.6, "shaft_diameter": GLYPH_M * 0.08,
+             "head_length": GLYPH_M * 0.4, "head_diameter": GLYPH_M * 0.25, "color": AIRCRAFT_COLOR}
+    wing = {"pose": _pose((0.0, 0.0, 0.0)), "size": _vec(GLYPH_M * 0.15, GLYPH_M, GLYPH_M * 0.03),
+            "color": AIRCRAFT_COLOR}
+    return _entity("aircraft", stamp_ns, AIRCRAFT_FRAME, arrows=[arrow], cubes=[wing])
+
+
+def flow_entity(state: State, guidance: Guidance, stamp_ns: int) -> Json:
+    """The guidance reference (the field's flow direction, Eq. 25–26) as an arrow from the aircraft."""
+    psi, v = guidance.heading_rad, guidance.airspeed_mps
+    gamma = math.asin(max(-1.0, min(1.0, guidance.vrate_mps / v)))
+    direction = (math.sin(psi) * math.cos(gamma), math.cos(psi) * math.cos(gamma), math.sin(gamma))
+    arrow = {"pose": _pose(state.position_m, direction_quaternion(*direction)), "shaft_length": GLYPH_M * 1.2,
+             "shaft_diameter": GLYPH_M * 0.05, "head_length": GLYPH_M * 0.3, "head_diameter": GLYPH_M * 0.15,
+             "color": FLOW_COLOR}
+    return _entity("flow", stamp_ns, arrows=[arrow])
+
+
+def path_entity(points: Sequence[Sequence[float]], stamp_ns: int) -> Json:
+    """The flown path as a line strip."""
+    line = {"type": 0, "pose": _pose((0.0, 0.0, 0.0)), "thickness": 3.0, "scale_invariant": True,
+            "points": [_vec(*p) for p in points], "color": PATH_COLOR, "colors": [], "indices": []}
+    return _entity("path", stamp_ns, lines=[line])
+
+
+def emergency_entity(detail: str, stamp_ns: int) -> Json:
+    """A red sphere and a label on the aircraft while the monitor flies an escape."""
+    sphere = {"pose": _pose((0.0, 0.0, 0.0)), "size": _vec(*(GLYPH_M * 2.5,) * 3), "color": EMERGENCY_COLOR}
+    text = {"pose": _pose((0.0, 0.0, GLYPH_M * 1.5)), "billboard": True, "font_size": 14.0, "scale_invariant": True,
+            "color": _color(1.0, 0.1, 0.1), "text": f"EMERGENCY {detail}".strip()}
+    return _entity("emergency", stamp_ns, AIRCRAFT_FRAME, spheres=[sphere], texts=[text])
+
+
+def goal_entity(index: int, position: Sequence[float], stamp_ns: int) -> Json:
+    sphere = {"pose": _pose(position), "size": _vec(30.0, 30.0, 30.0), "color": GOAL_COLOR}
+    return _entity(f"goal/{index}", stamp_ns, spheres=[sphere])
+
+
+def poses_in_frame(poses: Sequence[tuple[Sequence[float], Json]], stamp_ns: int) -> Json:
+    """The path as foxglove.PosesInFrame (the 3D panel draws it as a line with headings)."""
+    return {"timestamp": stamp(stamp_ns), "frame_id": WORLD_FRAME,
+            "poses": [_pose(p, q) for p, q in poses]}
+
+
+@dataclass
+class FlightScene:
+    """The view of one vehicle's flight, fed bus messages in arrival order.
+
+    `feed` returns what to publish now as (channel name, message) pairs. The
+    pose channels (tf, fix, references) go out every ``pose_period_s`` of
+    vehicle time, the scene and the path every ``scene_period_s`` and at
+    once when the map or the emergency changes; rates are in vehicle time so
+    a recording at ``--speedup 10`` holds the same samples as one in real time.
+    """
+
+    vehicle: str
+    home: LocalFrame
+    true_boxes: Sequence[Box] = ()
+    goals: Sequence[Sequence[float]] = ()
+    wingspan_m: float = 0.0
+    pose_period_s: float = 0.1
+    scene_period_s: float = 0.5
+    path_step_s: float = 1.0
+    max_path_points: int = 2000
+    known: list[Box] = field(default_factory=list)
+    emergency: str | None = None
+    guidance: Guidance | None = None
+    command: Command | None = None
+    path: list[tuple[list[float], Json]] = field(default_factory=list)
+    _sent_ids: set[str] = field(default_factory=set)
+    _last_pose_t: float = -math.inf
+    _last_scene_t: float = -math.inf
+    _last_path_t: float = -math.inf
+    _dirty: bool = True
+
+    def feed(self, message: Message, stamp_ns: int) -> list[tuple[str, Json]]:
+        """Take one bus message; return the Foxglove messages it makes due."""
+        out: list[tuple[str, Json]] = []
+        if isinstance(message, State):
+            out.extend(self._on_state(message, stamp_ns))
+        elif isinstance(message, Guidance):
+            self.guidance = message
+        elif isinstance(message, Command):
+            self.command = message
+        elif isinstance(message, KnownBoxes):
+            self.known = [box_from_spec(b) for b in message.boxes]
+            self._dirty = True
+        elif isinstance(message, Goal):
+            self.goals = [list(message.position_m)]
+            self._dirty = True
+        elif isinstance(message, Event):
+            out.append(("log", log_entry(message, stamp_ns)))
+            if message.kind == "emergency":
+                self.emergency = message.detail.split(":", 1)[0]
+                self._dirty = True
+            elif message.kind == "emergency_cleared":
+                self.emergency = None
+                self._dirty = True
+        return out
+
+    def _on_state(self, state: State, stamp_ns: int) -> Iterable[tuple[str, Json]]:
+        if state.t < self._last_pose_t - 1.0:  # vehicle time went back: a new flight on this bus
+            self.path.clear()
+            self._last_pose_t = self._last_scene_t = self._last_path_t = -math.inf
+        if state.t - self._last_path_t >= self.path_step_s - _EPS_S:
+            self._last_path_t = state.t
+            self.path.append((list(state.position_m), attitude(state)))
+            del self.path[:-self.max_path_points]
+        if state.t - self._last_pose_t >= self.pose_period_s - _EPS_S:
+            self._last_pose_t = state.t
+            yield "tf", frame_transform(state, stamp_ns)
+            yield "fix", location_fix(state, self.home, stamp_ns)
+            yield "references", references(state, self.guidance, self.command, self.emergency is not None)
+        if self._dirty or state.t - self._last_scene_t >= self.scene_period_s - _EPS_S:
+            self._last_scene_t, self._dirty = state.t, False
+            yield "scene", self.scene_update(state, stamp_ns)
+            yield "path", poses_in_frame([*self.path, (list(state.position_m), attitude(state))], stamp_ns)
+
+    def scene_update(self, state: State, stamp_ns: int) -> Json:
+        """Every entity of the scene now; entities gone since the last update are deleted by id."""
+        entities = [box_entity(b, f"true/{i}", stamp_ns, TRUE_COLOR) for i, b in enumerate(self.true_boxes)]
+        entities += [box_entity(b, f"known/{i}", stamp_ns, KNOWN_COLOR) for i, b in enumerate(self.known)]
+        entities += [box_entity(b, f"expanded/{i}", stamp_ns, EXPANDED_COLOR, self.wingspan_m)
+                     for i, b in enumerate(self.known)]
+        entities += [goal_entity(i, g, stamp_ns) for i, g in enumerate(self.goals)]
+        entities.append(aircraft_entity(stamp_ns))
+        entities.append(path_entity([p for p, _ in self.path] + [list(state.position_m)], stamp_ns))
+        if self.guidance is not None:
+            entities.append(flow_entity(state, self.guidance, stamp_ns))
+        if self.emergency is not None:
+            entities.append(emergency_entity(self.emergency, stamp_ns))
+        ids = {e["id"] for e in entities}
+        deletions = [{"timestamp": stamp(stamp_ns), "type": 0, "id": gone} for gone in sorted(self._sent_ids - ids)]
+        self._sent_ids = ids
+        return {"deletions": deletions, "entities": entities}
+
+
+def scene_for_scenario(scenario: Scenario, vehicle: str) -> FlightScene:
+    """The view of a simulated flight of ``scenario``:
+    its home for the map, its true obstacles and goals, its planner's wingspan."""
+    home = LocalFrame(scenario.home.lat_deg, scenario.home.lon_deg, scenario.home.alt_m)
+    return FlightScene(vehicle, home, scenario.boxes(), [list(g) for g in scenario.goals],
+                       float(scenario.planner.wingspan or 0.0))

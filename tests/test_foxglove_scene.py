@@ -1,0 +1,186 @@
+"""The Foxglove conversions (panelnav.foxglove_scene): every message they make
+is valid against Foxglove's own JSON Schema of its well-known type, and the
+geometry (frames, attitudes, boxes, the map position) is the flight's."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jsonschema
+import pytest
+
+from bridge.geodesy import LocalFrame
+from bridge.messages import BoxSpec, Command, Event, Guidance, KnownBoxes, State
+from panelnav.foxglove_scene import (
+    CHANNELS,
+    FlightScene,
+    box_entity,
+    frame_transform,
+    location_fix,
+    quaternion,
+    references,
+    scene_for_scenario,
+    schema_bytes,
+    viz_topic,
+)
+from panelnav.scenario import load_scenario
+from planner.obstacles import Box
+from tests.conftest import SCENARIOS
+
+HOME = LocalFrame(39.0917, -8.9606, 40.0)
+NS = 1_700_000_000_123_456_789
+
+
+def state(t: float, position=(0.0, 0.0, 180.0), heading_deg: float = 180.0, vz: float = 0.0,
+          bank_rad: float = 0.0) -> State:
+    psi = math.radians(heading_deg)
+    return State(vehicle="uav1", seq=int(t * 10), t=t, position_m=list(position),
+                 velocity_mps=[22.0 * math.sin(psi), 22.0 * math.cos(psi), vz], heading_rad=psi % (2 * math.pi),
+                 airspeed_mps=22.0, vrate_mps=vz, bank_rad=bank_rad)
+
+
+def rotate(q: dict, v: tuple[float, float, float]) -> tuple[float, float, float]:
+    """v rotated by the unit quaternion q."""
+    w, x, y, z = q["w"], q["x"], q["y"], q["z"]
+    r = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    return tuple(sum(r[i][j] * v[j] for j in range(3)) for i in range(3))  # type: ignore[return-value]
+
+
+def validate(name: str, message: dict) -> None:
+    jsonschema.validate(message, json.loads(schema_bytes(name)))
+    json.dumps(message, allow_nan=False)  # what goes on the wire is strict JSON
+
+
+def test_every_channel_declares_a_well_known_schema_name_and_a_json_schema():
+    assert {c.schema_name for c in CHANNELS.values()} >= {
+        "foxglove.SceneUpdate", "foxglove.FrameTransform", "foxglove.PosesInFrame", "foxglove.LocationFix",
+        "foxglove.Log"}
+    for name, spec in CHANNELS.items():
+        schema = json.loads(schema_bytes(name))
+        assert schema["type"] == "object"
+        assert schema["title"] == spec.schema_name  # Foxglove's own files are titled with the name
+    assert viz_topic("uav7", "scene") == "panelnav/uav7/viz/scene"
+
+
+def test_the_aircraft_frame_points_its_nose_along_the_heading_and_its_wing_down_in_a_right_bank():
+    tf = frame_transform(state(1.0, (10.0, -20.0, 150.0), heading_deg=90.0, bank_rad=math.radians(30)), NS)
+    validate("tf", tf)
+    assert tf["parent_frame_id"] == "world" and tf["child_frame_id"] == "aircraft"
+    assert (tf["translation"]["x"], tf["translation"]["y"], tf["translation"]["z"]) == (10.0, -20.0, 150.0)
+    nose = rotate(tf["rotation"], (1.0, 0.0, 0.0))
+    assert nose == pytest.approx((1.0, 0.0, 0.0), abs=1e-9)  # heading 90°: East
+    left_wing = rotate(tf["rotation"], (0.0, 1.0, 0.0))
+    assert left_wing[2] == pytest.approx(math.sin(math.radians(30)))  # left wing up = right wing down
+    assert tf["timestamp"] == {"sec": NS // 10**9, "nsec": NS % 10**9}
+
+
+def test_climbing_pitches_the_nose_up_by_the_flight_path_angle():
+    tf = frame_transform(state(1.0, heading_deg=0.0, vz=22.0), NS)
+    nose = rotate(tf["rotation"], (1.0, 0.0, 0.0))
+    assert nose == pytest.approx((0.0, math.sqrt(0.5), math.sqrt(0.5)), abs=1e-9)  # North and up at 45°
+
+
+def test_the_location_fix_is_home_at_the_origin_and_moves_north_with_north():
+    at_home = location_fix(state(0.0, (0.0, 0.0, 0.0)), HOME, NS)
+    validate("fix", at_home)
+    assert (at_home["latitude"], at_home["longitude"], at_home["altitude"]) == pytest.approx((39.0917, -8.9606, 40.0))
+    north = location_fix(state(0.0, (0.0, 1000.0, 100.0)), HOME, NS)
+    assert north["latitude"] - 39.0917 == pytest.approx(1000.0 / 111_000.0, rel=0.01)
+    assert north["longitude"] == pytest.approx(-8.9606, abs=1e-6)
+    assert north["altitude"] == pytest.approx(140.0, abs=0.5)
+    assert north["heading"] == pytest.approx(math.pi)
+
+
+def test_a_box_is_a_cube_standing_on_the_ground_and_expansion_grows_every_face_by_the_wingspan():
+    box = Box((100.0, -400.0), (160.0, 80.0), 300.0, yaw_deg=30.0)
+    plain = box_entity(box, "known/0", NS, {"r": 1, "g": 0, "b": 0, "a": 1})
+    grown = box_entity(box, "expanded/0", NS, {"r": 1, "g": 0, "b": 0, "a": 1}, grow_m=3.0)
+    cube, big = plain["cubes"][0], grown["cubes"][0]
+    assert cube["pose"]["position"] == {"x": 100.0, "y": -400.0, "z": 150.0}
+    assert cube["size"] == {"x": 160.0, "y": 80.0, "z": 300.0}
+    assert big["size"] == {"x": 166.0, "y": 86.0, "z": 303.0} and big["pose"]["position"]["z"] == 151.5
+    assert rotate(cube["pose"]["orientation"], (1.0, 0.0, 0.0)) == pytest.approx(
+        (math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0))  # length axis 30° CCW from East
+
+
+def test_references_put_actual_reference_and_command_side_by_side():
+    g = Guidance(vehicle="uav1", seq=1, t=1.0, heading_rad=math.radians(350.0), vrate_mps=-1.5, airspeed_mps=22.0,
+                 known_boxes=2)
+    c = Command(vehicle="uav1", seq=1, t=1.0, heading_rad=math.radians(345.0), vrate_mps=-1.0, airspeed_mps=22.0,
+                source="planner")
+    refs = references(state(1.0, heading_deg=10.0), g, c, emergency=False)
+    jsonschema.validate(refs, json.loads(schema_bytes("references")))
+    assert refs["ref_heading_deg"] == pytest.approx(350.0) and refs["cmd_vrate_mps"] == -1.0
+    assert refs["heading_error_deg"] == pytest.approx(-20.0)  # wrapped across North
+    assert refs["cmd_source"] == "planner" and refs["known_boxes"] == 2
+    before = references(state(0.0), None, None, emergency=False)
+    jsonschema.validate(before, json.loads(schema_bytes("references")))
+    assert before["ref_heading_deg"] is None and before["cmd_source"] is None
+
+
+def test_a_flight_scene_shows_the_world_the_map_the_flow_and_the_emergency_and_deletes_what_is_gone():
+    sc = load_scenario(SCENARIOS / "paper-1.yaml")
+    scene = scene_for_scenario(sc, "uav1")
+    out = scene.feed(state(0.0), NS)
+    names = [n for n, _ in out]
+    assert names == ["tf", "fix", "references", "scene", "path"]
+    for name, message in out:
+        validate(name, message)
+    first = dict(out)["scene"]
+    ids = {e["id"] for e in first["entities"]}
+    assert {f"true/{i}" for i in range(4)} <= ids and "aircraft" in ids and "goal/0" in ids
+    assert "flow" not in ids and "emergency" not in ids  # no guidance yet, no escape
+
+    scene.feed(Guidance(vehicle="uav1", seq=1, t=0.05, heading_rad=math.pi, vrate_mps=0.0, airspeed_mps=22.0), NS)
+    spec = BoxSpec(center_m=[-70.0, -400.0], size_m=[160.0, 160.0], height_m=500.0, yaw_deg=10.0)
+    assert scene.feed(KnownBoxes(vehicle="uav1", seq=1, t=0.06, boxes=[spec]), NS) == []
+    log = scene.feed(Event(vehicle="uav1", seq=2, t=0.07, kind="emergency", detail="climb: ahead 40 m",
+                           level="alarm"), NS)
+    validate("log", log[0][1])
+    assert log[0][0] == "log" and log[0][1]["level"] == 4 and "climb" in log[0][1]["message"]
+    update = dict(scene.feed(state(0.08), NS + 1))["scene"]  # the map changed: a scene at once
+    validate("scene", update)
+    entities = {e["id"]: e for e in update["entities"]}
+    assert {"known/0", "expanded/0", "flow", "emergency"} <= set(entities)
+    assert entities["expanded/0"]["cubes"][0]["size"]["x"] == pytest.approx(160.0 + 2 * sc.planner.wingspan)
+    assert entities["emergency"]["frame_id"] == "aircraft" and "climb" in entities["emergency"]["texts"][0]["text"]
+    flow = entities["flow"]["arrows"][0]["pose"]["orientation"]
+    assert rotate(flow, (1.0, 0.0, 0.0)) == pytest.approx((0.0, -1.0, 0.0), abs=1e-9)  # the reference: South
+
+    scene.feed(Event(vehicle="uav1", seq=3, t=0.09, kind="emergency_cleared", detail="back"), NS)
+    scene.feed(KnownBoxes(vehicle="uav1", seq=2, t=0.1, boxes=[]), NS)
+    cleared = dict(scene.feed(state(0.12), NS + 2))["scene"]
+    validate("scene", cleared)
+    assert {d["id"] for d in cleared["deletions"]} == {"known/0", "expanded/0", "emergency"}
+    assert all(d["type"] == 0 for d in cleared["deletions"])
+
+
+def test_rates_are_in_vehicle_time_and_the_path_grows_by_its_step():
+    scene = FlightScene("uav1", HOME, pose_period_s=0.1, scene_period_s=0.5, path_step_s=1.0)
+    counts = {"tf": 0, "scene": 0}
+    for k in range(1001):  # 10 s of states at 100 Hz: ten per pose period
+        for name, _ in scene.feed(state(k * 0.01, (0.0, -0.22 * k, 180.0)), NS + k):
+            counts[name] = counts.get(name, 0) + 1
+    assert counts["tf"] == counts["fix"] == counts["references"] == 101
+    assert 20 <= counts["scene"] <= 22 and counts["path"] == counts["scene"]
+    assert len(scene.path) == 11  # one point per second of the 10 s
+    last_path = scene.feed(state(10.6, (0.0, -233.0, 180.0)), NS)[-1]
+    assert last_path[0] == "path"
+    validate("path", last_path[1])
+    assert len(last_path[1]["poses"]) == 12 and last_path[1]["poses"][-1]["position"]["y"] == -233.0
+
+
+def test_time_going_back_starts_a_new_path():
+    scene = FlightScene("uav1", HOME)
+    for k in range(50):
+        scene.feed(state(100.0 + k), NS)
+    scene.feed(state(0.0), NS)
+    assert len(scene.path) == 1
+
+
+def test_quaternions_are_unit():
+    q = quaternion(1.0, -0.3, 0.7)
+    assert math.fsum(v * v for v in q.values()) == pytest.approx(1.0)
