@@ -65,7 +65,13 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 def _cmd_record(args: argparse.Namespace) -> int:
     from panelnav.record import record
 
-    r = record(args.out, args.vehicle, _bus(args, "recorder"), args.duration)
+    scene = None
+    if args.scenario:  # the Foxglove view's channels too (panelnav.foxglove_scene)
+        from panelnav.foxglove_scene import scene_for_scenario
+        from panelnav.scenario import load_scenario
+
+        scene = scene_for_scenario(load_scenario(args.scenario), args.vehicle)
+    r = record(args.out, args.vehicle, _bus(args, "recorder"), args.duration, scene=scene)
     print(f"recorded {r['messages']} messages ({r['rejected']} rejected) to {r['out']}")
     return 0
 
@@ -193,13 +199,20 @@ def _format_gs(verb: str, reply: dict) -> str:
     return "\n".join(lines)
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from panelnav.view import run_view
+
+    return run_view(args.scenario, args.vehicle, args.port, args.foxglove_port, _bus(args, "recorder"), args.home)
+
+
 def _cmd_up(args: argparse.Namespace) -> int:
     from panelnav.up import run_up
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     s = run_up(args.scenario, args.speedup, args.out, args.vehicle, args.port, args.seed,
-               lockstep=not args.free_run, secure=args.secure)
+               lockstep=not args.free_run, secure=args.secure,
+               view_port=args.foxglove_port if args.view else None)
     outcome = "reached the goal" if s["reached_goal"] else "did NOT reach the goal"
     print(f"{s['scenario']} (up, x{args.speedup:g}): {outcome}"
           f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
@@ -304,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("record", help="record every bus message of a vehicle to an MCAP file (Foxglove opens it)")
     p.add_argument("--out", required=True, help="MCAP file to write")
     p.add_argument("--duration", type=float, default=None, help="seconds of wall time (default: until Ctrl-C)")
+    p.add_argument("--scenario", help="also record the Foxglove view's channels (3D scene, map, references) "
+                                      "for this scenario's flight")
     _bus_args(p)
     p.set_defaults(func=_cmd_record)
 
@@ -391,7 +406,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=7447)
     p.add_argument("--secure", metavar="DIR", help="the whole chain on mutual TLS with access rules "
                                                    "(certificates from `panelnav certs DIR`)")
+    p.add_argument("--view", action="store_true",
+                   help="also start `panelnav view`: the flight live in Foxglove on ws://127.0.0.1:FOXGLOVE_PORT")
+    p.add_argument("--foxglove-port", type=int, default=8765, help="the view's WebSocket port (default 8765)")
     p.set_defaults(func=_cmd_up)
+
+    p = sub.add_parser("view", help="serve the flight live to Foxglove (WebSocket on 127.0.0.1; a bus client)")
+    p.add_argument("--scenario", help="scenario (map home, true obstacles, goals, wingspan) of a simulated flight")
+    p.add_argument("--home", help="LAT,LON,ALT of the ENU origin (default: the scenario's, else SITL's CMAC)")
+    p.add_argument("--foxglove-port", type=int, default=8765,
+                   help="WebSocket port on 127.0.0.1 (default 8765, Foxglove's; 0: any free one)")
+    _bus_args(p)
+    p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("certs", help="make a CA and one certificate per role for a secured bus (--secure DIR)")
     p.add_argument("dir", help="folder to write ca.pem and <role>.pem / <role>-key.pem into")

@@ -301,6 +301,7 @@ class FlightScene:
     _last_scene_t: float = -math.inf
     _last_path_t: float = -math.inf
     _dirty: bool = True
+    _last_state: State | None = None
 
     def feed(self, message: Message, stamp_ns: int) -> list[tuple[str, Json]]:
         """Take one bus message; return the Foxglove messages it makes due."""
@@ -328,6 +329,7 @@ class FlightScene:
         return out
 
     def _on_state(self, state: State, stamp_ns: int) -> Iterable[tuple[str, Json]]:
+        self._last_state = state
         if state.t < self._last_pose_t - 1.0:  # vehicle time went back: a new flight on this bus
             self.path.clear()
             self._last_pose_t = self._last_scene_t = self._last_path_t = -math.inf
@@ -345,12 +347,24 @@ class FlightScene:
             yield "scene", self.scene_update(state, stamp_ns)
             yield "path", poses_in_frame([*self.path, (list(state.position_m), attitude(state))], stamp_ns)
 
+    def refresh(self, stamp_ns: int) -> list[tuple[str, Json]]:
+        """The scene and the path again, at the newest state (none yet: nothing).
+        For a live view while vehicle time stands still (a lockstep vehicle
+        waiting for its planner, a paused simulation): a client that has just
+        connected sees the flight within the view's refresh period all the same."""
+        if self._last_state is None:
+            return []
+        state = self._last_state
+        return [("scene", self.scene_update(state, stamp_ns)),
+                ("path", poses_in_frame([*self.path, (list(state.position_m), attitude(state))], stamp_ns))]
+
     def scene_update(self, state: State, stamp_ns: int) -> Json:
         """Every entity of the scene now; entities gone since the last update are deleted by id."""
         entities = [box_entity(b, f"true/{i}", stamp_ns, TRUE_COLOR) for i, b in enumerate(self.true_boxes)]
         entities += [box_entity(b, f"known/{i}", stamp_ns, KNOWN_COLOR) for i, b in enumerate(self.known)]
-        entities += [box_entity(b, f"expanded/{i}", stamp_ns, EXPANDED_COLOR, self.wingspan_m)
-                     for i, b in enumerate(self.known)]
+        if self.wingspan_m > 0.0:  # unknown (no scenario): the expansion is not drawn
+            entities += [box_entity(b, f"expanded/{i}", stamp_ns, EXPANDED_COLOR, self.wingspan_m)
+                         for i, b in enumerate(self.known)]
         entities += [goal_entity(i, g, stamp_ns) for i, g in enumerate(self.goals)]
         entities.append(aircraft_entity(stamp_ns))
         entities.append(path_entity([p for p, _ in self.path] + [list(state.position_m)], stamp_ns))

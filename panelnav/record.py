@@ -25,6 +25,7 @@ from bridge.bus import BusConfig, open_session
 from bridge.keys import Keys
 from bridge.messages import Message, MessageError, decode
 from panelnav.errors import UserError
+from panelnav.foxglove_scene import CHANNELS, FlightScene, schema_bytes, viz_topic
 
 
 class McapRecorder:
@@ -35,6 +36,10 @@ class McapRecorder:
     fell behind under load, its link's queue filled at the publisher, and
     state (sent with congestion control DROP) was dropped for it.
     """
+
+    scene: FlightScene | None = None
+    """Set before the first sample: the live view's Foxglove channels
+    (`panelnav.foxglove_scene`) are then written beside the bus's."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -89,8 +94,25 @@ class McapRecorder:
                         self.rejected += 1
                     continue
                 self.write(key, message, wall_ns)
+                if self.scene is not None:
+                    self._write_scene(message, wall_ns)
             if self._closing:
                 return
+
+    def _write_scene(self, message: Message, wall_ns: int) -> None:
+        """What `scene` makes of ``message``: Foxglove's well-known types as
+        JSON, so `read_mcap_columns` reads the file as it always did."""
+        assert self.scene is not None
+        for name, data in self.scene.feed(message, wall_ns):
+            topic = viz_topic(self.scene.vehicle, name)
+            with self._lock:
+                channel_id = self._channels.get(topic)
+                if channel_id is None:
+                    schema_id = self._writer.register_schema(CHANNELS[name].schema_name, "jsonschema",
+                                                             schema_bytes(name))
+                    channel_id = self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+                self._writer.add_message(channel_id, wall_ns, json.dumps(data, allow_nan=False).encode(),
+                                         int(message.t * 1e9))
 
     def close(self) -> None:
         self._closing = True
@@ -102,9 +124,11 @@ class McapRecorder:
 
 
 def record(out: str | Path, vehicle: str, bus: BusConfig, duration_s: float | None = None,
-           stop: threading.Event | None = None) -> dict[str, Any]:
-    """Record until ``duration_s`` of wall time passes or ``stop`` is set."""
+           stop: threading.Event | None = None, scene: FlightScene | None = None) -> dict[str, Any]:
+    """Record until ``duration_s`` of wall time passes or ``stop`` is set
+    (with ``scene``: the Foxglove view's channels too)."""
     recorder = McapRecorder(out)
+    recorder.scene = scene
     stop = stop or threading.Event()
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:

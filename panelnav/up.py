@@ -25,7 +25,8 @@ __all__ = ["run_up"]
 
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
            seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True,
-           mavlink: tuple[str | list[str], str] | None = None, secure: str | None = None) -> dict[str, Any]:
+           mavlink: tuple[str | list[str], str] | None = None, secure: str | None = None,
+           view_port: int | None = None) -> dict[str, Any]:
     """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`.
 
     Lockstep by default (the vehicle waits for each answer), so `up` and `fly`
@@ -41,6 +42,12 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
         raise UserError(f"tcp/127.0.0.1:{port} is in use (another chain?); pick another with --port")
     lockstep = lockstep and mavlink is None  # MAVLink has no lockstep: the aircraft flies on
     chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed, lockstep, mavlink, secure)
+    if view_port is not None:  # `up --view`: `panelnav view` beside the chain, one more bus client
+        from panelnav.view import view_command
+
+        if port_open(view_port):
+            raise UserError(f"127.0.0.1:{view_port} is in use; pick another Foxglove port with --foxglove-port")
+        chain.commands["view"] = view_command(scenario_path, vehicle, port, view_port, secure)
     keys = Keys(vehicle)
     result = FlightResult(sc)
     step_s = guidance_step_s(sc)
@@ -70,6 +77,10 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
 
     out_path = Path(out or f"out/{sc.name}-up")
     recorder = McapRecorder(out_path / "flight.mcap") if record else None
+    if recorder is not None:  # the Foxglove view's channels in the recording too
+        from panelnav.foxglove_scene import scene_for_scenario
+
+        recorder.scene = scene_for_scenario(sc, vehicle)
     wall0 = time.monotonic()
     chain.start_all()
     processed = 0
@@ -120,6 +131,7 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
             for sub in subs:
                 sub.undeclare()
     finally:
+        chain.stop("view")  # not one of the chain's own roles: stop_all leaves it
         chain.stop_all()
         if recorder is not None:
             recorder.close()

@@ -184,3 +184,12 @@ def test_time_going_back_starts_a_new_path():
 def test_quaternions_are_unit():
     q = quaternion(1.0, -0.3, 0.7)
     assert math.fsum(v * v for v in q.values()) == pytest.approx(1.0)
+
+
+def test_refresh_repeats_the_scene_at_the_newest_state_and_nothing_before_one():
+    scene = FlightScene("uav1", HOME)
+    assert scene.refresh(NS) == []
+    scene.feed(state(3.0, (5.0, -60.0, 170.0)), NS)
+    again = dict(scene.refresh(NS + 10))
+    validate("scene", again["scene"])
+    assert again["path"]["poses"][-1]["position"] == {"x": 5.0, "y": -60.0, "z": 170.0}
