@@ -193,3 +193,45 @@ def test_refresh_repeats_the_scene_at_the_newest_state_and_nothing_before_one():
     again = dict(scene.refresh(NS + 10))
     validate("scene", again["scene"])
     assert again["path"]["poses"][-1]["position"] == {"x": 5.0, "y": -60.0, "z": 170.0}
+
+
+def test_the_shipped_layout_shows_only_channels_the_view_serves():
+    """configs/foxglove/panelnav-layout.json: every panel placed is configured,
+    every topic it names is a view channel or a bus topic of uav1, and every
+    plotted field is one the references channel carries."""
+    from bridge.keys import TOPICS, Keys
+
+    layout = json.loads((SCENARIOS.parent / "foxglove" / "panelnav-layout.json").read_text())
+    placed: list[str] = []
+
+    def walk(node: object) -> None:
+        if isinstance(node, str):
+            placed.append(node)
+        else:
+            assert isinstance(node, dict)
+            walk(node["first"])
+            walk(node["second"])
+
+    walk(layout["layout"])
+    assert sorted(placed) == sorted(layout["configById"])
+    served = {viz_topic("uav1", name) for name in CHANNELS} | {Keys("uav1").topic(t) for t in TOPICS}
+    fields = set(json.loads(schema_bytes("references"))["properties"])
+    named: set[str] = set()
+    for panel_id, config in layout["configById"].items():
+        kind = panel_id.split("!")[0]
+        if kind == "3D":
+            named |= set(config["topics"])
+            assert config["followTf"] == "aircraft"
+        elif kind == "map":
+            named.add(config["followTopic"])
+        elif kind == "Plot":
+            for series in config["paths"]:
+                topic, field_name = series["value"].rsplit(".", 1)
+                named.add(topic)
+                assert topic == viz_topic("uav1", "references") and field_name in fields
+        elif kind == "RosOut":
+            named.add(config["topicToRender"])
+        elif kind == "RawMessages":
+            named.add(config["topicPath"])
+    assert named <= served
+    assert {viz_topic("uav1", n) for n in ("scene", "fix", "log", "references")} <= named
