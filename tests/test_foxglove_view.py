@@ -160,3 +160,57 @@ def test_up_with_view_serves_the_scene_live_and_records_it_with_well_known_schem
     assert counts[scene_id] > 100  # 0.5 s of vehicle time apart over a flight of about 170 s
     columns = read_mcap_columns(out / "flight.mcap")  # `panelnav plot` reads the same file
     assert len(columns["t_s"]) > 100
+
+
+@pytest.mark.slow
+def test_view_alone_forwards_the_bus_and_record_with_a_scenario_writes_the_scene(tmp_path):
+    """`panelnav view` against a running chain serves the bus's own messages
+    beside the scene and stops cleanly on SIGTERM; `panelnav record
+    --scenario` writes the view's channels with their well-known schemas."""
+    from panelnav.chain import ChainProcesses
+
+    zenoh_port, view_port = free_port(), free_port()
+    chain = ChainProcesses(PAPER_1, "uav1", zenoh_port, speedup=2.0, seed=None)
+    view = None
+    try:
+        chain.start_all(timeout_s=60.0)
+        view = subprocess.Popen([sys.executable, "-m", "panelnav.cli", "view", "--scenario", PAPER_1,
+                                 "--port", str(zenoh_port), "--foxglove-port", str(view_port)],
+                                stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        with connect_when_up(view_port, view, 60.0) as ws:
+            subscribe(ws, {"panelnav/uav1/state": 1, "panelnav/uav1/viz/fix": 2}, 60.0)
+            seen: dict[int, dict] = {}
+            deadline = time.monotonic() + 30.0
+            while len(seen) < 2 and time.monotonic() < deadline:
+                frame = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+                if isinstance(frame, bytes):
+                    _, sid, _ = struct.unpack_from("<BIQ", frame)
+                    seen[sid] = json.loads(frame[13:])
+        assert seen[1]["type"] == "state" and len(seen[1]["position_m"]) == 3  # the bus message, as JSON
+        assert 38.9 < seen[2]["latitude"] < 39.2 and -9.1 < seen[2]["longitude"] < -8.8  # about paper-1's home
+
+        out = tmp_path / "rec.mcap"
+        rec = subprocess.run([sys.executable, "-m", "panelnav.cli", "record", "--out", str(out), "--duration", "4",
+                              "--port", str(zenoh_port), "--scenario", PAPER_1],
+                             capture_output=True, text=True, timeout=120)
+        assert rec.returncode == 0, rec.stderr
+
+        view.send_signal(signal.SIGTERM)
+        _, stderr = view.communicate(timeout=20)
+        assert view.returncode == 0, stderr
+        assert f"ws://127.0.0.1:{view_port}" in stderr
+    finally:
+        if view is not None:
+            stop_process(view)
+        chain.stop_all()
+
+    from mcap.reader import make_reader
+
+    with out.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert names["panelnav/uav1/viz/scene"] == "foxglove.SceneUpdate"
+    assert names["panelnav/uav1/viz/fix"] == "foxglove.LocationFix"
+    assert names["panelnav/uav1/state"] == "State"
+    assert len(read_mcap_columns(out)["t_s"]) > 10
