@@ -235,3 +235,28 @@ def test_the_shipped_layout_shows_only_channels_the_view_serves():
             named.add(config["topicPath"])
     assert named <= served
     assert {viz_topic("uav1", n) for n in ("scene", "fix", "log", "references")} <= named
+
+
+def test_the_shipped_layout_uses_only_settings_the_foxglove_layout_model_knows():
+    """Every key of every panel's settings is one of the SDK's layout model
+    (`foxglove.layouts`, generated from the app's panel schemas), so a typo
+    cannot silently drop a setting. The model's key names come from its
+    private ``_to_dict``: the one place the SDK spells them."""
+    import foxglove.layouts as fl
+
+    def keys(model: object) -> set[str]:
+        return set(model._to_dict())  # type: ignore[attr-defined]
+
+    models = {"3D": fl.ThreeDeeConfig(), "map": fl.MapConfig(), "Plot": fl.PlotConfig(), "RosOut": fl.LogConfig(),
+              "RawMessages": fl.RawMessagesConfig()}
+    layout = json.loads((SCENARIOS.parent / "foxglove" / "panelnav-layout.json").read_text())
+    for panel_id, config in layout["configById"].items():
+        kind = panel_id.split("!")[0]
+        assert set(config) - {"foxglovePanelTitle"} <= keys(models[kind]), panel_id
+        for series in config.get("paths", []):
+            assert set(series) <= keys(fl.PlotSeries(value=series["value"]))
+    three_d = layout["configById"]["3D!panelnav"]
+    assert set(three_d["layers"]["grid"]) <= keys(fl.BaseRendererGridLayerSettings())
+    assert set(three_d["topics"][viz_topic("uav1", "path")]) <= keys(fl.BaseRendererPosesTopicSettings())
+    assert set(three_d["scene"]) <= keys(fl.BaseRendererSceneSettings())
+    assert set(three_d["cameraState"]) <= keys(fl.ThreeDeeCameraState())
