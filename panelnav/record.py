@@ -13,7 +13,7 @@ import json
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -25,7 +25,9 @@ from bridge.bus import BusConfig, open_session
 from bridge.keys import Keys
 from bridge.messages import Message, MessageError, decode
 from panelnav.errors import UserError
-from panelnav.foxglove_scene import CHANNELS, FlightScene, schema_bytes, viz_topic
+
+if TYPE_CHECKING:  # imported when a scene is recorded: it brings in the planner (numba), which `record` need not
+    from panelnav.foxglove_scene import FlightScene
 
 
 class McapRecorder:
@@ -102,6 +104,8 @@ class McapRecorder:
     def _write_scene(self, message: Message, wall_ns: int) -> None:
         """What `scene` makes of ``message``: Foxglove's well-known types as
         JSON, so `read_mcap_columns` reads the file as it always did."""
+        from panelnav.foxglove_scene import CHANNELS, schema_bytes, viz_topic
+
         assert self.scene is not None
         for name, data in self.scene.feed(message, wall_ns):
             topic = viz_topic(self.scene.vehicle, name)
