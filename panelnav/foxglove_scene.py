@@ -49,22 +49,27 @@ Json = dict[str, Any]
 REFERENCES_SCHEMA: Json = {
     "title": "panelnav.References",
     "description": "The aircraft's heading, vertical rate and airspeed beside the planner's reference "
-                   "(guidance) and the ground station's command, as plottable numbers (null: none yet).",
+                   "(guidance) and the ground station's command, as plottable numbers; a field is absent "
+                   "while there is none (no guidance or command yet).",
     "type": "object",
     "properties": {
         "t_s": {"type": "number", "description": "vehicle time, s"},
-        **{f"{who}{name}": {"type": ["number", "null"], "description": f"{label} {name.strip('_')}"}
+        **{f"{who}{name}": {"type": "number", "description": f"{label} {name}"}
            for who, label in (("", "actual"), ("ref_", "planner reference"), ("cmd_", "ground-station command"))
            for name in ("heading_deg", "vrate_mps", "airspeed_mps")},
-        "heading_error_deg": {"type": ["number", "null"],
+        "heading_error_deg": {"type": "number",
                               "description": "reference minus actual heading, wrapped to [-180, 180)"},
         "up_m": {"type": "number", "description": "height above home, m"},
-        "cmd_source": {"type": ["string", "null"], "description": "planner, pilot, hold or emergency"},
-        "known_boxes": {"type": ["integer", "null"]},
-        "goal_index": {"type": ["integer", "null"]},
+        "cmd_source": {"type": "string", "description": "planner, pilot, hold or emergency"},
+        "known_boxes": {"type": "integer", "description": "boxes in the planner's map"},
+        "goal_index": {"type": "integer", "description": "the goal the planner flies to"},
         "emergency": {"type": "boolean", "description": "the planner's monitor flies an escape"},
     },
+    "required": ["t_s", "heading_deg", "vrate_mps", "airspeed_mps", "up_m", "emergency"],
 }
+"""One plain type a field (no ``null``, no type lists): Foxglove's JSON Schema
+reader takes ``boolean``, ``string``, ``number``, ``integer``, ``object`` and
+``array`` only, so what is unknown is left out rather than null."""
 
 
 @dataclass(frozen=True)
@@ -176,7 +181,8 @@ def _wrap_deg(angle: float) -> float:
 
 
 def references(state: State, guidance: Guidance | None, command: Command | None, emergency: bool) -> Json:
-    """Actual, reference and command side by side, in degrees and m/s (plottable)."""
+    """Actual, reference and command side by side, in degrees and m/s (plottable;
+    what there is none of yet is left out)."""
     out: Json = {"t_s": state.t, "heading_deg": math.degrees(state.heading_rad), "vrate_mps": state.vrate_mps,
                  "airspeed_mps": state.airspeed_mps, "up_m": state.position_m[2], "emergency": emergency}
     for prefix, m in (("ref_", guidance), ("cmd_", command)):
@@ -187,7 +193,7 @@ def references(state: State, guidance: Guidance | None, command: Command | None,
     out["cmd_source"] = None if command is None else command.source
     out["known_boxes"] = None if guidance is None else guidance.known_boxes
     out["goal_index"] = None if guidance is None else guidance.goal_index
-    return out
+    return {key: value for key, value in out.items() if value is not None}
 
 
 _PRIMITIVES = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")

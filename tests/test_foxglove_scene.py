@@ -118,7 +118,33 @@ def test_references_put_actual_reference_and_command_side_by_side():
     assert refs["cmd_source"] == "planner" and refs["known_boxes"] == 2
     before = references(state(0.0), None, None, emergency=False)
     jsonschema.validate(before, json.loads(schema_bytes("references")))
-    assert before["ref_heading_deg"] is None and before["cmd_source"] is None
+    assert "ref_heading_deg" not in before and "cmd_source" not in before  # none yet: left out, never null
+
+
+def test_every_schema_uses_only_the_types_foxglove_reads():
+    """Foxglove's JSON Schema reader takes one of boolean, string, number,
+    integer, object or array per field (or a oneOf of numbered constants);
+    a type list or null makes it refuse the whole channel."""
+
+    def check(schema: dict, path: str) -> None:
+        for name, field_schema in schema.get("properties", {}).items():
+            where = f"{path}.{name}"
+            if "oneOf" in field_schema:
+                assert all(isinstance(alt.get("const"), int) for alt in field_schema["oneOf"]), where
+                continue
+            assert field_schema.get("type") in ("boolean", "string", "number", "integer", "object", "array"), where
+            if field_schema["type"] == "object":
+                check(field_schema, where)
+            elif field_schema["type"] == "array":
+                items = field_schema["items"]
+                assert items.get("type") in ("boolean", "string", "number", "integer", "object"), where
+                if items["type"] == "object":
+                    check(items, where)
+
+    for name in CHANNELS:
+        schema = json.loads(schema_bytes(name))
+        assert schema["type"] == "object"
+        check(schema, name)
 
 
 def test_a_flight_scene_shows_the_world_the_map_the_flow_and_the_emergency_and_deletes_what_is_gone():
