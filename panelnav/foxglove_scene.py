@@ -27,18 +27,49 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
+
+import msgspec
 
 from bridge.geodesy import LocalFrame
-from bridge.messages import Command, Event, Goal, Guidance, KnownBoxes, Message, State
-from planner.obstacles import Box, box_from_spec
+from bridge.messages import BoxSpec, Command, Event, Goal, Guidance, KnownBoxes, Message, State
 
 if TYPE_CHECKING:
     from panelnav.scenario import Scenario
 
-__all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "FlightScene", "VizChannel", "box_entity",
-           "frame_transform", "location_fix", "log_entry", "quaternion", "references", "scene_for_scenario",
-           "schema_bytes", "viz_topic"]
+
+class BoxLike(Protocol):
+    """What a box drawing needs: `planner.Box` has it (the true world), and
+    `SpecBox` wraps a bus `BoxSpec` (the planner's map) without importing the
+    planner, so a recorder or a view loads no solver."""
+
+    @property
+    def center(self) -> tuple[float, float]: ...
+    @property
+    def size(self) -> tuple[float, float]: ...
+    @property
+    def height(self) -> float: ...
+    @property
+    def yaw_deg(self) -> float: ...
+
+
+class SpecBox(NamedTuple):
+    """A `BoxSpec` from the bus in `planner.Box`'s terms (footprint centre,
+    length and width, height, yaw counter-clockwise from East)."""
+
+    center: tuple[float, float]
+    size: tuple[float, float]
+    height: float
+    yaw_deg: float
+
+    @classmethod
+    def of(cls, spec: BoxSpec) -> SpecBox:
+        return cls((spec.center_m[0], spec.center_m[1]), (spec.size_m[0], spec.size_m[1]), spec.height_m,
+                   spec.yaw_deg)
+
+__all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "BoxLike", "FlightScene", "SpecBox", "VizChannel",
+           "box_entity", "bus_schema", "frame_transform", "location_fix", "log_entry", "quaternion", "references",
+           "scene_for_scenario", "schema_bytes", "viz_topic"]
 
 WORLD_FRAME = "world"
 AIRCRAFT_FRAME = "aircraft"
@@ -70,6 +101,48 @@ REFERENCES_SCHEMA: Json = {
 """One plain type a field (no ``null``, no type lists): Foxglove's JSON Schema
 reader takes ``boolean``, ``string``, ``number``, ``integer``, ``object`` and
 ``array`` only, so what is unknown is left out rather than null."""
+
+
+_FOXGLOVE_TYPES = ("boolean", "string", "number", "integer", "object", "array")
+
+
+def bus_schema(kind: type) -> Json:
+    """The JSON Schema of a bus message type (msgspec's) in the subset
+    Foxglove's reader takes, so the bus channels of a view or a recording
+    open typed there: references resolved, ``X | None`` as ``X`` (a null
+    value is simply absent for a plot), an enum typed by its values, and a
+    field Foxglove cannot type (an array of arrays: a scan's hit points)
+    left out of the schema (it stays in the message)."""
+    root = msgspec.json.schema(kind)
+    defs = root.get("$defs", {})
+
+    def convert(node: Json) -> Json | None:
+        if "$ref" in node:
+            return convert(defs[node["$ref"].rsplit("/", 1)[-1]])
+        if "anyOf" in node:
+            alternatives = [a for a in node["anyOf"] if a.get("type") != "null"]
+            return convert(alternatives[0]) if len(alternatives) == 1 else None
+        if "enum" in node:
+            values = node["enum"]
+            typed = "string" if all(isinstance(v, str) for v in values) else "number"
+            return {"type": typed, "enum": values}
+        kind_name = node.get("type")
+        if kind_name == "object":
+            properties = {name: c for name, sub in node.get("properties", {}).items()
+                          if (c := convert(sub)) is not None}
+            out = {k: node[k] for k in ("title", "description") if k in node}
+            return {**out, "type": "object", "properties": properties,
+                    "required": [r for r in node.get("required", []) if r in properties]}
+        if kind_name == "array":
+            items = convert(node.get("items", {}))
+            if items is None or items["type"] == "array":
+                return None
+            return {"type": "array", "items": items}
+        return {k: v for k, v in node.items() if k != "default"} if kind_name in _FOXGLOVE_TYPES else None
+
+    schema = convert(root)
+    assert schema is not None
+    return schema
 
 
 @dataclass(frozen=True)
@@ -207,7 +280,7 @@ def _entity(entity_id: str, stamp_ns: int, frame: str = WORLD_FRAME, **primitive
             **{kind: primitives.get(kind, []) for kind in _PRIMITIVES}}
 
 
-def box_entity(box: Box, entity_id: str, stamp_ns: int, color: Json, grow_m: float = 0.0) -> Json:
+def box_entity(box: BoxLike, entity_id: str, stamp_ns: int, color: Json, grow_m: float = 0.0) -> Json:
     """A box standing on the ground as a cube; ``grow_m`` moves every face
     out by that much and the top up (the planner's expansion by the
     wingspan, Eq. 23, drawn above ground only: its mirror below is not shown)."""
@@ -290,14 +363,14 @@ class FlightScene:
 
     vehicle: str
     home: LocalFrame
-    true_boxes: Sequence[Box] = ()
+    true_boxes: Sequence[BoxLike] = ()
     goals: Sequence[Sequence[float]] = ()
     wingspan_m: float = 0.0
     pose_period_s: float = 0.1
     scene_period_s: float = 0.5
     path_step_s: float = 1.0
     max_path_points: int = 2000
-    known: list[Box] = field(default_factory=list)
+    known: list[BoxLike] = field(default_factory=list)
     emergency: str | None = None
     guidance: Guidance | None = None
     command: Command | None = None
@@ -319,7 +392,7 @@ class FlightScene:
         elif isinstance(message, Command):
             self.command = message
         elif isinstance(message, KnownBoxes):
-            self.known = [box_from_spec(b) for b in message.boxes]
+            self.known = [SpecBox.of(b) for b in message.boxes]
             self._dirty = True
         elif isinstance(message, Goal):
             self.goals = [list(message.position_m)]

@@ -1,7 +1,8 @@
 """Recording the bus to MCAP (which Foxglove opens) and reading it back.
 
 Every message of a vehicle (``panelnav/<vehicle>/**``) is written as JSON on a
-channel named by its key, with the message type's JSON Schema (from msgspec)
+channel named by its key, with the message type's JSON Schema (from msgspec,
+in the subset Foxglove reads: `panelnav.foxglove_scene.bus_schema`)
 registered once, so Foxglove shows typed fields. Log time is the wall clock
 at reception; publish time is the message's vehicle time ``t``.
 """
@@ -13,7 +14,7 @@ import json
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -25,9 +26,7 @@ from bridge.bus import BusConfig, open_session
 from bridge.keys import Keys
 from bridge.messages import Message, MessageError, decode
 from panelnav.errors import UserError
-
-if TYPE_CHECKING:  # imported when a scene is recorded: it brings in the planner (numba), which `record` need not
-    from panelnav.foxglove_scene import FlightScene
+from panelnav.foxglove_scene import CHANNELS, FlightScene, bus_schema, schema_bytes, viz_topic
 
 
 class McapRecorder:
@@ -68,7 +67,7 @@ class McapRecorder:
         with self._lock:
             schema_id = self._schemas.get(kind)
             if schema_id is None:
-                schema = json.dumps(msgspec.json.schema(kind)).encode()
+                schema = json.dumps(bus_schema(kind)).encode()  # msgspec's, in the subset Foxglove reads
                 schema_id = self._schemas[kind] = self._writer.register_schema(kind.__name__, "jsonschema", schema)
             channel_id = self._channels.get(key)
             if channel_id is None:
@@ -104,8 +103,6 @@ class McapRecorder:
     def _write_scene(self, message: Message, wall_ns: int) -> None:
         """What `scene` makes of ``message``: Foxglove's well-known types as
         JSON, so `read_mcap_columns` reads the file as it always did."""
-        from panelnav.foxglove_scene import CHANNELS, schema_bytes, viz_topic
-
         assert self.scene is not None
         for name, data in self.scene.feed(message, wall_ns):
             topic = viz_topic(self.scene.vehicle, name)

@@ -31,7 +31,7 @@ from bridge.geodesy import DEFAULT_HOME, LocalFrame
 from bridge.messages import MessageError, decode
 from bridge.service import Service
 from panelnav.errors import UserError
-from panelnav.foxglove_scene import CHANNELS, FlightScene, scene_for_scenario, schema_bytes, viz_topic
+from panelnav.foxglove_scene import CHANNELS, FlightScene, bus_schema, scene_for_scenario, schema_bytes, viz_topic
 
 if TYPE_CHECKING:
     import foxglove
@@ -141,7 +141,7 @@ class ViewService(Service):
         if channel is None:
             kind = type(message)
             schema = foxglove.Schema(name=kind.__name__, encoding="jsonschema",
-                                     data=json.dumps(msgspec.json.schema(kind)).encode())
+                                     data=json.dumps(bus_schema(kind)).encode())
             channel = self._bus_channels[key] = foxglove.Channel(key, schema=schema, message_encoding="json",
                                                                  context=self._context)
         if channel.has_sinks():

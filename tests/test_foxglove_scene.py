@@ -121,30 +121,30 @@ def test_references_put_actual_reference_and_command_side_by_side():
     assert "ref_heading_deg" not in before and "cmd_source" not in before  # none yet: left out, never null
 
 
-def test_every_schema_uses_only_the_types_foxglove_reads():
+def check_foxglove_types(schema: dict, path: str) -> None:
     """Foxglove's JSON Schema reader takes one of boolean, string, number,
-    integer, object or array per field (or a oneOf of numbered constants);
-    a type list or null makes it refuse the whole channel."""
+    integer, object or array per field (or a oneOf of numbered constants),
+    arrays of anything but arrays; else it refuses the whole channel."""
+    for name, field_schema in schema.get("properties", {}).items():
+        where = f"{path}.{name}"
+        if "oneOf" in field_schema:
+            assert all(isinstance(alt.get("const"), int) for alt in field_schema["oneOf"]), where
+            continue
+        assert field_schema.get("type") in ("boolean", "string", "number", "integer", "object", "array"), where
+        if field_schema["type"] == "object":
+            check_foxglove_types(field_schema, where)
+        elif field_schema["type"] == "array":
+            items = field_schema["items"]
+            assert items.get("type") in ("boolean", "string", "number", "integer", "object"), where
+            if items["type"] == "object":
+                check_foxglove_types(items, where)
 
-    def check(schema: dict, path: str) -> None:
-        for name, field_schema in schema.get("properties", {}).items():
-            where = f"{path}.{name}"
-            if "oneOf" in field_schema:
-                assert all(isinstance(alt.get("const"), int) for alt in field_schema["oneOf"]), where
-                continue
-            assert field_schema.get("type") in ("boolean", "string", "number", "integer", "object", "array"), where
-            if field_schema["type"] == "object":
-                check(field_schema, where)
-            elif field_schema["type"] == "array":
-                items = field_schema["items"]
-                assert items.get("type") in ("boolean", "string", "number", "integer", "object"), where
-                if items["type"] == "object":
-                    check(items, where)
 
+def test_every_view_schema_uses_only_the_types_foxglove_reads():
     for name in CHANNELS:
         schema = json.loads(schema_bytes(name))
         assert schema["type"] == "object"
-        check(schema, name)
+        check_foxglove_types(schema, name)
 
 
 def test_a_flight_scene_shows_the_world_the_map_the_flow_and_the_emergency_and_deletes_what_is_gone():
@@ -286,3 +286,38 @@ def test_the_shipped_layout_uses_only_settings_the_foxglove_layout_model_knows()
     assert set(three_d["topics"][viz_topic("uav1", "path")]) <= keys(fl.BaseRendererPosesTopicSettings())
     assert set(three_d["scene"]) <= keys(fl.BaseRendererSceneSettings())
     assert set(three_d["cameraState"]) <= keys(fl.ThreeDeeCameraState())
+
+
+def test_bus_schemas_are_in_the_subset_foxglove_reads_and_still_describe_the_messages():
+    """The bus channels (a view's, a recording's) carry msgspec's schema made
+    Foxglove-readable: no reference, no null, no array of arrays; each still
+    validates the message it describes (``X | None`` typed as X: a null is
+    read as absent; the scan's hit points, which Foxglove cannot type, are
+    left out of the schema, not of the message)."""
+    import typing
+
+    import msgspec
+
+    from bridge.messages import Message, encode
+    from panelnav.foxglove_scene import bus_schema
+
+    g = Guidance(vehicle="uav1", seq=1, t=1.0, heading_rad=1.0, vrate_mps=0.5, airspeed_mps=22.0)
+    samples = {
+        State: state(1.0, bank_rad=0.2),
+        Guidance: g,
+        KnownBoxes: KnownBoxes(vehicle="uav1", seq=2, t=1.0, boxes=[BoxSpec(center_m=[1.0, 2.0], size_m=[3.0, 4.0],
+                                                                            height_m=5.0)]),
+        Event: Event(vehicle="uav1", seq=3, t=1.0, kind="emergency", detail="climb", level="alarm"),
+    }
+    for kind in typing.get_args(Message):
+        schema = bus_schema(kind)
+        assert schema["title"] == kind.__name__ and schema["type"] == "object"
+        assert "$ref" not in json.dumps(schema) and "null" not in json.dumps(schema)
+        check_foxglove_types(schema, kind.__name__)
+        if kind in samples:
+            encode(samples[kind])  # a valid bus message
+            present = {k: v for k, v in json.loads(msgspec.json.encode(samples[kind])).items() if v is not None}
+            jsonschema.validate(present, schema)
+    from bridge.messages import Detections
+
+    assert "points_m" not in bus_schema(Detections)["properties"]  # an array of arrays: left to the message
