@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import collections
 import json
+import logging
 import threading
 import time
 from pathlib import Path
@@ -96,7 +97,10 @@ class McapRecorder:
                     continue
                 self.write(key, message, wall_ns)
                 if self.scene is not None:
-                    self._write_scene(message, wall_ns)
+                    try:
+                        self._write_scene(message, wall_ns)
+                    except Exception:  # a fault of the view must never cost the bus's recording
+                        logging.getLogger("panelnav.record").exception("Foxglove scene not recorded for %s", key)
             if self._closing:
                 return
 

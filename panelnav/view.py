@@ -119,8 +119,11 @@ class ViewService(Service):
                 log.debug("rejected on %s: %s", key, exc.reason)
                 continue
             self.received += 1
-            self._forward(key, message, wall_ns)
-            self._log(self.scene.feed(message, wall_ns), wall_ns)
+            try:
+                self._forward(key, message, wall_ns)
+                self._log(self.scene.feed(message, wall_ns), wall_ns)
+            except Exception:  # one message the view cannot show must not end the view
+                log.exception("cannot show %s", key)
         if time.monotonic() - self._last_scene > REFRESH_S:  # vehicle time stands still: the scene all the same
             self._log(self.scene.refresh(time.time_ns()), time.time_ns())
         return not self.stopping.is_set()
