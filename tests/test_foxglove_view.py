@@ -28,6 +28,7 @@ from panelnav.chain import stop_process
 from panelnav.record import read_mcap_columns
 from tests.conftest import SCENARIOS
 from tests.netutil import free_port
+from tests.test_bus_isolation import sockets_of
 
 PAPER_1 = str(SCENARIOS / "paper-1.yaml")
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
@@ -187,6 +188,9 @@ def test_view_alone_forwards_the_bus_and_record_with_a_scenario_writes_the_scene
                     _, sid, _ = struct.unpack_from("<BIQ", frame)
                     seen[sid] = json.loads(frame[13:])
         assert seen[1]["type"] == "state" and len(seen[1]["position_m"]) == 3  # the bus message, as JSON
+        held = sockets_of(view.pid)  # loopback only: it listens on its Foxglove port and nowhere else
+        assert held and all(s[2].is_loopback for s in held), held
+        assert [(s[2].compressed, s[3]) for s in held if s[1] == "LISTEN"] == [("127.0.0.1", view_port)]
         assert 38.9 < seen[2]["latitude"] < 39.2 and -9.1 < seen[2]["longitude"] < -8.8  # about paper-1's home
 
         out = tmp_path / "rec.mcap"
