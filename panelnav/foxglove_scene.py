@@ -9,7 +9,9 @@ Why JSON and not the SDK's protobuf channels: the recording must stay
 readable by `panelnav plot` (its reader decodes every message as JSON) and
 by Foxglove, which recognises the well-known schemas by name in either
 encoding (schema encoding ``jsonschema``, message encoding ``json``). The
-JSON Schemas are Foxglove's own, shipped in ``panelnav/foxglove_schemas``.
+JSON Schemas are Foxglove's own, shipped in ``panelnav/foxglove_schemas``;
+the bus's own channels carry msgspec's schemas cut to what Foxglove's
+reader takes (`bus_schema`).
 
 Frames: ``world`` is the scenario's local ENU (x East, y North, z Up: the
 3D panel's own right-handed z-up convention, so no axis swap), ``aircraft``
@@ -36,6 +38,10 @@ from bridge.messages import BoxSpec, Command, Event, Goal, Guidance, KnownBoxes,
 
 if TYPE_CHECKING:
     from panelnav.scenario import Scenario
+
+__all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "BoxLike", "FlightScene", "SpecBox", "VizChannel",
+           "box_entity", "bus_schema", "frame_transform", "location_fix", "log_entry", "quaternion", "references",
+           "scene_for_scenario", "schema_bytes", "viz_topic"]
 
 
 class BoxLike(Protocol):
@@ -67,9 +73,7 @@ class SpecBox(NamedTuple):
         return cls((spec.center_m[0], spec.center_m[1]), (spec.size_m[0], spec.size_m[1]), spec.height_m,
                    spec.yaw_deg)
 
-__all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "BoxLike", "FlightScene", "SpecBox", "VizChannel",
-           "box_entity", "bus_schema", "frame_transform", "location_fix", "log_entry", "quaternion", "references",
-           "scene_for_scenario", "schema_bytes", "viz_topic"]
+
 
 WORLD_FRAME = "world"
 AIRCRAFT_FRAME = "aircraft"

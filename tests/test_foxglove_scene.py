@@ -321,3 +321,12 @@ def test_bus_schemas_are_in_the_subset_foxglove_reads_and_still_describe_the_mes
     from bridge.messages import Detections
 
     assert "points_m" not in bus_schema(Detections)["properties"]  # an array of arrays: left to the message
+
+
+def test_a_box_from_the_bus_draws_as_the_planner_box_it_was_made_from():
+    from panelnav.foxglove_scene import SpecBox
+    from planner.obstacles import box_spec
+
+    box = Box((-70.0, -400.0), (160.0, 120.0), 500.0, yaw_deg=10.0)
+    color = {"r": 1, "g": 1, "b": 1, "a": 1}
+    assert box_entity(SpecBox.of(box_spec(box)), "b", NS, color, 3.0) == box_entity(box, "b", NS, color, 3.0)
