@@ -1,17 +1,18 @@
-"""Bus messages → Foxglove's well-known messages, as plain JSON-ready dicts (no I/O).
+"""Bus messages → Foxglove's well-known messages (no I/O).
 
 One conversion serves both places a flight is looked at: `panelnav view`
-serves these dicts live over the Foxglove SDK's WebSocket server, and the
-recorder (`panelnav.record`) writes the very same dicts into the MCAP beside
+serves these messages live over the Foxglove SDK's WebSocket server, and the
+recorder (`panelnav.record`) writes the very same messages into the MCAP beside
 the bus's own channels, so one layout (configs/foxglove/) opens both.
 
 Why JSON and not the SDK's protobuf channels: the recording must stay
 readable by `panelnav plot` (its reader decodes every message as JSON) and
 by Foxglove, which recognises the well-known schemas by name in either
 encoding (schema encoding ``jsonschema``, message encoding ``json``). The
-JSON Schemas are Foxglove's own, shipped in ``panelnav/foxglove_schemas``;
-the bus's own channels carry msgspec's schemas cut to what Foxglove's
-reader takes (`bus_schema`).
+messages are the Structs of `panelnav.foxglove_types` (the part of Foxglove's
+definitions panelnav fills in), encoded by msgspec (`encode`); every
+channel's JSON Schema, a Foxglove one as a bus one, is msgspec's of its type
+cut to what Foxglove's reader takes (`json_schema`).
 
 Frames: ``world`` is the scenario's local ENU (x East, y North, z Up: the
 3D panel's own right-handed z-up convention, so no axis swap), ``aircraft``
@@ -28,20 +29,20 @@ import json
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import msgspec
 
 from bridge.geodesy import LocalFrame
 from bridge.messages import BoxSpec, Command, Event, Goal, Guidance, KnownBoxes, Message, State
+from panelnav import foxglove_types as fx
 
 if TYPE_CHECKING:
     from panelnav.scenario import Scenario
 
 __all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "BoxLike", "FlightScene", "SpecBox", "VizChannel",
-           "box_entity", "bus_schema", "frame_transform", "location_fix", "log_entry", "quaternion", "references",
-           "scene_for_scenario", "schema_bytes", "viz_topic"]
+           "box_entity", "encode", "frame_transform", "json_schema", "location_fix", "log_entry", "quaternion",
+           "references", "scene_for_scenario", "schema_bytes", "viz_topic"]
 
 
 class BoxLike(Protocol):
@@ -77,7 +78,6 @@ class SpecBox(NamedTuple):
 
 WORLD_FRAME = "world"
 AIRCRAFT_FRAME = "aircraft"
-SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 
 Json = dict[str, Any]
 
@@ -110,13 +110,15 @@ reader takes ``boolean``, ``string``, ``number``, ``integer``, ``object`` and
 _FOXGLOVE_TYPES = ("boolean", "string", "number", "integer", "object", "array")
 
 
-def bus_schema(kind: type) -> Json:
-    """The JSON Schema of a bus message type (msgspec's) in the subset
-    Foxglove's reader takes, so the bus channels of a view or a recording
-    open typed there: references resolved, ``X | None`` as ``X`` (a null
-    value is simply absent for a plot), an enum typed by its values, and a
-    field Foxglove cannot type (an array of arrays: a scan's hit points)
-    left out of the schema (it stays in the message)."""
+def json_schema(kind: type) -> Json:
+    """The JSON Schema of a msgspec type (a bus message, or a Foxglove type
+    of `panelnav.foxglove_types`) in the subset Foxglove's reader takes, so
+    every channel of a view or a recording opens typed there: references
+    resolved, ``X | None`` as ``X`` (a null value is simply absent for a
+    plot), an enum typed by its values, and a field Foxglove cannot type (an
+    array of arrays: a scan's hit points; an array whose items are not
+    declared: a primitive list panelnav leaves empty) left out of the schema
+    (it stays in the message)."""
     root = msgspec.json.schema(kind)
     defs = root.get("$defs", {})
 
@@ -128,7 +130,8 @@ def bus_schema(kind: type) -> Json:
             return convert(alternatives[0]) if len(alternatives) == 1 else None
         if "enum" in node:
             values = node["enum"]
-            typed = "string" if all(isinstance(v, str) for v in values) else "number"
+            typed = ("string" if all(isinstance(v, str) for v in values)
+                     else "integer" if all(isinstance(v, int) for v in values) else "number")
             return {"type": typed, "enum": values}
         kind_name = node.get("type")
         if kind_name == "object":
@@ -151,19 +154,19 @@ def bus_schema(kind: type) -> Json:
 
 @dataclass(frozen=True)
 class VizChannel:
-    """One Foxglove channel: its topic suffix and its schema's name and file."""
+    """One Foxglove channel: its topic suffix, its schema's name and the type its messages are."""
 
     suffix: str
     schema_name: str
-    schema_file: str | None  # in SCHEMA_DIR; None: REFERENCES_SCHEMA
+    kind: type | None  # a Struct of panelnav.foxglove_types; None: REFERENCES_SCHEMA's dict
 
 
 CHANNELS: dict[str, VizChannel] = {
-    "scene": VizChannel("viz/scene", "foxglove.SceneUpdate", "SceneUpdate.json"),
-    "tf": VizChannel("viz/tf", "foxglove.FrameTransform", "FrameTransform.json"),
-    "path": VizChannel("viz/path", "foxglove.PosesInFrame", "PosesInFrame.json"),
-    "fix": VizChannel("viz/fix", "foxglove.LocationFix", "LocationFix.json"),
-    "log": VizChannel("viz/log", "foxglove.Log", "Log.json"),
+    "scene": VizChannel("viz/scene", "foxglove.SceneUpdate", fx.SceneUpdate),
+    "tf": VizChannel("viz/tf", "foxglove.FrameTransform", fx.FrameTransform),
+    "path": VizChannel("viz/path", "foxglove.PosesInFrame", fx.PosesInFrame),
+    "fix": VizChannel("viz/fix", "foxglove.LocationFix", fx.LocationFix),
+    "log": VizChannel("viz/log", "foxglove.Log", fx.Log),
     "references": VizChannel("viz/references", "panelnav.References", None),
 }
 """What the view serves and the recorder adds, by short name. Topics are
@@ -179,45 +182,60 @@ def viz_topic(vehicle: str, name: str) -> str:
 
 @functools.cache
 def schema_bytes(name: str) -> bytes:
-    """The JSON Schema of channel ``name``, as a channel registers it."""
+    """The JSON Schema of channel ``name``, as a channel registers it: its
+    type's, titled with the well-known name (Foxglove matches the channel's
+    schema name)."""
     spec = CHANNELS[name]
-    if spec.schema_file is None:
+    if spec.kind is None:
         return json.dumps(REFERENCES_SCHEMA).encode()
-    return (SCHEMA_DIR / spec.schema_file).read_bytes()
+    return json.dumps({**json_schema(spec.kind), "title": spec.schema_name}).encode()
 
 
-def stamp(ns: int) -> Json:
+Viz = msgspec.Struct | Json
+"""What a channel carries: a Struct of `panelnav.foxglove_types`, or the references' dict."""
+
+
+def encode(message: Viz) -> bytes:
+    """A channel's message as the JSON it is sent and recorded as."""
+    return msgspec.json.encode(message)
+
+
+def stamp(ns: int) -> fx.Timestamp:
     """Foxglove's time: seconds and nanoseconds."""
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+    return fx.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def quaternion(yaw_rad: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> Json:
+def quaternion(yaw_rad: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> fx.Quaternion:
     """Rotation z-y'-x'' (yaw about Up, then pitch about the new y, then roll about the new x)."""
     cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
     cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
     cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    return {"x": sr * cp * cy - cr * sp * sy, "y": cr * sp * cy + sr * cp * sy,
-            "z": cr * cp * sy - sr * sp * cy, "w": cr * cp * cy + sr * sp * sy}
+    return fx.Quaternion(sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+                         cr * cp * cy + sr * sp * sy)
 
 
-def _vec(x: float, y: float, z: float) -> Json:
-    return {"x": float(x), "y": float(y), "z": float(z)}
+def _vec(x: float, y: float, z: float) -> fx.Vector3:
+    return fx.Vector3(float(x), float(y), float(z))
 
 
-def _color(r: float, g: float, b: float, a: float = 1.0) -> Json:
-    return {"r": r, "g": g, "b": b, "a": a}
+def _point(x: float, y: float, z: float) -> fx.Point3:
+    return fx.Point3(float(x), float(y), float(z))
 
 
-def _pose(position: Sequence[float], orientation: Json | None = None) -> Json:
-    return {"position": _vec(*position), "orientation": orientation or quaternion(0.0)}
+def _color(r: float, g: float, b: float, a: float = 1.0) -> fx.Color:
+    return fx.Color(float(r), float(g), float(b), float(a))
 
 
-def direction_quaternion(east: float, north: float, up: float) -> Json:
+def _pose(position: Sequence[float], orientation: fx.Quaternion | None = None) -> fx.Pose:
+    return fx.Pose(_vec(*position), orientation or quaternion(0.0))
+
+
+def direction_quaternion(east: float, north: float, up: float) -> fx.Quaternion:
     """The rotation taking +x (where an arrow points) onto (east, north, up)."""
     return quaternion(math.atan2(north, east), -math.atan2(up, math.hypot(east, north)))
 
 
-def attitude(state: State) -> Json:
+def attitude(state: State) -> fx.Quaternion:
     """The aircraft's orientation in ENU: heading (clockwise from North) as
     yaw, the flight-path angle as pitch (the bus carries no body pitch), bank
     as roll (positive: right wing down)."""
@@ -226,31 +244,29 @@ def attitude(state: State) -> Json:
     return quaternion(math.pi / 2 - state.heading_rad, -gamma, state.bank_rad)
 
 
-def frame_transform(state: State, stamp_ns: int) -> Json:
+def frame_transform(state: State, stamp_ns: int) -> fx.FrameTransform:
     """world → aircraft, from the state's position and attitude."""
-    return {"timestamp": stamp(stamp_ns), "parent_frame_id": WORLD_FRAME, "child_frame_id": AIRCRAFT_FRAME,
-            "translation": _vec(*state.position_m), "rotation": attitude(state)}
+    return fx.FrameTransform(stamp(stamp_ns), WORLD_FRAME, AIRCRAFT_FRAME, _vec(*state.position_m), attitude(state))
 
 
-def location_fix(state: State, home: LocalFrame, stamp_ns: int) -> Json:
+def location_fix(state: State, home: LocalFrame, stamp_ns: int) -> fx.LocationFix:
     """The position on WGS-84 for the Map panel (altitude AMSL, as home's)."""
     lat, lon, alt = home.to_geodetic(*state.position_m)
-    return {"timestamp": stamp(stamp_ns), "frame_id": AIRCRAFT_FRAME, "latitude": lat, "longitude": lon,
-            "altitude": alt, "position_covariance": [0.0] * 9, "position_covariance_type": 0,
-            "heading": state.heading_rad, "velocity": _vec(*state.velocity_mps)}
+    return fx.LocationFix(stamp(stamp_ns), AIRCRAFT_FRAME, float(lat), float(lon), float(alt), [0.0] * 9,
+                          fx.PositionCovarianceType.UNKNOWN, float(state.heading_rad), _vec(*state.velocity_mps))
 
 
 _EPS_S = 1e-6
 """Slack on the vehicle-time periods (states come at multiples of a float step)."""
 
-_LOG_LEVEL = {"info": 2, "warning": 3, "alarm": 4}  # foxglove.LogLevel: INFO, WARNING, ERROR
+_LOG_LEVEL = {"info": fx.LogLevel.INFO, "warning": fx.LogLevel.WARNING, "alarm": fx.LogLevel.ERROR}
 
 
-def log_entry(event: Event, stamp_ns: int) -> Json:
+def log_entry(event: Event, stamp_ns: int) -> fx.Log:
     """A bus event as a foxglove.Log line (the Log panel filters by level)."""
     text = f"{event.kind}: {event.detail}" if event.detail else event.kind
-    return {"timestamp": stamp(stamp_ns), "level": _LOG_LEVEL.get(event.level, 0),
-            "message": f"t {event.t:.1f} s  {text}", "name": event.vehicle, "file": "", "line": 0}
+    return fx.Log(stamp(stamp_ns), _LOG_LEVEL.get(event.level, fx.LogLevel.UNKNOWN), f"t {event.t:.1f} s  {text}",
+                  event.vehicle, "", 0)
 
 
 def _wrap_deg(angle: float) -> float:
@@ -273,25 +289,20 @@ def references(state: State, guidance: Guidance | None, command: Command | None,
     return {key: value for key, value in out.items() if value is not None}
 
 
-_PRIMITIVES = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
-
-
-def _entity(entity_id: str, stamp_ns: int, frame: str = WORLD_FRAME, **primitives: list[Json]) -> Json:
+def _entity(entity_id: str, stamp_ns: int, frame: str = WORLD_FRAME, **primitives: Any) -> fx.SceneEntity:
     """A scene entity (lifetime 0: until replaced or deleted; locked to its frame
-    unless in the world's). Every primitive list is present, as the schema requires."""
-    return {"timestamp": stamp(stamp_ns), "frame_id": frame, "id": entity_id, "lifetime": {"sec": 0, "nsec": 0},
-            "frame_locked": frame != WORLD_FRAME, "metadata": [],
-            **{kind: primitives.get(kind, []) for kind in _PRIMITIVES}}
+    unless in the world's). Every primitive list is sent, the unused ones empty."""
+    return fx.SceneEntity(stamp(stamp_ns), frame, entity_id, fx.Duration(0, 0), frame != WORLD_FRAME, **primitives)
 
 
-def box_entity(box: BoxLike, entity_id: str, stamp_ns: int, color: Json, grow_m: float = 0.0) -> Json:
+def box_entity(box: BoxLike, entity_id: str, stamp_ns: int, color: fx.Color, grow_m: float = 0.0) -> fx.SceneEntity:
     """A box standing on the ground as a cube; ``grow_m`` moves every face
     out by that much and the top up (the planner's expansion by the
     wingspan, Eq. 23, drawn above ground only: its mirror below is not shown)."""
     length, width = box.size[0] + 2 * grow_m, box.size[1] + 2 * grow_m
     height = box.height + grow_m
-    cube = {"pose": _pose((box.center[0], box.center[1], height / 2), quaternion(math.radians(box.yaw_deg))),
-            "size": _vec(length, width, height), "color": color}
+    cube = fx.CubePrimitive(_pose((box.center[0], box.center[1], height / 2), quaternion(math.radians(box.yaw_deg))),
+                            _vec(length, width, height), color)
     return _entity(entity_id, stamp_ns, cubes=[cube])
 
 
@@ -308,50 +319,49 @@ GLYPH_M = 40.0
 they show on a map of a few kilometres."""
 
 
-def aircraft_entity(stamp_ns: int) -> Json:
+def aircraft_entity(stamp_ns: int) -> fx.SceneEntity:
     """An arrow and a wing (to show bank) in the aircraft's frame, locked to it."""
-    arrow = {"pose": _pose((-GLYPH_M / 2, 0.0, 0.0)), "shaft_length": GLYPH_M * 0.6, "shaft_diameter": GLYPH_M * 0.08,
-             "head_length": GLYPH_M * 0.4, "head_diameter": GLYPH_M * 0.25, "color": AIRCRAFT_COLOR}
-    wing = {"pose": _pose((0.0, 0.0, 0.0)), "size": _vec(GLYPH_M * 0.15, GLYPH_M, GLYPH_M * 0.03),
-            "color": AIRCRAFT_COLOR}
+    arrow = fx.ArrowPrimitive(_pose((-GLYPH_M / 2, 0.0, 0.0)), shaft_length=GLYPH_M * 0.6,
+                              shaft_diameter=GLYPH_M * 0.08, head_length=GLYPH_M * 0.4, head_diameter=GLYPH_M * 0.25,
+                              color=AIRCRAFT_COLOR)
+    wing = fx.CubePrimitive(_pose((0.0, 0.0, 0.0)), _vec(GLYPH_M * 0.15, GLYPH_M, GLYPH_M * 0.03), AIRCRAFT_COLOR)
     return _entity("aircraft", stamp_ns, AIRCRAFT_FRAME, arrows=[arrow], cubes=[wing])
 
 
-def flow_entity(state: State, guidance: Guidance, stamp_ns: int) -> Json:
+def flow_entity(state: State, guidance: Guidance, stamp_ns: int) -> fx.SceneEntity:
     """The guidance reference (the field's flow direction, Eq. 25–26) as an arrow from the aircraft."""
     psi, v = guidance.heading_rad, guidance.airspeed_mps
     gamma = math.asin(max(-1.0, min(1.0, guidance.vrate_mps / v)))
     direction = (math.sin(psi) * math.cos(gamma), math.cos(psi) * math.cos(gamma), math.sin(gamma))
-    arrow = {"pose": _pose(state.position_m, direction_quaternion(*direction)), "shaft_length": GLYPH_M * 1.2,
-             "shaft_diameter": GLYPH_M * 0.05, "head_length": GLYPH_M * 0.3, "head_diameter": GLYPH_M * 0.15,
-             "color": FLOW_COLOR}
+    arrow = fx.ArrowPrimitive(_pose(state.position_m, direction_quaternion(*direction)), shaft_length=GLYPH_M * 1.2,
+                              shaft_diameter=GLYPH_M * 0.05, head_length=GLYPH_M * 0.3, head_diameter=GLYPH_M * 0.15,
+                              color=FLOW_COLOR)
     return _entity("flow", stamp_ns, arrows=[arrow])
 
 
-def path_entity(points: Sequence[Sequence[float]], stamp_ns: int) -> Json:
+def path_entity(points: Sequence[Sequence[float]], stamp_ns: int) -> fx.SceneEntity:
     """The flown path as a line strip."""
-    line = {"type": 0, "pose": _pose((0.0, 0.0, 0.0)), "thickness": 3.0, "scale_invariant": True,
-            "points": [_vec(*p) for p in points], "color": PATH_COLOR, "colors": [], "indices": []}
+    line = fx.LinePrimitive(fx.LineType.LINE_STRIP, _pose((0.0, 0.0, 0.0)), thickness=3.0, scale_invariant=True,
+                            points=[_point(*p) for p in points], color=PATH_COLOR)
     return _entity("path", stamp_ns, lines=[line])
 
 
-def emergency_entity(detail: str, stamp_ns: int) -> Json:
+def emergency_entity(detail: str, stamp_ns: int) -> fx.SceneEntity:
     """A red sphere and a label on the aircraft while the monitor flies an escape."""
-    sphere = {"pose": _pose((0.0, 0.0, 0.0)), "size": _vec(*(GLYPH_M * 2.5,) * 3), "color": EMERGENCY_COLOR}
-    text = {"pose": _pose((0.0, 0.0, GLYPH_M * 1.5)), "billboard": True, "font_size": 14.0, "scale_invariant": True,
-            "color": _color(1.0, 0.1, 0.1), "text": f"EMERGENCY {detail}".strip()}
+    sphere = fx.SpherePrimitive(_pose((0.0, 0.0, 0.0)), _vec(*(GLYPH_M * 2.5,) * 3), EMERGENCY_COLOR)
+    text = fx.TextPrimitive(_pose((0.0, 0.0, GLYPH_M * 1.5)), billboard=True, font_size=14.0, scale_invariant=True,
+                            color=_color(1.0, 0.1, 0.1), text=f"EMERGENCY {detail}".strip())
     return _entity("emergency", stamp_ns, AIRCRAFT_FRAME, spheres=[sphere], texts=[text])
 
 
-def goal_entity(index: int, position: Sequence[float], stamp_ns: int) -> Json:
-    sphere = {"pose": _pose(position), "size": _vec(30.0, 30.0, 30.0), "color": GOAL_COLOR}
+def goal_entity(index: int, position: Sequence[float], stamp_ns: int) -> fx.SceneEntity:
+    sphere = fx.SpherePrimitive(_pose(position), _vec(30.0, 30.0, 30.0), GOAL_COLOR)
     return _entity(f"goal/{index}", stamp_ns, spheres=[sphere])
 
 
-def poses_in_frame(poses: Sequence[tuple[Sequence[float], Json]], stamp_ns: int) -> Json:
+def poses_in_frame(poses: Sequence[tuple[Sequence[float], fx.Quaternion]], stamp_ns: int) -> fx.PosesInFrame:
     """The path as foxglove.PosesInFrame (the 3D panel draws it as a line with headings)."""
-    return {"timestamp": stamp(stamp_ns), "frame_id": WORLD_FRAME,
-            "poses": [_pose(p, q) for p, q in poses]}
+    return fx.PosesInFrame(stamp(stamp_ns), WORLD_FRAME, [_pose(p, q) for p, q in poses])
 
 
 @dataclass
@@ -378,7 +388,7 @@ class FlightScene:
     emergency: str | None = None
     guidance: Guidance | None = None
     command: Command | None = None
-    path: list[tuple[list[float], Json]] = field(default_factory=list)
+    path: list[tuple[list[float], fx.Quaternion]] = field(default_factory=list)
     _sent_ids: set[str] = field(default_factory=set)
     _last_pose_t: float = -math.inf
     _last_scene_t: float = -math.inf
@@ -386,9 +396,9 @@ class FlightScene:
     _dirty: bool = True
     _last_state: State | None = None
 
-    def feed(self, message: Message, stamp_ns: int) -> list[tuple[str, Json]]:
+    def feed(self, message: Message, stamp_ns: int) -> list[tuple[str, Viz]]:
         """Take one bus message; return the Foxglove messages it makes due."""
-        out: list[tuple[str, Json]] = []
+        out: list[tuple[str, Viz]] = []
         if isinstance(message, State):
             out.extend(self._on_state(message, stamp_ns))
         elif isinstance(message, Guidance):
@@ -411,7 +421,7 @@ class FlightScene:
                 self._dirty = True
         return out
 
-    def _on_state(self, state: State, stamp_ns: int) -> Iterable[tuple[str, Json]]:
+    def _on_state(self, state: State, stamp_ns: int) -> Iterable[tuple[str, Viz]]:
         self._last_state = state
         if state.t < self._last_pose_t - 1.0:  # vehicle time went back: a new flight on this bus
             self.path.clear()
@@ -430,7 +440,7 @@ class FlightScene:
             yield "scene", self.scene_update(state, stamp_ns)
             yield "path", poses_in_frame([*self.path, (list(state.position_m), attitude(state))], stamp_ns)
 
-    def refresh(self, stamp_ns: int) -> list[tuple[str, Json]]:
+    def refresh(self, stamp_ns: int) -> list[tuple[str, Viz]]:
         """The scene and the path again, at the newest state (none yet: nothing).
         For a live view while vehicle time stands still (a lockstep vehicle
         waiting for its planner, a paused simulation): a client that has just
@@ -441,7 +451,7 @@ class FlightScene:
         return [("scene", self.scene_update(state, stamp_ns)),
                 ("path", poses_in_frame([*self.path, (list(state.position_m), attitude(state))], stamp_ns))]
 
-    def scene_update(self, state: State, stamp_ns: int) -> Json:
+    def scene_update(self, state: State, stamp_ns: int) -> fx.SceneUpdate:
         """Every entity of the scene now; entities gone since the last update are deleted by id."""
         entities = [box_entity(b, f"true/{i}", stamp_ns, TRUE_COLOR) for i, b in enumerate(self.true_boxes)]
         entities += [box_entity(b, f"known/{i}", stamp_ns, KNOWN_COLOR) for i, b in enumerate(self.known)]
@@ -455,10 +465,11 @@ class FlightScene:
             entities.append(flow_entity(state, self.guidance, stamp_ns))
         if self.emergency is not None:
             entities.append(emergency_entity(self.emergency, stamp_ns))
-        ids = {e["id"] for e in entities}
-        deletions = [{"timestamp": stamp(stamp_ns), "type": 0, "id": gone} for gone in sorted(self._sent_ids - ids)]
+        ids = {e.id for e in entities}
+        deletions = [fx.SceneEntityDeletion(stamp(stamp_ns), fx.SceneEntityDeletionType.MATCHING_ID, gone)
+                     for gone in sorted(self._sent_ids - ids)]
         self._sent_ids = ids
-        return {"deletions": deletions, "entities": entities}
+        return fx.SceneUpdate(deletions, entities)
 
 
 def scene_for_scenario(scenario: Scenario, vehicle: str) -> FlightScene:

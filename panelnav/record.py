@@ -2,7 +2,7 @@
 
 Every message of a vehicle (``panelnav/<vehicle>/**``) is written as JSON on a
 channel named by its key, with the message type's JSON Schema (from msgspec,
-in the subset Foxglove reads: `panelnav.foxglove_scene.bus_schema`)
+in the subset Foxglove reads: `panelnav.foxglove_scene.json_schema`)
 registered once, so Foxglove shows typed fields. Log time is the wall clock
 at reception; publish time is the message's vehicle time ``t``.
 """
@@ -27,7 +27,7 @@ from bridge.bus import BusConfig, open_session
 from bridge.keys import Keys
 from bridge.messages import Message, MessageError, decode
 from panelnav.errors import UserError
-from panelnav.foxglove_scene import CHANNELS, FlightScene, bus_schema, schema_bytes, viz_topic
+from panelnav.foxglove_scene import CHANNELS, FlightScene, encode, json_schema, schema_bytes, viz_topic
 
 
 class McapRecorder:
@@ -68,7 +68,7 @@ class McapRecorder:
         with self._lock:
             schema_id = self._schemas.get(kind)
             if schema_id is None:
-                schema = json.dumps(bus_schema(kind)).encode()  # msgspec's, in the subset Foxglove reads
+                schema = json.dumps(json_schema(kind)).encode()  # msgspec's, in the subset Foxglove reads
                 schema_id = self._schemas[kind] = self._writer.register_schema(kind.__name__, "jsonschema", schema)
             channel_id = self._channels.get(key)
             if channel_id is None:
@@ -116,7 +116,7 @@ class McapRecorder:
                     schema_id = self._writer.register_schema(CHANNELS[name].schema_name, "jsonschema",
                                                              schema_bytes(name))
                     channel_id = self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
-                self._writer.add_message(channel_id, wall_ns, json.dumps(data, allow_nan=False).encode(),
+                self._writer.add_message(channel_id, wall_ns, encode(data),
                                          int(message.t * 1e9))
 
     def close(self) -> None:

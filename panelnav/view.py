@@ -31,7 +31,16 @@ from bridge.geodesy import DEFAULT_HOME, LocalFrame
 from bridge.messages import MessageError, decode
 from bridge.service import Service
 from panelnav.errors import UserError
-from panelnav.foxglove_scene import CHANNELS, FlightScene, bus_schema, scene_for_scenario, schema_bytes, viz_topic
+from panelnav.foxglove_scene import (
+    CHANNELS,
+    FlightScene,
+    Viz,
+    encode,
+    json_schema,
+    scene_for_scenario,
+    schema_bytes,
+    viz_topic,
+)
 
 if TYPE_CHECKING:
     import foxglove
@@ -128,13 +137,13 @@ class ViewService(Service):
             self._log(self.scene.refresh(time.time_ns()), time.time_ns())
         return not self.stopping.is_set()
 
-    def _log(self, outputs: list[tuple[str, dict[str, Any]]], wall_ns: int) -> None:
+    def _log(self, outputs: list[tuple[str, Viz]], wall_ns: int) -> None:
         for name, data in outputs:
             if name == "scene":
                 self._last_scene = time.monotonic()
             channel = self._viz[name]
             if channel.has_sinks():  # nobody subscribed: skip the encoding
-                channel.log(json.dumps(data, allow_nan=False).encode(), log_time=wall_ns)
+                channel.log(encode(data), log_time=wall_ns)
 
     def _forward(self, key: str, message: Any, wall_ns: int) -> None:
         """The bus message itself on a JSON channel named by its key (as the recording has it)."""
@@ -144,7 +153,7 @@ class ViewService(Service):
         if channel is None:
             kind = type(message)
             schema = foxglove.Schema(name=kind.__name__, encoding="jsonschema",
-                                     data=json.dumps(bus_schema(kind)).encode())
+                                     data=json.dumps(json_schema(kind)).encode())
             channel = self._bus_channels[key] = foxglove.Channel(key, schema=schema, message_encoding="json",
                                                                  context=self._context)
         if channel.has_sinks():

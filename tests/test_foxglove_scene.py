@@ -1,6 +1,8 @@
 """The Foxglove conversions (panelnav.foxglove_scene): every message they make
-is valid against Foxglove's own JSON Schema of its well-known type, and the
-geometry (frames, attitudes, boxes, the map position) is the flight's."""
+is valid against its channel's JSON Schema (made from panelnav.foxglove_types),
+and the geometry (frames, attitudes, boxes, the map position) is the flight's.
+That our types are Foxglove's is checked against the Foxglove SDK's own
+messages (test_every_kind_emitted_builds_the_sdks_own_message_field_for_field)."""
 
 from __future__ import annotations
 
@@ -12,10 +14,12 @@ import pytest
 
 from bridge.geodesy import LocalFrame
 from bridge.messages import BoxSpec, Command, Event, Guidance, KnownBoxes, State
+from panelnav import foxglove_types as fx
 from panelnav.foxglove_scene import (
     CHANNELS,
     FlightScene,
     box_entity,
+    encode,
     frame_transform,
     location_fix,
     quaternion,
@@ -49,9 +53,17 @@ def rotate(q: dict, v: tuple[float, float, float]) -> tuple[float, float, float]
     return tuple(sum(r[i][j] * v[j] for j in range(3)) for i in range(3))  # type: ignore[return-value]
 
 
-def validate(name: str, message: dict) -> None:
-    jsonschema.validate(message, json.loads(schema_bytes(name)))
-    json.dumps(message, allow_nan=False)  # what goes on the wire is strict JSON
+def js(message: object) -> dict:
+    """A channel's message as the JSON it is sent as."""
+    return json.loads(encode(message))
+
+
+def validate(name: str, message: object) -> dict:
+    """The message as sent, checked against its channel's schema; returned as JSON."""
+    data = js(message)
+    jsonschema.validate(data, json.loads(schema_bytes(name)))
+    json.dumps(data, allow_nan=False)  # what goes on the wire is strict JSON
+    return data
 
 
 def test_every_channel_declares_a_well_known_schema_name_and_a_json_schema():
@@ -61,13 +73,13 @@ def test_every_channel_declares_a_well_known_schema_name_and_a_json_schema():
     for name, spec in CHANNELS.items():
         schema = json.loads(schema_bytes(name))
         assert schema["type"] == "object"
-        assert schema["title"] == spec.schema_name  # Foxglove's own files are titled with the name
+        assert schema["title"] == spec.schema_name  # titled with the well-known name
     assert viz_topic("uav7", "scene") == "panelnav/uav7/viz/scene"
 
 
 def test_the_aircraft_frame_points_its_nose_along_the_heading_and_its_wing_down_in_a_right_bank():
-    tf = frame_transform(state(1.0, (10.0, -20.0, 150.0), heading_deg=90.0, bank_rad=math.radians(30)), NS)
-    validate("tf", tf)
+    tf = validate("tf", frame_transform(state(1.0, (10.0, -20.0, 150.0), heading_deg=90.0,
+                                           bank_rad=math.radians(30)), NS))
     assert tf["parent_frame_id"] == "world" and tf["child_frame_id"] == "aircraft"
     assert (tf["translation"]["x"], tf["translation"]["y"], tf["translation"]["z"]) == (10.0, -20.0, 150.0)
     nose = rotate(tf["rotation"], (1.0, 0.0, 0.0))
@@ -78,16 +90,15 @@ def test_the_aircraft_frame_points_its_nose_along_the_heading_and_its_wing_down_
 
 
 def test_climbing_pitches_the_nose_up_by_the_flight_path_angle():
-    tf = frame_transform(state(1.0, heading_deg=0.0, vz=22.0), NS)
+    tf = js(frame_transform(state(1.0, heading_deg=0.0, vz=22.0), NS))
     nose = rotate(tf["rotation"], (1.0, 0.0, 0.0))
     assert nose == pytest.approx((0.0, math.sqrt(0.5), math.sqrt(0.5)), abs=1e-9)  # North and up at 45°
 
 
 def test_the_location_fix_is_home_at_the_origin_and_moves_north_with_north():
-    at_home = location_fix(state(0.0, (0.0, 0.0, 0.0)), HOME, NS)
-    validate("fix", at_home)
+    at_home = validate("fix", location_fix(state(0.0, (0.0, 0.0, 0.0)), HOME, NS))
     assert (at_home["latitude"], at_home["longitude"], at_home["altitude"]) == pytest.approx((39.0917, -8.9606, 40.0))
-    north = location_fix(state(0.0, (0.0, 1000.0, 100.0)), HOME, NS)
+    north = js(location_fix(state(0.0, (0.0, 1000.0, 100.0)), HOME, NS))
     assert north["latitude"] - 39.0917 == pytest.approx(1000.0 / 111_000.0, rel=0.01)
     assert north["longitude"] == pytest.approx(-8.9606, abs=1e-6)
     assert north["altitude"] == pytest.approx(140.0, abs=0.5)
@@ -96,8 +107,8 @@ def test_the_location_fix_is_home_at_the_origin_and_moves_north_with_north():
 
 def test_a_box_is_a_cube_standing_on_the_ground_and_expansion_grows_every_face_by_the_wingspan():
     box = Box((100.0, -400.0), (160.0, 80.0), 300.0, yaw_deg=30.0)
-    plain = box_entity(box, "known/0", NS, {"r": 1, "g": 0, "b": 0, "a": 1})
-    grown = box_entity(box, "expanded/0", NS, {"r": 1, "g": 0, "b": 0, "a": 1}, grow_m=3.0)
+    plain = js(box_entity(box, "known/0", NS, fx.Color(1.0, 0.0, 0.0)))
+    grown = js(box_entity(box, "expanded/0", NS, fx.Color(1.0, 0.0, 0.0), grow_m=3.0))
     cube, big = plain["cubes"][0], grown["cubes"][0]
     assert cube["pose"]["position"] == {"x": 100.0, "y": -400.0, "z": 150.0}
     assert cube["size"] == {"x": 160.0, "y": 80.0, "z": 300.0}
@@ -153,9 +164,7 @@ def test_a_flight_scene_shows_the_world_the_map_the_flow_and_the_emergency_and_d
     out = scene.feed(state(0.0), NS)
     names = [n for n, _ in out]
     assert names == ["tf", "fix", "references", "scene", "path"]
-    for name, message in out:
-        validate(name, message)
-    first = dict(out)["scene"]
+    first = {name: validate(name, message) for name, message in out}["scene"]
     ids = {e["id"] for e in first["entities"]}
     assert {f"true/{i}" for i in range(4)} <= ids and "aircraft" in ids and "goal/0" in ids
     assert "flow" not in ids and "emergency" not in ids  # no guidance yet, no escape
@@ -165,10 +174,9 @@ def test_a_flight_scene_shows_the_world_the_map_the_flow_and_the_emergency_and_d
     assert scene.feed(KnownBoxes(vehicle="uav1", seq=1, t=0.06, boxes=[spec]), NS) == []
     log = scene.feed(Event(vehicle="uav1", seq=2, t=0.07, kind="emergency", detail="climb: ahead 40 m",
                            level="alarm"), NS)
-    validate("log", log[0][1])
-    assert log[0][0] == "log" and log[0][1]["level"] == 4 and "climb" in log[0][1]["message"]
-    update = dict(scene.feed(state(0.08), NS + 1))["scene"]  # the map changed: a scene at once
-    validate("scene", update)
+    line = validate("log", log[0][1])
+    assert log[0][0] == "log" and line["level"] == 4 and "climb" in line["message"]
+    update = validate("scene", dict(scene.feed(state(0.08), NS + 1))["scene"])  # the map changed: a scene at once
     entities = {e["id"]: e for e in update["entities"]}
     assert {"known/0", "expanded/0", "flow", "emergency"} <= set(entities)
     assert entities["expanded/0"]["cubes"][0]["size"]["x"] == pytest.approx(160.0 + 2 * sc.planner.wingspan)
@@ -178,8 +186,7 @@ def test_a_flight_scene_shows_the_world_the_map_the_flow_and_the_emergency_and_d
 
     scene.feed(Event(vehicle="uav1", seq=3, t=0.09, kind="emergency_cleared", detail="back"), NS)
     scene.feed(KnownBoxes(vehicle="uav1", seq=2, t=0.1, boxes=[]), NS)
-    cleared = dict(scene.feed(state(0.12), NS + 2))["scene"]
-    validate("scene", cleared)
+    cleared = validate("scene", dict(scene.feed(state(0.12), NS + 2))["scene"])
     assert {d["id"] for d in cleared["deletions"]} == {"known/0", "expanded/0", "emergency"}
     assert all(d["type"] == 0 for d in cleared["deletions"])
 
@@ -195,8 +202,8 @@ def test_rates_are_in_vehicle_time_and_the_path_grows_by_its_step():
     assert len(scene.path) == 11  # one point per second of the 10 s
     last_path = scene.feed(state(10.6, (0.0, -233.0, 180.0)), NS)[-1]
     assert last_path[0] == "path"
-    validate("path", last_path[1])
-    assert len(last_path[1]["poses"]) == 12 and last_path[1]["poses"][-1]["position"]["y"] == -233.0
+    path = validate("path", last_path[1])
+    assert len(path["poses"]) == 12 and path["poses"][-1]["position"]["y"] == -233.0
 
 
 def test_time_going_back_starts_a_new_path():
@@ -209,7 +216,7 @@ def test_time_going_back_starts_a_new_path():
 
 def test_quaternions_are_unit():
     q = quaternion(1.0, -0.3, 0.7)
-    assert math.fsum(v * v for v in q.values()) == pytest.approx(1.0)
+    assert math.fsum(v * v for v in js(q).values()) == pytest.approx(1.0)
 
 
 def test_refresh_repeats_the_scene_at_the_newest_state_and_nothing_before_one():
@@ -218,7 +225,7 @@ def test_refresh_repeats_the_scene_at_the_newest_state_and_nothing_before_one():
     scene.feed(state(3.0, (5.0, -60.0, 170.0)), NS)
     again = dict(scene.refresh(NS + 10))
     validate("scene", again["scene"])
-    assert again["path"]["poses"][-1]["position"] == {"x": 5.0, "y": -60.0, "z": 170.0}
+    assert js(again["path"])["poses"][-1]["position"] == {"x": 5.0, "y": -60.0, "z": 170.0}
 
 
 def test_the_shipped_layout_shows_only_channels_the_view_serves():
@@ -299,7 +306,7 @@ def test_bus_schemas_are_in_the_subset_foxglove_reads_and_still_describe_the_mes
     import msgspec
 
     from bridge.messages import Message, encode
-    from panelnav.foxglove_scene import bus_schema
+    from panelnav.foxglove_scene import json_schema
 
     g = Guidance(vehicle="uav1", seq=1, t=1.0, heading_rad=1.0, vrate_mps=0.5, airspeed_mps=22.0)
     samples = {
@@ -310,7 +317,7 @@ def test_bus_schemas_are_in_the_subset_foxglove_reads_and_still_describe_the_mes
         Event: Event(vehicle="uav1", seq=3, t=1.0, kind="emergency", detail="climb", level="alarm"),
     }
     for kind in typing.get_args(Message):
-        schema = bus_schema(kind)
+        schema = json_schema(kind)
         assert schema["title"] == kind.__name__ and schema["type"] == "object"
         assert "$ref" not in json.dumps(schema) and "null" not in json.dumps(schema)
         check_foxglove_types(schema, kind.__name__)
@@ -320,7 +327,7 @@ def test_bus_schemas_are_in_the_subset_foxglove_reads_and_still_describe_the_mes
             jsonschema.validate(present, schema)
     from bridge.messages import Detections
 
-    assert "points_m" not in bus_schema(Detections)["properties"]  # an array of arrays: left to the message
+    assert "points_m" not in json_schema(Detections)["properties"]  # an array of arrays: left to the message
 
 
 def test_a_box_from_the_bus_draws_as_the_planner_box_it_was_made_from():
@@ -328,5 +335,6 @@ def test_a_box_from_the_bus_draws_as_the_planner_box_it_was_made_from():
     from planner.obstacles import box_spec
 
     box = Box((-70.0, -400.0), (160.0, 120.0), 500.0, yaw_deg=10.0)
-    color = {"r": 1, "g": 1, "b": 1, "a": 1}
+    color = fx.Color(1.0, 1.0, 1.0)
     assert box_entity(SpecBox.of(box_spec(box)), "b", NS, color, 3.0) == box_entity(box, "b", NS, color, 3.0)
+
