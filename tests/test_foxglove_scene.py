@@ -338,3 +338,161 @@ def test_a_box_from_the_bus_draws_as_the_planner_box_it_was_made_from():
     color = fx.Color(1.0, 1.0, 1.0)
     assert box_entity(SpecBox.of(box_spec(box)), "b", NS, color, 3.0) == box_entity(box, "b", NS, color, 3.0)
 
+
+# --- our Foxglove types against the Foxglove SDK's own messages --------------------------------------------------
+# The SDK (`foxglove.messages`) is Foxglove's implementation of its message
+# definitions: its classes take keyword arguments by Foxglove's field names and
+# check their types, and `get_schema()` gives the protobuf descriptor it
+# encodes with. Every message panelnav emits, as the JSON it sends, is built
+# into the SDK's object of the same well-known type, encoded by the SDK and
+# decoded again with the SDK's descriptor: a field we misspell is not one of
+# the descriptor's, a value of the wrong type is refused by the SDK's class,
+# and a value the SDK did not take as given differs after the round trip.
+
+_SDK_TIMES = {"google.protobuf.Timestamp": "Timestamp", "google.protobuf.Duration": "Duration"}
+"""Foxglove's time and duration: ``sec`` and ``nsec`` in JSON and in the SDK's classes."""
+_SDK_ENUMS = {"foxglove.Log.Level": "LogLevel", "foxglove.SceneEntityDeletion.Type": "SceneEntityDeletionType",
+              "foxglove.LinePrimitive.Type": "LinePrimitiveLineType",
+              "foxglove.LocationFix.PositionCovarianceType": "LocationFixPositionCovarianceType"}
+"""The SDK's Python enum of each protobuf enum panelnav sets."""
+
+
+def _sdk_pool():
+    """One descriptor pool holding the SDK's descriptors of every well-known type a channel carries."""
+    import foxglove.messages as fm
+    from google.protobuf import descriptor_pb2, descriptor_pool
+
+    pool, added = descriptor_pool.DescriptorPool(), set()
+    for spec in CHANNELS.values():
+        if spec.kind is None:
+            continue
+        schema = getattr(fm, spec.schema_name.removeprefix("foxglove.")).get_schema()
+        assert (schema.name, schema.encoding) == (spec.schema_name, "protobuf")
+        for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+            if file.name not in added:
+                pool.Add(file)
+                added.add(file.name)
+    return pool
+
+
+def _repeated(field) -> bool:
+    return field.is_repeated if hasattr(field, "is_repeated") else field.label == field.LABEL_REPEATED
+
+
+def _sdk_value(field, value):
+    import foxglove.messages as fm
+
+    if field.message_type is not None:
+        if field.message_type.full_name in _SDK_TIMES:
+            return getattr(fm, _SDK_TIMES[field.message_type.full_name])(**value)
+        return to_sdk(field.message_type, value)
+    if field.enum_type is not None:
+        enum = getattr(fm, _SDK_ENUMS[field.enum_type.full_name])
+        members = [getattr(enum, n) for n in dir(enum) if not n.startswith("_") and n not in ("name", "value")]
+        (member,) = [m for m in members if m.value == value]  # not one of Foxglove's numbers: fails here
+        return member
+    return value
+
+
+def to_sdk(descriptor, data: dict):
+    """The SDK's message object of ``descriptor``'s type, built from our JSON
+    (KeyError: a field Foxglove does not define; TypeError: a value the SDK's
+    class does not take)."""
+    import foxglove.messages as fm
+
+    kwargs = {}
+    for name, value in data.items():
+        field_ = descriptor.fields_by_name[name]
+        kwargs[name] = ([_sdk_value(field_, v) for v in value] if _repeated(field_)
+                        else _sdk_value(field_, value))
+    return getattr(fm, descriptor.name)(**kwargs)
+
+
+def from_sdk(message) -> dict:
+    """A decoded protobuf message as Foxglove's JSON would have it (every field; an unset message None)."""
+
+    def one(field_, value):
+        if field_.message_type is None:
+            return value
+        if field_.message_type.full_name in _SDK_TIMES:
+            return {"sec": value.seconds, "nsec": value.nanos}
+        return from_sdk(value)
+
+    out = {}
+    for field_ in message.DESCRIPTOR.fields:
+        value = getattr(message, field_.name)
+        if _repeated(field_):
+            out[field_.name] = [one(field_, v) for v in value]
+        elif field_.message_type is not None and not message.HasField(field_.name):
+            out[field_.name] = None
+        else:
+            out[field_.name] = one(field_, value)
+    return out
+
+
+def assert_holds(ours, theirs, where: str) -> None:
+    """``theirs`` (the SDK's, after the round trip) holds our value everywhere
+    we set one, of the same kind, and only defaults where we set nothing."""
+    if isinstance(ours, dict):
+        assert isinstance(theirs, dict), where
+        for key, value in ours.items():
+            assert_holds(value, theirs[key], f"{where}.{key}")
+        for key in theirs.keys() - ours.keys():
+            assert theirs[key] in (None, [], 0, "", False), f"{where}.{key}: set though we never set it"
+    elif isinstance(ours, list):
+        assert isinstance(theirs, list) and len(theirs) == len(ours), where
+        for k, (a, b) in enumerate(zip(ours, theirs, strict=True)):
+            assert_holds(a, b, f"{where}[{k}]")
+    else:
+        assert type(theirs) is type(ours) and theirs == ours, (where, ours, theirs)
+
+
+def emitted_kinds() -> list[tuple[str, object]]:
+    """Every message a flight scene emits, with every primitive and a deletion among them."""
+    scene = scene_for_scenario(load_scenario(SCENARIOS / "paper-1.yaml"), "uav1")
+    out = scene.feed(state(0.0), NS)
+    scene.feed(Guidance(vehicle="uav1", seq=1, t=0.05, heading_rad=math.pi, vrate_mps=1.0, airspeed_mps=22.0), NS)
+    spec = BoxSpec(center_m=[-70.0, -400.0], size_m=[160.0, 160.0], height_m=500.0, yaw_deg=10.0)
+    scene.feed(KnownBoxes(vehicle="uav1", seq=1, t=0.06, boxes=[spec]), NS)
+    out += scene.feed(Event(vehicle="uav1", seq=2, t=0.07, kind="emergency", detail="climb: ahead", level="alarm"),
+                      NS)
+    out += scene.feed(state(0.08, (3.0, -2.0, 181.0), bank_rad=0.3), NS + 1)
+    scene.feed(Event(vehicle="uav1", seq=3, t=0.09, kind="emergency_cleared", detail="back"), NS)
+    scene.feed(KnownBoxes(vehicle="uav1", seq=2, t=0.1, boxes=[]), NS)
+    out += scene.feed(state(0.12), NS + 2)
+    return [(name, message) for name, message in out if CHANNELS[name].kind is not None]
+
+
+def test_every_kind_emitted_builds_the_sdks_own_message_field_for_field():
+    pool = _sdk_pool()
+    emitted = emitted_kinds()
+    assert {name for name, _ in emitted} == {name for name, spec in CHANNELS.items() if spec.kind is not None}
+    set_lists: set[str] = set()
+    for name, message in emitted:
+        ours = json.loads(encode(message))
+        descriptor = pool.FindMessageTypeByName(CHANNELS[name].schema_name)
+        sdk_message = to_sdk(descriptor, ours)
+        from google.protobuf import message_factory
+
+        decoded = message_factory.GetMessageClass(descriptor).FromString(sdk_message.encode())
+        assert_holds(ours, from_sdk(decoded), name)
+        if name == "scene":
+            set_lists |= {"deletions"} if ours["deletions"] else set()
+            set_lists |= {kind for e in ours["entities"] for kind, v in e.items() if isinstance(v, list) and v}
+    assert set_lists >= {"deletions", "arrows", "cubes", "spheres", "lines", "texts"}  # every primitive we draw
+
+
+def test_the_sdk_check_fails_a_misspelled_or_mistyped_field():
+    pool = _sdk_pool()
+    log = json.loads(encode(fx.Log(fx.Timestamp(1, 2), fx.LogLevel.INFO, "m", "uav1", "", 0)))
+    to_sdk(pool.FindMessageTypeByName("foxglove.Log"), log)  # as sent: fine
+    with pytest.raises(KeyError):
+        to_sdk(pool.FindMessageTypeByName("foxglove.Log"), {**log, "lvl": 2})
+    with pytest.raises(TypeError):
+        to_sdk(pool.FindMessageTypeByName("foxglove.Log"), {**log, "line": "0"})
+    with pytest.raises(TypeError):
+        to_sdk(pool.FindMessageTypeByName("foxglove.Log"), {**log, "timestamp": {"sec": 1.5, "nsec": 0}})
+    with pytest.raises(ValueError):
+        to_sdk(pool.FindMessageTypeByName("foxglove.Log"), {**log, "level": 9})  # no such level
+    with pytest.raises(KeyError):
+        to_sdk(pool.FindMessageTypeByName("foxglove.Vector3"), {"x": 1.0, "y": 2.0, "zz": 3.0})
