@@ -40,7 +40,7 @@ from panelnav import foxglove_types as fx
 if TYPE_CHECKING:
     from panelnav.scenario import Scenario
 
-__all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "BoxLike", "FlightScene", "SpecBox", "VizChannel",
+__all__ = ["AIRCRAFT_FRAME", "CHANNELS", "WORLD_FRAME", "BoxLike", "FlightScene", "SpecBox", "Viz", "VizChannel",
            "box_entity", "encode", "frame_transform", "json_schema", "location_fix", "log_entry", "quaternion",
            "references", "scene_for_scenario", "schema_bytes", "viz_topic"]
 
