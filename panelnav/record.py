@@ -1,7 +1,8 @@
 """Recording the bus to MCAP (which Foxglove opens) and reading it back.
 
 Every message of a vehicle (``panelnav/<vehicle>/**``) is written as JSON on a
-channel named by its key, with the message type's JSON Schema (from msgspec)
+channel named by its key, with the message type's JSON Schema (from msgspec,
+in the subset Foxglove reads: `panelnav.foxglove_scene.json_schema`)
 registered once, so Foxglove shows typed fields. Log time is the wall clock
 at reception; publish time is the message's vehicle time ``t``.
 
@@ -35,6 +36,7 @@ from bridge.keys import Keys
 from bridge.messages import Message, MessageError, decode
 from bridge.stop_signals import stop_on_signals
 from panelnav.errors import UserError
+from panelnav.foxglove_scene import CHANNELS, FlightScene, encode, json_schema, schema_bytes, viz_topic
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,10 @@ class McapRecorder:
     fell behind under load, its link's queue filled at the publisher, and
     state (sent with congestion control DROP) was dropped for it.
     """
+
+    scene: FlightScene | None = None
+    """Set before the first sample: the live view's Foxglove channels
+    (`panelnav.foxglove_scene`) are then written beside the bus's."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -77,7 +83,7 @@ class McapRecorder:
         with self._lock:
             schema_id = self._schemas.get(kind)
             if schema_id is None:
-                schema = json.dumps(msgspec.json.schema(kind)).encode()
+                schema = json.dumps(json_schema(kind)).encode()  # msgspec's, in the subset Foxglove reads
                 schema_id = self._schemas[kind] = self._writer.register_schema(kind.__name__, "jsonschema", schema)
             channel_id = self._channels.get(key)
             if channel_id is None:
@@ -105,8 +111,28 @@ class McapRecorder:
                         self.rejected += 1
                     continue
                 self.write(key, message, wall_ns)
+                if self.scene is not None:
+                    try:
+                        self._write_scene(message, wall_ns)
+                    except Exception:  # a fault of the view must never cost the bus's recording
+                        logging.getLogger("panelnav.record").exception("Foxglove scene not recorded for %s", key)
             if self._closing:
                 return
+
+    def _write_scene(self, message: Message, wall_ns: int) -> None:
+        """What `scene` makes of ``message``: Foxglove's well-known types as
+        JSON, so `read_mcap_columns` reads the file as it always did."""
+        assert self.scene is not None
+        for name, data in self.scene.feed(message, wall_ns):
+            topic = viz_topic(self.scene.vehicle, name)
+            with self._lock:
+                channel_id = self._channels.get(topic)
+                if channel_id is None:
+                    schema_id = self._writer.register_schema(CHANNELS[name].schema_name, "jsonschema",
+                                                             schema_bytes(name))
+                    channel_id = self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+                self._writer.add_message(channel_id, wall_ns, encode(data),
+                                         int(message.t * 1e9))
 
     def close(self) -> None:
         self._closing = True
@@ -118,9 +144,11 @@ class McapRecorder:
 
 
 def record(out: str | Path, vehicle: str, bus: BusConfig, duration_s: float | None = None,
-           stop: threading.Event | None = None) -> dict[str, Any]:
-    """Record until ``duration_s`` of wall time passes, ``stop`` is set or a stop signal arrives."""
+           stop: threading.Event | None = None, scene: FlightScene | None = None) -> dict[str, Any]:
+    """Record until ``duration_s`` of wall time passes, ``stop`` is set or a stop signal arrives
+    (with ``scene``: the Foxglove view's channels too)."""
     recorder = McapRecorder(out)
+    recorder.scene = scene
     stop = stop or threading.Event()
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:

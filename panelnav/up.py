@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "uav1", port: int = DEFAULT_PORT,
            seed: int | None = None, status: bool = True, record: bool = True, lockstep: bool = True,
            mavlink: tuple[str | list[str], str] | None = None, secure: str | None = None,
-           stop: threading.Event | None = None) -> dict[str, Any]:
+           stop: threading.Event | None = None, view_port: int | None = None) -> dict[str, Any]:
     """Start the chain, watch it, stop it when the scenario ends; leave the same files as `fly`.
 
     Lockstep by default (the vehicle waits for each answer), so `up` and `fly`
@@ -46,12 +46,13 @@ def run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str = "
     stop = stop or threading.Event()
     with stop_on_signals(stop, "the chain") as received:
         return _run_up(scenario_path, speedup, out, vehicle, port, seed, status, record, lockstep, mavlink,
-                       secure, stop, received)
+                       secure, stop, received, view_port)
 
 
 def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, port: int, seed: int | None,
             status: bool, record: bool, lockstep: bool, mavlink: tuple[str | list[str], str] | None,
-            secure: str | None, stop: threading.Event, received: list[int]) -> dict[str, Any]:
+            secure: str | None, stop: threading.Event, received: list[int],
+            view_port: int | None = None) -> dict[str, Any]:
     from panelnav.flight_io import write_flight
     from panelnav.fly import LOG_COLUMNS, FlightLog, FlightResult, flight_summary, guidance_step_s
     from panelnav.plotting import draw_figures
@@ -63,6 +64,12 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
         raise UserError(f"tcp/127.0.0.1:{port} is in use (another chain?); pick another with --port")
     lockstep = lockstep and mavlink is None  # MAVLink has no lockstep: the aircraft flies on
     chain = ChainProcesses(scenario_path, vehicle, port, speedup, seed, lockstep, mavlink, secure)
+    if view_port is not None:  # `up --view`: `panelnav view` beside the chain, one more bus client
+        from panelnav.view import view_command
+
+        if port_open(view_port):
+            raise UserError(f"127.0.0.1:{view_port} is in use; pick another Foxglove port with --foxglove-port")
+        chain.commands["view"] = view_command(scenario_path, vehicle, port, view_port, secure)
     keys = Keys(vehicle)
     result = FlightResult(sc)
     step_s = guidance_step_s(sc)
@@ -92,6 +99,10 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
 
     out_path = Path(out or f"out/{sc.name}-up")
     recorder = McapRecorder(out_path / "flight.mcap") if record else None
+    if recorder is not None:  # the Foxglove view's channels in the recording too
+        from panelnav.foxglove_scene import scene_for_scenario
+
+        recorder.scene = scene_for_scenario(sc, vehicle)
     wall0 = time.monotonic()
     progress = Progress() if status else None
     processed = 0
@@ -148,6 +159,7 @@ def _run_up(scenario_path: str, speedup: float, out: str | None, vehicle: str, p
     finally:
         if progress is not None:
             progress.finish()
+        chain.stop("view")  # not one of the chain's own roles: stop_all leaves it
         chain.stop_all()
         if recorder is not None:
             recorder.close()
