@@ -28,29 +28,40 @@ def _cmd_field(args: argparse.Namespace) -> int:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
+    import threading
+
+    from bridge.stop_signals import signal_name, stop_on_signals
     from panelnav.flight_io import write_flight
     from panelnav.fly import fly
     from panelnav.plotting import draw_figures
+    from panelnav.progress import Progress
     from panelnav.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     limit = scenario.time_limit_s
+    bar = Progress()
 
     def progress(t: float) -> None:
-        if sys.stderr.isatty():
-            done = int(30 * min(t / limit, 1.0))
-            print(f"\r  [{'#' * done}{'.' * (30 - done)}] t = {t:6.1f} s", end="", file=sys.stderr, flush=True)
+        done = int(30 * min(t / limit, 1.0))
+        bar.update(f"  [{'#' * done}{'.' * (30 - done)}] t = {t:6.1f} s")
 
-    result = fly(scenario, seed=args.seed, progress=progress)
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
-    out = write_flight(result, args.out or f"out/{scenario.name}")
-    columns = {name: result.column(name) for name in ("t_s", "east_m", "north_m", "up_m", "heading_deg",
-                                                       "ref_heading_deg", "vrate_mps", "ref_vrate_mps",
-                                                       "airspeed_mps")}
-    true_boxes = msgspec.to_builtins(scenario.obstacles)
-    draw_figures(columns, true_boxes, scenario.goals, out, scenario.name)
+    stop = threading.Event()
+    with stop_on_signals(stop, "the flight") as received:
+        result = fly(scenario, seed=args.seed, progress=progress, stop=stop)
+        bar.finish()
+        out = write_flight(result, args.out or f"out/{scenario.name}")
+        columns = {name: result.column(name) for name in ("t_s", "east_m", "north_m", "up_m", "heading_deg",
+                                                           "ref_heading_deg", "vrate_mps", "ref_vrate_mps",
+                                                           "airspeed_mps")}
+        true_boxes = msgspec.to_builtins(scenario.obstacles)
+        if result.rows:
+            draw_figures(columns, true_boxes, scenario.goals, out, scenario.name)
     s = result.summary
+    if received:
+        print(f"{scenario.name}: interrupted ({signal_name(received[0])}) at t {s['time_s']:.1f} s"
+              f" over {s['path_length_m']:.0f} m; collisions {s['collisions']}")
+        print(f"  wrote what it flew to {out}/ (summary.json says outcome: interrupted)")
+        return 128 + received[0]
     print(f"{scenario.name}: {'reached the goal' if s['reached_goal'] else 'did NOT reach the goal'}"
           f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
           f" min clearance {s['min_clearance_m']} m, min airspeed {s['min_airspeed_mps']:.1f} m/s"
@@ -65,7 +76,13 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 def _cmd_record(args: argparse.Namespace) -> int:
     from panelnav.record import record
 
-    r = record(args.out, args.vehicle, _bus(args, "recorder"), args.duration)
+    scene = None
+    if args.scenario:  # the Foxglove view's channels too (panelnav.foxglove_scene)
+        from panelnav.foxglove_scene import scene_for_scenario
+        from panelnav.scenario import load_scenario
+
+        scene = scene_for_scenario(load_scenario(args.scenario), args.vehicle)
+    r = record(args.out, args.vehicle, _bus(args, "recorder"), args.duration, scene=scene)
     print(f"recorded {r['messages']} messages ({r['rejected']} rejected) to {r['out']}")
     return 0
 
@@ -79,7 +96,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from panelnav.scenario import load_scenario
 
     if str(args.log).endswith(".mcap"):
-        columns = read_mcap_columns(args.log)
+        notes: list[str] = []
+        columns = read_mcap_columns(args.log, notes)
+        for note in notes:
+            print(f"panelnav plot: {note}", file=sys.stderr)
     else:
         columns, _, _ = read_flight(args.log)
     folder = Path(args.log) if Path(args.log).is_dir() else Path(args.log).parent
@@ -140,6 +160,12 @@ def _cmd_gs(args: argparse.Namespace) -> int:
                 payload[key] = value
     if verb == "goal":
         payload = {"east_m": args.east, "north_m": args.north, "up_m": args.up}
+    if verb == "ack" and args.kind:
+        payload = {"kind": args.kind}
+    if verb == "watch":
+        from panelnav.gs_watch import watch
+
+        return watch(args.vehicle, args.port, args.connect, args.secure, args.duration)
     reply = gs_request(verb, payload, args.vehicle, args.port, args.timeout, args.connect, args.secure)
     if not reply.get("ok"):
         raise UserError(f"ground station refused: {reply.get('error', 'no reason given')}")
@@ -219,20 +245,15 @@ def _bus(args: argparse.Namespace, role: str):
 def _format_gs(verb: str, reply: dict) -> str:
     if verb != "status":
         return " ".join(f"{k}: {v}" for k, v in reply.items() if k != "ok")
-    lines = [f"mode {reply['mode']}" + ("  (HOLDING: planner lost)" if reply.get("holding") else "")
-             + (f"  (EMERGENCY since t {reply['emergency']['since_t_s']} s: {reply['emergency']['detail']})"
-                if reply.get("emergency") else "")]
-    lines.append("links: " + ", ".join(f"{k} {v}" for k, v in reply["links"].items()))
-    if reply.get("vehicle"):
-        v = reply["vehicle"]
-        lines.append(f"vehicle t {v['t_s']} s  position {v['position_m']}  altitude {v['altitude_m']} m"
-                     f"  airspeed {v['airspeed_mps']} m/s  heading {v['heading_deg']} deg")
-    if reply.get("last_command"):
-        c = reply["last_command"]
-        lines.append(f"last command ({c['source']}): heading {c['heading_deg']} deg, vrate {c['vrate_mps']} m/s,"
-                     f" airspeed {c['airspeed_mps']} m/s at t {c['t_s']} s")
-    lines.append("alarms: " + ("; ".join(reply["alarms"]) if reply["alarms"] else "none"))
-    return "\n".join(lines)
+    from panelnav.gs_watch import status_lines
+
+    return "\n".join(status_lines(reply))
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from panelnav.view import run_view
+
+    return run_view(args.scenario, args.vehicle, args.port, args.foxglove_port, _bus(args, "recorder"), args.home)
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
@@ -241,11 +262,18 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     s = run_up(args.scenario, args.speedup, args.out, args.vehicle, args.port, args.seed,
-               lockstep=not args.free_run, secure=args.secure)
+               status=True, lockstep=not args.free_run, secure=args.secure,
+               view_port=args.foxglove_port if args.view else None)
     outcome = "reached the goal" if s["reached_goal"] else "did NOT reach the goal"
+    if s["outcome"] == "interrupted":
+        outcome = f"interrupted ({s.get('signal', 'stopped')})"
     print(f"{s['scenario']} (up, x{args.speedup:g}): {outcome}"
-          f" in {s['time_s']:.1f} s over {s['path_length_m']:.0f} m; collisions {s['collisions']},"
-          f" min clearance {s['min_clearance_m']} m; wrote {s['out']}")
+          f" {'at' if s['outcome'] == 'interrupted' else 'in'} {s['time_s']:.1f} s over {s['path_length_m']:.0f} m;"
+          f" collisions {s['collisions']}, min clearance {s['min_clearance_m']} m; wrote {s['out']}")
+    if "signal" in s:
+        import signal
+
+        return 128 + int(signal.Signals[s["signal"]])
     return 0
 
 
@@ -280,9 +308,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if value is not None and value < (0 if name == "ablation_n" else 1):
             raise UserError(f"--{name.replace('_', '-')} must be at least {0 if name == 'ablation_n' else 1}")
 
+    from panelnav.progress import Progress
+
+    bar = Progress()
+
     def progress(done: int, total: int) -> None:
-        if done % 10 == 0 or done == total:
-            print(f"\r  {done}/{total} flights", end="", file=sys.stderr, flush=True)
+        bar.update(f"  {done}/{total} flights", force=done == total)
 
     variants = None
     if args.variants is not None:
@@ -292,7 +323,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             raise UserError(f"--variants: unknown {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
     summary = evaluate(args.n, args.seed, args.workers, args.out, args.ablation_n, args.base or DEFAULT_BASE,
                        progress=progress, variants=variants)
-    print(file=sys.stderr)
+    bar.finish()
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
 
@@ -327,9 +358,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from panelnav.logs import LEVELS
+
     parser = argparse.ArgumentParser(
         prog="panelnav", description="Panel-method obstacle avoidance for fixed-wing UAVs."
     )
+    parser.add_argument("--log-level", type=str.lower, choices=LEVELS, default=None,
+                        help="what goes to stderr (default info for the chain's processes, record and up, "
+                             "warning for one-shot commands; or $PANELNAV_LOG_LEVEL)")
+    parser.add_argument("--log-json", action="store_true", default=None,
+                        help="log one JSON object per line (or PANELNAV_LOG_JSON=1)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("field", help="solve the potential field of a scenario and print it")
@@ -346,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("record", help="record every bus message of a vehicle to an MCAP file (Foxglove opens it)")
     p.add_argument("--out", required=True, help="MCAP file to write")
     p.add_argument("--duration", type=float, default=None, help="seconds of wall time (default: until Ctrl-C)")
+    p.add_argument("--scenario", help="also record the Foxglove view's channels (3D scene, map, references) "
+                                      "for this scenario's flight")
     _bus_args(p)
     p.set_defaults(func=_cmd_record)
 
@@ -421,6 +461,11 @@ def build_parser() -> argparse.ArgumentParser:
         if verb == "goal":
             for name in ("east", "north", "up"):
                 v.add_argument(name, type=float, help="metres (local ENU)")
+        if verb == "ack":
+            v.add_argument("--kind", help="the alarm to acknowledge (default: every acknowledgeable one)")
+    v = verbs.add_parser("watch", help="live view: mode, position, reference vs actual, boxes, alarms, events")
+    _bus_args(v)
+    v.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
 
     p = sub.add_parser("up", help="start vehicle, planner and gs as processes, watch, stop, write the flight")
     p.add_argument("scenario")
@@ -433,7 +478,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=7447)
     p.add_argument("--secure", metavar="DIR", help="the whole chain on mutual TLS with access rules "
                                                    "(certificates from `panelnav certs DIR`)")
+    p.add_argument("--view", action="store_true",
+                   help="also start `panelnav view`: the flight live in Foxglove on ws://127.0.0.1:FOXGLOVE_PORT")
+    p.add_argument("--foxglove-port", type=int, default=8765, help="the view's WebSocket port (default 8765)")
     p.set_defaults(func=_cmd_up)
+
+    p = sub.add_parser("view", help="serve the flight live to Foxglove (WebSocket on 127.0.0.1; a bus client)")
+    p.add_argument("--scenario", help="scenario (map home, true obstacles, goals, wingspan) of a simulated flight")
+    p.add_argument("--home", help="LAT,LON,ALT of the ENU origin (default: the scenario's, else SITL's CMAC)")
+    p.add_argument("--foxglove-port", type=int, default=8765,
+                   help="WebSocket port on 127.0.0.1 (default 8765, Foxglove's; 0: any free one)")
+    _bus_args(p)
+    p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("router", help="run a Zenoh router (what zenohd is) for a chain across containers or hosts")
     p.add_argument("--port", type=int, default=7447, help="listen on 127.0.0.1:PORT (default 7447)")
@@ -475,14 +531,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+LONG_RUNNING = ("vehicle", "planner", "gs", "sensor", "bridge", "record", "up", "view", "router")
+"""Commands that run until stopped or done: they log at info by default (one-shot ones at warning)."""
+
+
+def _process_name(args: argparse.Namespace) -> str:
+    """How log lines name this process: the command, or ``gs status`` for a verb."""
+    verb = getattr(args, "gs_command", None) or getattr(args, "bridge_command", None)
+    return f"{args.command} {verb}" if verb else args.command
+
+
+def _setup(args: argparse.Namespace) -> None:
+    """Logging, stop signals and (for a child of `up`) following the parent, before any work."""
+    import os
+
+    from bridge.stop_signals import install_early_exit
+    from panelnav.logs import default_json, default_level, setup_logging
+    from panelnav.parent_death import follow_parent
+
+    long_running = args.command in LONG_RUNNING and _process_name(args) == args.command
+    level = args.log_level or (default_level() if long_running or "PANELNAV_LOG_LEVEL" in os.environ
+                               else "warning")
+    setup_logging(_process_name(args), level, default_json() if args.log_json is None else args.log_json)
+    install_early_exit()
+    follow_parent()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from bridge.bus import BusOpenError
+    from bridge.stop_signals import StopRequested
     from planner.errors import FieldError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _setup(args)
         return int(args.func(args))
+    except StopRequested as exc:  # a signal before (or after) the part that stops cleanly
+        import logging
+
+        logging.getLogger("panelnav.cli").warning("stopped by %s", exc)
+        return exc.exit_status
     except (UserError, BusOpenError) as exc:
         print(f"panelnav: error: {exc}", file=sys.stderr)
         return 2

@@ -5,11 +5,10 @@ profile runs it; a chain across hosts may too. It routes and holds no role."""
 from __future__ import annotations
 
 import logging
-import signal
-import sys
 import threading
 
 from bridge.bus import BusConfig, open_session
+from bridge.stop_signals import stop_on_signals
 
 __all__ = ["run_router"]
 
@@ -21,14 +20,10 @@ def run_router(config: BusConfig, stop: threading.Event | None = None) -> int:
     routers it is told to connect to) until SIGTERM, SIGINT or SIGHUP, or
     until ``stop`` is set."""
     stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
-            signal.signal(sig, lambda *_: stop.set())
-    with open_session(config, stop=stop):
+    with stop_on_signals(stop, "the router"), open_session(config, stop=stop):
         where = ", ".join(config.listen) + (f"; linked to {', '.join(config.connect)}" if config.connect else "")
-        log.info("router on %s", where)
-        print(f"panelnav router: routing on {where}", file=sys.stderr, flush=True)
+        log.info("routing on %s", where)
         while not stop.wait(1.0):
             pass
-    print("panelnav router: stopped", file=sys.stderr, flush=True)
+    log.info("stopped")
     return 0

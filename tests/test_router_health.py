@@ -50,7 +50,7 @@ def test_a_vehicle_behind_the_router_is_healthy_through_it_until_the_router_goes
         assert ok.stdout.startswith(f"healthy: vehicle of uav1 is on the bus at tcp/127.0.0.1:{port}")
         router.send_signal(signal.SIGTERM)
         assert router.wait(15) == 0
-        assert "routing on tcp/127.0.0.1:" in router.stderr.read()
+        assert "routing on tcp/127.0.0.1:" in router.stderr.read()  # its log line
         gone = health(vehicle.pid, 2.0)
         assert gone.returncode == 1 and gone.stdout.startswith("unhealthy: vehicle:")
     finally:
