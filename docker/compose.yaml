@@ -69,7 +69,7 @@ services:
         aliases: [vehicle]  # the bus host keeps its name: planner and gs connect unchanged
     ports:
       - "127.0.0.1:${PANELNAV_HOST_PORT:-7447}:7447"
-      - "14550:14550/udp"  # the autopilot (or MAVProxy --out) sends here; for serial add `devices:`
+      - "127.0.0.1:14550:14550/udp"  # the autopilot (or MAVProxy --out) sends here (loopback; widen it for a radio on another host); for serial add `devices:`
 
   sensor:
     <<: *panelnav

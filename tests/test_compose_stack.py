@@ -327,3 +327,8 @@ def test_the_stack_flies_paper_1_and_answers_the_host(docker_env, image, router,
         (tmp_path / "compose.log").write_text(logs.stdout + logs.stderr)
         run([*stack, "down", "--volumes", "--remove-orphans", "--timeout", "10"], env, 120, check=False)
     assert containers(env) == [] and networks(env) == []
+    # `docker compose logs` tells the flight's story: each process's start, its peers, the pilot's takeover
+    story = logs.stdout
+    for role in ("vehicle", "planner", "gs"):
+        assert f"started: role {role}, vehicle uav1" in story, role
+    assert "peer up: planner" in story and "clock started" in story and "takeover" in story, story[-3000:]
