@@ -379,8 +379,8 @@ class BridgeService(Service):
             self._in_control = False
             self._ramp.reset()
             self._event("pilot_mode_change", f"autopilot went {self.mode_name(previous)} -> {self.mode_name(mode)} "
-                        "from its side: not commanding until GUIDED is selected there or `panelnav bridge engage`",
-                        "alarm")
+                        f"from its side: not commanding until {self.mode_name(commanding)} is selected there or "
+                        "`panelnav bridge engage`", "alarm")
         else:
             self._event("mode", f"autopilot mode {self.mode_name(previous)} -> {self.mode_name(mode)}")
 
