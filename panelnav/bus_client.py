@@ -40,7 +40,7 @@ def _query(key: str, args: dict[str, Any], port: int, timeout_s: float, connect:
     # process, so a hung one (SIGSTOP) cannot hold up its closing
     config = BusConfig(mode="client", connect=(endpoint,), secure_dir=secure, role=role)
     try:
-        with open_session(config) as session:
+        with open_session(config, wait_s=timeout_s) as session:  # a host that never answers: within the timeout
             deadline = time.monotonic() + timeout_s
             while time.monotonic() < deadline:
                 replies = list(session.get(key, payload=json.dumps(args).encode(),

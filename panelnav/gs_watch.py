@@ -144,7 +144,7 @@ def watch(vehicle: str, port: int, connect: str | None = None, secure: str | Non
     config = BusConfig(mode="client", connect=(endpoint,), secure_dir=secure, role="pilot")
     end = math.inf if duration_s is None else time.monotonic() + duration_s
     try:
-        with open_session(config) as session:
+        with open_session(config, wait_s=10.0) as session:
             subs = [Subscriber(session, key, kind, tele.put, vehicle) for key, kind in (
                 (keys.state, State), (keys.guidance, Guidance), (keys.command, Command), (keys.map, KnownBoxes),
                 (keys.events, Event))]
