@@ -76,7 +76,7 @@ class Detections(Header, tag="detections"):
     elevation_min_rad: float
     elevation_max_rad: float
     azimuth_min_rad: float
-    resolution_rad: Annotated[float, msgspec.Meta(gt=0.0)]
+    resolution_rad: Annotated[float, msgspec.Meta(gt=0.0, le=math.pi / 6)]
 
 
 class Guidance(Header, tag="guidance"):
@@ -187,9 +187,24 @@ def _check(message: Message) -> None:
         if not _finite(value):
             raise MessageError(f"{type(message).__name__}.{name} is not finite")
     if isinstance(message, Detections):
-        n = len(message.range_m)
-        if not (len(message.azimuth_rad) == len(message.elevation_rad) == len(message.points_m) == n):
-            raise MessageError("Detections: per-hit lists differ in length")
+        _check_scan(message)
+
+
+def _check_scan(m: Detections) -> None:
+    """A scan's geometry must hold together: the map indexes its beams by it."""
+    n = len(m.range_m)
+    if not (len(m.azimuth_rad) == len(m.elevation_rad) == len(m.points_m) == n):
+        raise MessageError("Detections: per-hit lists differ in length")
+    if not (-math.pi / 2 <= m.elevation_min_rad < m.elevation_max_rad <= math.pi / 2
+            and -math.pi <= m.azimuth_min_rad <= 0.0):
+        raise MessageError("Detections: the fan's limits are not a fan (elevation within ±90°, min < max; "
+                           "azimuth_min within [-180°, 0])")
+    if n:
+        slack = m.resolution_rad
+        az, el = np.asarray(m.azimuth_rad), np.asarray(m.elevation_rad)
+        if (az.min() < m.azimuth_min_rad - slack or az.max() > math.pi or el.min() < m.elevation_min_rad - slack
+                or el.max() > m.elevation_max_rad + slack):
+            raise MessageError("Detections: a hit's beam lies outside the fan it claims")
 
 
 def _finite(value: object) -> bool:

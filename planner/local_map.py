@@ -255,6 +255,13 @@ def _upper_beam_range(scan: Scan) -> FloatArray:
     key_el = np.rint((scan.elevation_rad - scan.elevation_min_rad) / res).astype(np.int64)
     if key_az.size == 0:
         return np.empty(0)
-    grid = np.full((int(key_az.max()) + 1, int(key_el.max()) + 2), math.inf)
-    grid[key_az, key_el] = scan.range_m
-    return grid[key_az, key_el + 1]
+    # sparse: one key per beam, memory O(hits) whatever the fan's geometry says;
+    # of hits on one beam the last counts (as a dense grid written in order would)
+    key = (key_az - key_az.min()) * (int(key_el.max() - key_el.min()) + 2) + (key_el - key_el.min())
+    order = np.argsort(key, kind="stable")
+    sorted_key, sorted_range = key[order], scan.range_m[order]
+    above = np.searchsorted(sorted_key, key + 1, side="right") - 1
+    found = (above >= 0) & (sorted_key[np.maximum(above, 0)] == key + 1)
+    out = np.full(key.shape, math.inf)
+    out[found] = sorted_range[above[found]]
+    return out

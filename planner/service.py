@@ -49,6 +49,7 @@ class PlannerService(Service):
         self._scan_arrived = threading.Condition(self._lock)
         self._newest_scan_t = -1.0
         self.scan_waits_timed_out = 0
+        self.scans_rejected = 0
         self._wake = threading.Event()
         self._state: State | None = None
         self._scans: collections.deque[Detections] = collections.deque(maxlen=8)
@@ -124,7 +125,7 @@ class PlannerService(Service):
         if goal is not None:
             self.planner.set_goals([goal.position_m])
         for scan in early:
-            self.planner.on_scan(Scan.from_message(scan))
+            self._fold_in(scan)
         # a vehicle whose clock stands still is waiting for an answer (before its
         # start, or in lockstep): answer again now and then, in case the first
         # one found no ground station listening yet
@@ -141,10 +142,19 @@ class PlannerService(Service):
         if self.lockstep:
             return not self.stopping.is_set()
         for scan in scans:
-            self.planner.on_scan(Scan.from_message(scan))
+            self._fold_in(scan)
         if scans and self._last_position is not None:
             self.planner.refresh(self._last_position)
         return not self.stopping.is_set()
+
+    def _fold_in(self, m: Detections) -> None:
+        """One scan into the map. A scan that decodes but the map cannot take
+        is counted and dropped: a running planner never dies of a message."""
+        try:
+            self.planner.on_scan(Scan.from_message(m))
+        except Exception:  # whatever it was, it came from the bus; the map stays as it was
+            self.scans_rejected += 1
+            self.log.exception("scan at t=%.2f dropped: the map could not take it", m.t)
 
     def _await_scan(self, state: State) -> None:
         """Lockstep: the scan sent just before ``state`` may still be decoding on

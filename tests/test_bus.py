@@ -136,3 +136,25 @@ def test_liveliness_token_appears_and_disappears():
         assert wait_for(lambda: any(k.endswith("planner") and "PUT" in kind for k, kind in seen))
         token.undeclare()
         assert wait_for(lambda: any("DELETE" in kind for _, kind in seen))
+
+
+def _scan(**kw) -> Detections:
+    base = {"vehicle": "uav1", "seq": 4, "t": 3.0, "origin_m": [0, 0, 100], "heading_rad": 0.0,
+            "azimuth_rad": [0.1], "elevation_rad": [0.0], "range_m": [120.0], "points_m": [[12.0, 119.0, 100.0]],
+            "max_range_m": 300.0, "elevation_min_rad": -0.78, "elevation_max_rad": 0.78, "azimuth_min_rad": -0.52,
+            "resolution_rad": 0.035}
+    base.update(kw)
+    return Detections(**base)
+
+
+@pytest.mark.parametrize("bad", [
+    {"resolution_rad": 1.0},  # coarser than any fan
+    {"elevation_min_rad": 0.5, "elevation_max_rad": 0.4},  # not a fan
+    {"azimuth_min_rad": 0.3},
+    {"azimuth_rad": [-1.5]},  # a hit outside the fan it claims
+    {"elevation_rad": [1.2]},
+])
+def test_a_scan_whose_geometry_does_not_hold_together_is_rejected(bad):
+    with pytest.raises(MessageError):
+        encode(_scan(**bad))
+    assert decode(encode(_scan()), Detections) == _scan()

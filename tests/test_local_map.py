@@ -117,3 +117,26 @@ def test_seen_top_gives_a_height_just_above_the_real_one():
     low = Box((0.0, -250.0), (200.0, 40.0), 120.0)  # below the aircraft: its top is in view
     (box,) = approach([low], "sensor_top", 100.0).boxes()
     assert 120.0 <= box.height <= 120.0 + 300.0 * math.tan(math.radians(2.0)) + 1e-6
+
+
+def test_the_beam_above_each_hit_is_found_as_a_beam_by_beam_lookup_finds_it(rng):
+    """`_upper_beam_range` against the plain route: a dict from (azimuth, elevation)
+    beam to range, the last hit of a beam winning, on random fans with repeated beams."""
+    import math as m
+    from types import SimpleNamespace
+
+    from planner.local_map import _upper_beam_range
+
+    for _ in range(20):
+        res = rng.uniform(0.01, 0.1)
+        az_min, el_min = -rng.uniform(0.2, 0.6), -rng.uniform(0.2, 0.8)
+        n = int(rng.integers(1, 200))
+        i, j = rng.integers(0, 12, n), rng.integers(0, 12, n)
+        ranges = rng.uniform(1.0, 300.0, n)
+        scan = SimpleNamespace(azimuth_rad=az_min + i * res, elevation_rad=el_min + j * res, range_m=ranges,
+                               azimuth_min_rad=az_min, elevation_min_rad=el_min, resolution_rad=res)
+        beams = {}
+        for a, e, r in zip(i, j, ranges, strict=True):
+            beams[(a, e)] = r
+        expected = [beams.get((a, e + 1), m.inf) for a, e in zip(i, j, strict=True)]
+        np.testing.assert_array_equal(_upper_beam_range(scan), expected)
