@@ -14,7 +14,7 @@ from bridge.keys import Keys
 from panelnav.errors import UserError
 from panelnav.supervisor import port_open
 
-__all__ = ["bridge_request", "gs_request"]
+__all__ = ["bridge_request", "gs_request", "pilot_client"]
 
 def gs_request(verb: str, args: dict[str, Any], vehicle: str, port: int, timeout_s: float = 3.0,
                connect: str | None = None, secure: str | None = None, role: str = "pilot") -> dict[str, Any]:
@@ -31,14 +31,22 @@ def bridge_request(verb: str, vehicle: str, port: int, timeout_s: float = 3.0,
                   "pilot")
 
 
-def _query(key: str, args: dict[str, Any], port: int, timeout_s: float, connect: str | None, who: str,
-           vehicle: str, secure: str | None = None, role: str = "pilot") -> dict[str, Any]:
+def pilot_client(port: int, connect: str | None = None, secure: str | None = None,
+                 role: str = "pilot") -> BusConfig:
+    """The bus configuration of a short-lived CLI client (the `gs` and `bridge`
+    verbs, `gs watch`); a clear UserError when no chain listens on the default
+    endpoint. A client talks through the host it connects to and links to no
+    other process, so a hung one (SIGSTOP) cannot hold up its closing."""
     endpoint = connect or f"tcp/127.0.0.1:{port}"
     if not connect and not port_open(port):
         raise UserError(f"no chain is running: nothing listens on {endpoint} (start one with `panelnav up`)")
-    # a client: it talks through the host it connects to and links to no other
-    # process, so a hung one (SIGSTOP) cannot hold up its closing
-    config = BusConfig(mode="client", connect=(endpoint,), secure_dir=secure, role=role)
+    return BusConfig(mode="client", connect=(endpoint,), secure_dir=secure, role=role)
+
+
+def _query(key: str, args: dict[str, Any], port: int, timeout_s: float, connect: str | None, who: str,
+           vehicle: str, secure: str | None = None, role: str = "pilot") -> dict[str, Any]:
+    config = pilot_client(port, connect, secure, role)
+    endpoint = config.connect[0]
     try:
         with open_session(config, wait_s=timeout_s) as session:  # a host that never answers: within the timeout
             deadline = time.monotonic() + timeout_s

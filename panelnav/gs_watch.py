@@ -25,11 +25,11 @@ from typing import Any
 
 import zenoh
 
-from bridge.bus import BusConfig, Subscriber, open_session
+from bridge.bus import Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Event, Guidance, KnownBoxes, State
+from panelnav.bus_client import pilot_client
 from panelnav.errors import UserError
-from panelnav.supervisor import port_open
 
 __all__ = ["Telemetry", "status_lines", "watch"]
 
@@ -134,14 +134,12 @@ class Telemetry:
 def watch(vehicle: str, port: int, connect: str | None = None, secure: str | None = None,
           duration_s: float | None = None) -> int:
     """Run the live view until Ctrl-C or ``duration_s``; 0 on a clean end."""
-    endpoint = connect or f"tcp/127.0.0.1:{port}"
-    if not connect and not port_open(port):
-        raise UserError(f"no chain is running: nothing listens on {endpoint} (start one with `panelnav up`)")
     if duration_s is not None and not duration_s > 0:
         raise UserError(f"--duration must be > 0, got {duration_s}")
+    config = pilot_client(port, connect, secure)
+    endpoint = config.connect[0]
     keys = Keys(vehicle)
     tele = Telemetry()
-    config = BusConfig(mode="client", connect=(endpoint,), secure_dir=secure, role="pilot")
     end = math.inf if duration_s is None else time.monotonic() + duration_s
     try:
         with open_session(config, wait_s=10.0) as session:

@@ -68,6 +68,21 @@ def _start_up(tmp_path: Path, port: int, *global_args: str) -> tuple[subprocess.
     return proc, err
 
 
+@contextlib.contextmanager
+def _up_with_children(tmp_path: Path, port: int, *global_args: str):
+    """`up` started, and its three children seen: ``(proc, err, children)``;
+    every one of them killed by PID after, whatever the test did."""
+    proc, err = _start_up(tmp_path, port, *global_args)
+    children: list[int] = []
+    try:
+        assert wait_for(lambda: len(_children(proc.pid)) == 3, 60.0), _text(err)
+        children = _children(proc.pid)
+        yield proc, err, children
+    finally:
+        _kill([proc.pid, *children])
+        proc.wait(10)
+
+
 def _flying(err: Path) -> bool:
     """`up`'s progress shows the planner's commands reaching the vehicle."""
     return "cmd planner" in _text(err)
@@ -119,11 +134,7 @@ def test_sigterm_to_up_mid_flight_stops_the_chain_and_writes_the_flight(tmp_path
 def test_sigkill_to_up_leaves_no_orphan(tmp_path):
     """`up` killed outright cannot stop its children: they stop themselves (parent-death signal)."""
     port = free_port()
-    proc, err = _start_up(tmp_path, port)
-    children: list[int] = []
-    try:
-        assert wait_for(lambda: len(_children(proc.pid)) == 3, 60.0), _text(err)
-        children = _children(proc.pid)
+    with _up_with_children(tmp_path, port) as (proc, err, children):
         assert wait_for(lambda: all(f"started: role {r}" in _text(err) for r in CHAIN_ROLES), 120.0), _text(err)
         proc.kill()
         proc.wait(10)
@@ -133,9 +144,6 @@ def test_sigkill_to_up_leaves_no_orphan(tmp_path):
         text = _text(err)
         for role in CHAIN_ROLES:  # a clean stop, not a kill
             assert f"{role}[" in text and f"stopped: role {role} (SIGTERM)" in text, role
-    finally:
-        _kill([proc.pid, *children])
-        proc.wait(10)
 
 
 def _vehicle_t(port: int) -> float:
@@ -293,20 +301,13 @@ def test_progress_off_a_terminal_is_one_line_every_few_seconds(tmp_path):
 def test_up_whose_planner_dies_still_writes_the_flight_so_far(tmp_path):
     """A chain process gone (SIGKILL): `up` stops the rest, writes what it has, exits with one error line."""
     port = free_port()
-    proc, err = _start_up(tmp_path, port)
-    children: list[int] = []
-    try:
-        assert wait_for(lambda: len(_children(proc.pid)) == 3, 60.0), _text(err)
-        children = _children(proc.pid)
+    with _up_with_children(tmp_path, port) as (proc, err, children):
         assert wait_for(lambda: _flying(err), 120.0), _text(err)
         planner = next(pid for pid in children if b" planner " in Path(f"/proc/{pid}/cmdline").read_bytes()
                        .replace(b"\0", b" "))
         os.kill(planner, signal.SIGKILL)
         assert proc.wait(60) == 2, _text(err)
         assert not [pid for pid in children if _alive(pid)]
-    finally:
-        _kill([proc.pid, *children])
-        proc.wait(10)
     errors = [line for line in _text(err).splitlines() if line.startswith("panelnav: error:")]
     assert len(errors) == 1 and "planner" in errors[0] and "wrote the flight so far" in errors[0]
     summary = json.loads((tmp_path / "up" / "summary.json").read_text())

@@ -67,8 +67,8 @@ def test_a_mode_change_on_the_px4_side_stops_the_bridge_within_a_second_and_is_a
     assert event.level == "alarm" and stopped_wall - sent_wall <= 1.0
     time.sleep(0.5)  # commands already on the wire land
     before = _sent(chain)
-    time.sleep(3.0)  # the bridge sends nothing that would undo the pilot's choice
-    assert _sent(chain) == before
+    # for 3 s the bridge sends nothing that would undo the pilot's choice (checked as it goes: fails at the first)
+    assert not wait_for(lambda: _sent(chain) != before, 3.0)
     assert wait_for(lambda: any(a["kind"] == "pilot_mode_change" for a in
                                 gs_request("status", {}, "uav1", chain.port)["alarms"]), 5.0)
 
