@@ -61,7 +61,9 @@ def connect_when_up(port: int, proc: subprocess.Popen, timeout_s: float) -> Clie
     """The first WebSocket connection the view accepts, within ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while True:
-        assert proc.poll() is None, f"`up` exited ({proc.returncode}) before the view served"
+        if proc.poll() is not None:  # it has exited: its stderr, if piped, is complete
+            why = proc.stderr.read() if proc.stderr is not None else ""
+            raise AssertionError(f"exited ({proc.returncode}) before the view served: {why[-2000:]}")
         try:
             return connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, proxy=None, open_timeout=2.0,
                            max_size=None)
@@ -170,11 +172,12 @@ def test_view_alone_forwards_the_bus_and_record_with_a_scenario_writes_the_scene
     --scenario` writes the view's channels with their well-known schemas."""
     from panelnav.chain import ChainProcesses
 
-    zenoh_port, view_port = free_port(), free_port()
+    zenoh_port = free_port()
     chain = ChainProcesses(PAPER_1, "uav1", zenoh_port, speedup=2.0, seed=None)
     view = None
     try:
         chain.start_all(timeout_s=60.0)
+        view_port = free_port()  # chosen after the chain's own connections took their ephemeral ports
         view = subprocess.Popen([sys.executable, "-m", "panelnav.cli", "view", "--scenario", PAPER_1,
                                  "--port", str(zenoh_port), "--foxglove-port", str(view_port)],
                                 stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -206,6 +209,8 @@ def test_view_alone_forwards_the_bus_and_record_with_a_scenario_writes_the_scene
     finally:
         if view is not None:
             stop_process(view)
+            if view.stderr is not None:
+                view.stderr.close()
         chain.stop_all()
 
     from mcap.reader import make_reader
