@@ -28,11 +28,14 @@ import numpy as np
 
 from bridge.bus import BusConfig, Publisher, Subscriber, open_session
 from bridge.keys import Keys
-from bridge.messages import Command, Guidance, State
+from bridge.messages import Command, Guidance, KnownBoxes, State
 from panelnav.supervisor import ChainProcesses, stop_process, wait_port
 from sim_vehicle.simulation import DT_S
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-1.yaml"
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "paper-2.yaml"
+MAX_BENCH_S = 1800.0
+"""Wall seconds `bench chain` runs at most when no ``--duration`` is given."""
+MAX_FLIGHTS = 20
 
 
 def free_port() -> int:
@@ -49,15 +52,28 @@ def latency_stats(samples: list[float]) -> dict[str, float]:
             "max_ms": float(a.max())}
 
 
-def run_chain_bench(duration_s: float = 20.0, scenario: str | None = None) -> dict[str, Any]:
-    port = free_port()
-    chain = ChainProcesses(str(scenario or DEFAULT_SCENARIO), "uav1", port, speedup=1.0, seed=None)
+def run_chain_bench(duration_s: float | None = None, scenario: str | None = None, samples: int = 3000,
+                    speedup: float = 10.0) -> dict[str, Any]:
+    """Fly the scenario through the three processes (free running, at ``speedup``)
+    until ``samples`` state → command latencies are taken, or ``duration_s`` of
+    wall time (default: as long as the samples take, at most 30 min) has passed.
+
+    Only samples taken while the mission is in progress count (the map is still
+    changing); when a flight completes the chain is stopped and the scenario
+    flown again on a new port. At ×10 guidance comes at 100 per wall second and
+    scans at 100 per wall second, each folded into the map and re-solved: the
+    planner's load is ten times that of real time, so the tail is a harsh one."""
+    budget = duration_s if duration_s is not None else MAX_BENCH_S
     keys = Keys("uav1")
     lock = threading.Lock()
     state_at: dict[float, float] = {}
     to_guidance: list[float] = []
     to_command: list[float] = []
-    counts = {"state": 0, "guidance": 0, "command": 0}
+    counts = {"state": 0, "guidance": 0, "command": 0, "map_changes": 0}
+    flights = 0
+    boxes_seen: list[tuple] = [()]
+    done = threading.Event()
+    complete = threading.Event()
 
     def on_state(m: State) -> None:
         with lock:
@@ -68,32 +84,60 @@ def run_chain_bench(duration_s: float = 20.0, scenario: str | None = None) -> di
         now = time.monotonic()
         with lock:
             counts["guidance"] += 1
-            if m.t in state_at:
+            if m.complete:
+                complete.set()
+            elif m.t in state_at:
                 to_guidance.append(now - state_at[m.t])
 
     def on_command(m: Command) -> None:
         now = time.monotonic()
         with lock:
             counts["command"] += 1
-            if m.source == "planner" and m.t in state_at:
+            if m.source == "planner" and m.t in state_at and not complete.is_set():
                 to_command.append(now - state_at[m.t])
+                if len(to_command) >= samples:
+                    done.set()
 
-    chain.start_all(timeout_s=60.0)
-    try:
-        with open_session(BusConfig.embedded_connector(port)) as session:
-            subs = [Subscriber(session, keys.state, State, on_state, "uav1"),
-                    Subscriber(session, keys.guidance, Guidance, on_guidance, "uav1"),
-                    Subscriber(session, keys.command, Command, on_command, "uav1")]
-            time.sleep(duration_s)
-            for s in subs:
-                s.undeclare()
-    finally:
-        chain.stop_all()
+    def on_map(m: KnownBoxes) -> None:
+        key = tuple((tuple(b.center_m), tuple(b.size_m), b.height_m, b.yaw_deg) for b in m.boxes)
+        with lock:
+            if key != boxes_seen[0]:
+                boxes_seen[0] = key
+                counts["map_changes"] += 1
+
+    started = time.monotonic()
+    wall_sampling = 0.0
+    while not done.is_set() and time.monotonic() - started < budget and flights < MAX_FLIGHTS:
+        flights += 1
+        complete.clear()
+        with lock:
+            state_at.clear()
+            boxes_seen[0] = ()
+        port = free_port()
+        chain = ChainProcesses(str(scenario or DEFAULT_SCENARIO), "uav1", port, speedup=speedup, seed=None)
+        chain.start_all(timeout_s=60.0)
+        try:
+            with open_session(BusConfig.embedded_connector(port)) as session:
+                subs = [Subscriber(session, keys.state, State, on_state, "uav1"),
+                        Subscriber(session, keys.guidance, Guidance, on_guidance, "uav1"),
+                        Subscriber(session, keys.command, Command, on_command, "uav1"),
+                        Subscriber(session, keys.map, KnownBoxes, on_map, "uav1")]
+                t0 = time.monotonic()
+                while not (done.is_set() or complete.is_set()) and time.monotonic() - started < budget:
+                    done.wait(0.1)
+                    if any(p.poll() is not None for p in chain.procs.values()):
+                        break  # a process ended (the vehicle's time limit): this flight is over
+                wall_sampling += time.monotonic() - t0
+                for s in subs:
+                    s.undeclare()
+        finally:
+            chain.stop_all()
     baseline = _bus_round_trip()
-    return {"duration_s": duration_s, "state_to_guidance": latency_stats(to_guidance),
-            "state_to_command": latency_stats(to_command), "bus_one_hop": baseline,
-            "rates_hz": {k: v / duration_s for k, v in counts.items()},
-            "saturation": saturation(min(5.0, duration_s), scenario)}
+    return {"duration_s": wall_sampling, "speedup": speedup, "flights": flights,
+            "state_to_guidance": latency_stats(to_guidance), "state_to_command": latency_stats(to_command),
+            "bus_one_hop": baseline, "map_changes": counts["map_changes"],
+            "rates_hz": {k: counts[k] / max(wall_sampling, 1e-9) for k in ("state", "guidance", "command")},
+            "saturation": saturation(5.0, scenario)}
 
 
 def saturation(duration_s: float = 5.0, scenario: str | None = None) -> dict[str, dict[str, float]]:
@@ -203,7 +247,8 @@ def format_chain_results(r: dict[str, Any]) -> str:
         return f"  {name}: p50 {s['p50_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, max {s['max_ms']:.2f} ms (n={s['n']})"
 
     rates = ", ".join(f"{k} {v:.1f}/s" for k, v in r["rates_hz"].items())
-    return "\n".join([f"chain at real time for {r['duration_s']:.0f} s ({rates}):",
+    return "\n".join([f"chain at x{r['speedup']:g}, free running, {r['flights']} flight(s), {r['duration_s']:.0f} s"
+                      f" of wall time ({rates}); the map changed {r['map_changes']} times:",
                       line("state -> guidance", r["state_to_guidance"]),
                       line("state -> command (three processes)", r["state_to_command"]),
                       line("baseline, one bus hop (same run)", r["bus_one_hop"]),

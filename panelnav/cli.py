@@ -334,8 +334,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         if args.duration is not None and not args.duration > 0:
             raise UserError(f"--duration must be > 0, got {args.duration}")
-        duration = args.duration or (5.0 if args.quick else 20.0)
-        chain_results = run_chain_bench(duration_s=duration, scenario=args.scenario)
+        if args.samples is not None and not args.samples > 0:
+            raise UserError(f"--samples must be > 0, got {args.samples}")
+        if not 0.0 < args.speedup <= 100.0:
+            raise UserError(f"--speedup must be in (0, 100], got {args.speedup}")
+        samples = args.samples or (300 if args.quick else 3000)
+        chain_results = run_chain_bench(duration_s=args.duration, scenario=args.scenario, samples=samples,
+                                        speedup=args.speedup)
         print(json.dumps(chain_results, indent=2) if args.json else format_chain_results(chain_results))
         return 0
     if args.target == "mavlink":
@@ -522,11 +527,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="measure speed (numbers for the README)")
     p.add_argument("target", choices=["planner", "fly", "chain", "mavlink"], help="what to measure")
-    p.add_argument("--scenario", help="scenario for `bench fly` (default paper-1)")
+    p.add_argument("--scenario", help="scenario for `bench fly` (default paper-1) and `bench chain` (default paper-2)")
     p.add_argument("--quick", action="store_true", help="smaller sizes and fewer repeats")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per case (best is kept)")
     p.add_argument("--json", action="store_true", help="print JSON")
-    p.add_argument("--duration", type=float, help="seconds of chain at real time for `bench chain` (default 20)")
+    p.add_argument("--duration", type=float,
+                   help="`bench chain`: at most this many wall seconds (default: until --samples are taken); "
+                        "`bench mavlink`: seconds (default 20)")
+    p.add_argument("--samples", type=int,
+                   help="`bench chain`: state -> command samples to take (default 3000, 300 with --quick)")
+    p.add_argument("--speedup", type=float, default=10.0,
+                   help="`bench chain`: vehicle time per wall second, free running (default 10)")
     p.set_defaults(func=_cmd_bench)
     return parser
 
