@@ -18,7 +18,9 @@
 
 from __future__ import annotations
 
+import collections
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Annotated, Literal
@@ -110,7 +112,11 @@ class AvoidancePlanner:
         self.safety = SafetyMonitor(self.mission.safety)
         self.field_valid = True
         self.field_adaptations = 0
-        self.events: list[SafetyEvent] = []
+        self.events: collections.deque[SafetyEvent] = collections.deque()  # appended by refresh, popped by guidance
+        self.refresh_lock = threading.RLock()
+        """Held by `refresh` and `on_scan`, which own the map: a service may run them on
+        a thread of their own while another answers `guidance(refresh=False)`, which
+        reads the field last committed and takes the lock only to advance a goal."""
 
     def set_goals(self, goals: Sequence[Sequence[float]]) -> None:
         """Replace the remaining goals (a new leg starts at the next guidance)."""
@@ -130,8 +136,9 @@ class AvoidancePlanner:
         return list(self._boxes)
 
     def on_scan(self, scan: Scan) -> None:
-        self.map.recentre(scan.origin)
-        self.map.update(scan)
+        with self.refresh_lock:
+            self.map.recentre(scan.origin)
+            self.map.update(scan)
 
     def guidance(self, t: float, position: Sequence[float] | FloatArray,
                  velocity: Sequence[float] | FloatArray | None = None, refresh: bool = True,
@@ -147,7 +154,7 @@ class AvoidancePlanner:
         autopilot's lag; a point inside a known (expanded) box falls back to
         the current position."""
         x = np.asarray(position, dtype=float)
-        boxes = self.refresh(x) if refresh or self.field is None or self._advance_goal(x) else self._boxes
+        boxes = self.refresh(x) if refresh or self.field is None or self._reaches_goal(x) else self._boxes
         assert self.field is not None
         probe = x
         if self.mission.lookahead_s > 0.0 and velocity is not None:
@@ -185,11 +192,22 @@ class AvoidancePlanner:
         mixed = (1.0 - w) * old / np.linalg.norm(old) + w * u / np.linalg.norm(u)
         return mixed if np.any(mixed) else u
 
+    def _reaches_goal(self, x: FloatArray) -> bool:
+        """Advance the goal if ``x`` is within its radius (under `refresh_lock`, so a
+        refresh running on another thread cannot advance the same goal twice)."""
+        if self.complete or np.linalg.norm(x - self.goal) > self.mission.goal_radius_m:
+            return False
+        with self.refresh_lock:
+            return self._advance_goal(x)
+
     def refresh(self, position: Sequence[float] | FloatArray) -> list[Box]:
         """Bring goal, map boxes, leg and field up to date for ``position``; returns the
         known boxes. `guidance` calls it; a service may call it after new scans so
         the next guidance only has to evaluate the flow."""
-        x = np.asarray(position, dtype=float)
+        with self.refresh_lock:
+            return self._refresh(np.asarray(position, dtype=float))
+
+    def _refresh(self, x: FloatArray) -> list[Box]:
         self._advance_goal(x)
         self.map.recentre(x)
         boxes = self.map.boxes()
@@ -330,5 +348,7 @@ class AvoidancePlanner:
 
     def pop_events(self) -> list[SafetyEvent]:
         """Field events since the last call (adapted parameters, no valid field)."""
-        events, self.events = self.events, []
+        events = []
+        while self.events:  # deque: appends on another thread are never lost
+            events.append(self.events.popleft())
         return events

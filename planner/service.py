@@ -8,14 +8,19 @@ starts, changes or ends an escape manoeuvre it publishes an `Event`
 (``emergency``, level alarm, detail "manoeuvre: reason"; ``emergency_cleared``). A new `Goal` replaces the
 mission's goals. With ``lockstep`` (the vehicle waits for each answer, see
 `sim_vehicle.service`) the scans up to the state's time are folded in before
-the guidance, as `panelnav fly` does; without it guidance goes first, so the
-solve time is never added to the answer's latency. (The core modules of `planner` never import the bus; only
-this one does.)
+the guidance, as `panelnav fly` does. Without it (real time, a real
+autopilot) scans are folded in and the field re-solved on a thread of its own
+(`_map_worker`), and guidance is answered at once from the freshest complete
+field: the kernels release the GIL and the interpreter switches threads every
+`SWITCH_INTERVAL_S`, so a re-solve never stands between a state and its
+answer. (The core modules of `planner` never import the bus; only this one
+does.)
 """
 
 from __future__ import annotations
 
 import collections
+import sys
 import threading
 import time
 
@@ -31,7 +36,12 @@ from planner.obstacles import box_spec
 from planner.safety import Snapshot
 
 SCAN_WAIT_S = 0.5
+SCAN_QUEUE = 64
+"""Scans waiting to be folded in (at 10 Hz, 6 s): the oldest is dropped only if the map worker stalls."""
 REANSWER_S = 0.5
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval in the planner process (Python's default is 5 ms: a
+map update holding the GIL would make the guidance thread wait that long)."""
 SUMMARY_EVERY_S = 10.0
 """Wall seconds between the log's field summary lines (solves are counted, not logged one by one)."""
 
@@ -52,7 +62,7 @@ class PlannerService(Service):
         self.scans_rejected = 0
         self._wake = threading.Event()
         self._state: State | None = None
-        self._scans: collections.deque[Detections] = collections.deque(maxlen=8)
+        self._scans: collections.deque[Detections] = collections.deque(maxlen=SCAN_QUEUE)
         self._goal: Goal | None = None
         self._next_t = 0.0
         self._next_boxes_t = 0.0
@@ -63,6 +73,8 @@ class PlannerService(Service):
         self._answered_wall = 0.0
         self._summary_wall = time.monotonic()
         self._summary_counts = (0, 0, 0, 0)  # solves, failures, adaptations, guidance sent at the last line
+        self._event_lock = threading.Lock()  # events come from the guidance and the map threads
+        self._worker: threading.Thread | None = None
 
     def describe(self) -> str:
         return f"guidance at {1.0 / self.period:g} Hz{', lockstep' if self.lockstep else ''}"
@@ -80,6 +92,10 @@ class PlannerService(Service):
         self._summary_wall, self._summary_counts = now, counts
 
     def teardown(self) -> None:
+        with self._lock:
+            self._scan_arrived.notify_all()  # the map worker sees `stopping` and ends
+        if self._worker is not None:
+            self._worker.join(timeout=5.0)
         self._log_summary(force=True)
 
     def setup(self, session: zenoh.Session) -> None:
@@ -91,6 +107,10 @@ class PlannerService(Service):
             Subscriber(session, self.keys.detections, Detections, self._on_detections, self.vehicle),
             Subscriber(session, self.keys.goal, Goal, self._on_goal, self.vehicle),
         ]
+        if not self.lockstep:
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+            self._worker = threading.Thread(target=self._map_worker, name="planner-map", daemon=True)
+            self._worker.start()
 
     def _on_state(self, m: State) -> None:
         with self._lock:
@@ -120,10 +140,10 @@ class PlannerService(Service):
                 scans = [m for m in self._scans if m.t > state.t + 1e-9]
                 self._scans = collections.deque(scans, maxlen=self._scans.maxlen)
             else:
-                early, scans = [], list(self._scans)
-                self._scans.clear()
+                early = []  # the map worker takes them
         if goal is not None:
-            self.planner.set_goals([goal.position_m])
+            with self.planner.refresh_lock:
+                self.planner.set_goals([goal.position_m])
         for scan in early:
             self._fold_in(scan)
         # a vehicle whose clock stands still is waiting for an answer (before its
@@ -139,13 +159,28 @@ class PlannerService(Service):
             while self._next_t <= state.t + 1e-9:
                 self._next_t += self.period
             self._publish_guidance(state)
-        if self.lockstep:
-            return not self.stopping.is_set()
-        for scan in scans:
-            self._fold_in(scan)
-        if scans and self._last_position is not None:
-            self.planner.refresh(self._last_position)
         return not self.stopping.is_set()
+
+    def _map_worker(self) -> None:
+        """Without lockstep: fold the scans in and re-solve, off the guidance thread.
+        Guidance reads the field last committed meanwhile (`AvoidancePlanner.refresh_lock`)."""
+        while not self.stopping.is_set():
+            with self._lock:
+                while not self._scans and not self.stopping.is_set():
+                    self._scan_arrived.wait(0.5)
+                scans = list(self._scans)
+                self._scans.clear()
+                position = self._last_position
+            if not scans:
+                continue
+            for scan in scans:
+                self._fold_in(scan)
+            if position is not None:
+                try:
+                    self.planner.refresh(position)
+                except Exception:  # a planner that cannot re-solve keeps answering from its last field
+                    self.log.exception("re-solve at t=%.2f failed; guidance goes on from the last field", scans[-1].t)
+            self._publish_field_events(scans[-1].t)
 
     def _fold_in(self, m: Detections) -> None:
         """One scan into the map. A scan that decodes but the map cannot take
@@ -155,6 +190,15 @@ class PlannerService(Service):
         except Exception:  # whatever it was, it came from the bus; the map stays as it was
             self.scans_rejected += 1
             self.log.exception("scan at t=%.2f dropped: the map could not take it", m.t)
+
+    def _publish_field_events(self, t: float, more: list | None = None) -> None:
+        with self._event_lock:
+            for ev in [*self.planner.pop_events(), *(more or [])]:
+                self._event_seq += 1  # a sequence of its own: guidance and map keep theirs without gaps
+                event = Event(vehicle=self.vehicle, seq=self._event_seq, t=t, kind=ev.kind, detail=ev.detail,
+                              level=ev.level)
+                self.log_event(event)
+                self.pub_events.publish(event)
 
     def _await_scan(self, state: State) -> None:
         """Lockstep: the scan sent just before ``state`` may still be decoding on
@@ -177,12 +221,7 @@ class PlannerService(Service):
         g = self.planner.guidance(state.t, state.position_m, state.velocity_mps, refresh=self.lockstep,
                                   aircraft=aircraft)
         # field events (adapted parameters, no field) and the safety monitor's (an escape starts, changes, ends)
-        for ev in [*self.planner.pop_events(), *([g.event] if g.event is not None else [])]:
-            self._event_seq += 1  # a sequence of its own: guidance and map keep theirs without gaps
-            event = Event(vehicle=self.vehicle, seq=self._event_seq, t=state.t, kind=ev.kind, detail=ev.detail,
-                          level=ev.level)
-            self.log_event(event)
-            self.pub_events.publish(event)
+        self._publish_field_events(state.t, [g.event] if g.event is not None else [])
         self._seq += 1
         self.pub_guidance.publish(Guidance(vehicle=self.vehicle, seq=self._seq, t=state.t, heading_rad=g.heading_rad,
                                            vrate_mps=g.vrate_mps, airspeed_mps=g.airspeed_mps,
