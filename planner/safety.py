@@ -39,7 +39,7 @@ wind is predicted as the drifting trochoid it is. Clearance is checked at
 samples ``sample_s`` apart, so ``margin_m`` must exceed half the distance
 flown in that time (5.5 m at 22 m/s and 0.5 s).
 
-Pure: numpy and dataclasses; no bus, no simulator.
+Pure: numpy, numba kernels (`planner._predict_numba`) and dataclasses; no bus, no simulator.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.params import Params
+from planner._predict_numba import CODES, box_clearance, predict_kernel
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -190,7 +191,17 @@ class BoxArrays:
         return out
 
     def clearance(self, points: FloatArray) -> FloatArray:
-        """Distance of each point (N,3) to the nearest box (0 inside), (N,)."""
+        """Distance of each point (N,3) to the nearest box (0 inside), (N,).
+        Compiled (`planner._predict_numba.box_clearance`): it runs on every
+        predicted sample at every guidance step; `clearance_numpy` is the
+        same formula vectorised."""
+        if not self.n:
+            return np.full(len(points), math.inf)
+        return box_clearance(np.ascontiguousarray(points, dtype=float), self.centre, self.cos, self.sin, self.half,
+                             self.top)
+
+    def clearance_numpy(self, points: FloatArray) -> FloatArray:
+        """`clearance` in numpy (the reference for the compiled one)."""
         if not self.n:
             return np.full(len(points), math.inf)
         de = points[:, 0:1] - self.centre[:, 0]
@@ -313,12 +324,27 @@ class Prediction:
 
 
 class Predictor:
-    """Predicts the nominal prefix and the escapes from a snapshot."""
+    """Predicts the nominal prefix and the escapes from a snapshot.
 
-    def __init__(self, model: FixedWingModel, params: SafetyParams) -> None:
+    ``compiled`` (the default) runs `planner._predict_numba.predict_kernel`, the
+    same arithmetic as the Python path compiled: the prediction runs at every
+    guidance step and was the largest share of a flight's wall time. The Python
+    path (``compiled=False``) stays as the reference the tests compare with."""
+
+    def __init__(self, model: FixedWingModel, params: SafetyParams, compiled: bool = True) -> None:
         self.model = model
         self.params = params
         self.dt = 0.1
+        self.compiled = compiled
+        self._bmax = math.radians(model.max_bank_deg)
+        self._rmax = math.radians(model.max_roll_rate_dps)
+        self._tan_bmax = math.tan(math.radians(model.max_bank_deg))
+        self._tol = math.radians(0.5)
+        self._every = max(1, round(params.sample_s / self.dt))
+        self._n_roll = max(1, round(3.0 / self.dt))
+        horizon = params.nominal_horizon_s
+        self._n_prefix = max(1, round(horizon / self.dt)) if horizon > 0.0 else 0
+        self._every_prefix = max(1, round(min(params.sample_s, horizon) / self.dt)) if horizon > 0.0 else 1
 
     def predict(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
                 climb_left_s: float | None = None, only: str | None = None) -> Prediction:
@@ -327,6 +353,28 @@ class Predictor:
         then each escape (or only the one named ``only``). ``climb_left_s``
         overrides the straight time of ``climb``
         (an escape already in progress)."""
+        if not self.compiled:
+            return self._predict_python(snap, wind, nominal, climb_left_s, only)
+        m, p = self.model, self.params
+        straight = p.climb_straight_s if climb_left_s is None else max(climb_left_s, 0.0)
+        has_nominal = nominal is not None and p.nominal_horizon_s > 0.0
+        heading, vrate = nominal if nominal is not None else (0.0, 0.0)
+        position = snap.position_m
+        wind_e, wind_n = float(wind[0]), float(wind[1])
+        prefix, points, sizes, codes = predict_kernel(
+            self._bmax, self._rmax, m.bank_time_constant_s, m.heading_gain_per_s, self._tol, self._tan_bmax,
+            m.vrate_limit_mps, m.vrate_time_constant_s, self.dt, max(snap.airspeed_mps, 1.0), snap.heading_rad,
+            snap.bank_rad, float(position[2]), snap.vrate_mps, float(position[0]), float(position[1]),
+            wind_e, wind_n, has_nominal, float(heading), float(vrate), self._n_prefix, self._every_prefix,
+            p.sample_s, self._n_roll, self._every, only in (None, "hard_left", "climb_left"),
+            only in (None, "hard_right", "climb_right"), only in (None, "climb"), straight,
+            max(1, round(straight / self.dt)))
+        bounds = np.cumsum(sizes)[:-1]
+        return Prediction([CODES[c] for c in codes], np.split(points, bounds), prefix)
+
+    def _predict_python(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
+                        climb_left_s: float | None = None, only: str | None = None) -> Prediction:
+        """`predict` in Python: the reference the compiled kernel is tested against."""
         m, p = self.model, self.params
         v = max(snap.airspeed_mps, 1.0)
         vl = m.vrate_limit_mps

@@ -187,3 +187,42 @@ def test_the_monitors_conservative_view_takes_thin_boxes_deep_away_from_the_view
                           for b in (shadowed(b, viewer, 100.0) for b in boxes)], 2.415)
     points = np.column_stack((rng.uniform(-400, 400, 300), rng.uniform(-400, 400, 300), rng.uniform(1, 400, 300)))
     assert np.allclose(view.clearance(points), expected.clearance(points))
+
+
+@pytest.mark.parametrize("params", [SafetyParams(model=MODEL),
+                                    SafetyParams(model=MODEL, sample_s=0.3, nominal_horizon_s=1.7,
+                                                 climb_straight_s=3.0),
+                                    SafetyParams(model=MODEL, nominal_horizon_s=0.0, climb_straight_s=0.0)])
+def test_compiled_prediction_gives_the_python_paths_trajectories(params, rng):
+    """The compiled predictor (the default) and the Python path it replaced
+    (`Predictor(compiled=False)`, kept as the reference) give the same escapes,
+    in the same order, with the same samples to round-off: from any state, in
+    wind, with or without a nominal prefix, for one escape or all, with an
+    escape's straight part in progress."""
+    from planner.safety import Predictor
+
+    compiled, python = Predictor(MODEL, params), Predictor(MODEL, params, compiled=False)
+    for k in range(120):
+        snap = Snapshot(rng.uniform(-500, 500, 3), rng.uniform(0, 2 * math.pi), rng.uniform(-0.6, 0.6),
+                        rng.uniform(15, 30), rng.uniform(-3, 3))
+        wind = rng.uniform(-5, 5, 3)
+        nominal = None if k % 4 == 0 else (rng.uniform(0, 2 * math.pi), rng.uniform(-5, 5))
+        climb_left = None if k % 3 else rng.uniform(-1, 9)
+        only = (None, "hard_left", "climb_right", "climb", "climb_left")[k % 5]
+        a = compiled.predict(snap, wind, nominal, climb_left, only)
+        b = python.predict(snap, wind, nominal, climb_left, only)
+        assert a.names == b.names
+        np.testing.assert_allclose(a.prefix, b.prefix, rtol=0, atol=1e-9)
+        assert [p.shape for p in a.points] == [p.shape for p in b.points]
+        for x, y in zip(a.points, b.points, strict=True):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+
+
+def test_compiled_box_clearance_equals_the_numpy_formula(rng):
+    from planner.safety import BoxArrays
+
+    boxes = [Box((rng.uniform(-200, 200), rng.uniform(-200, 200)), (rng.uniform(10, 80), rng.uniform(10, 80)),
+                 rng.uniform(20, 300), rng.uniform(-90, 90)) for _ in range(7)]
+    arrays = BoxArrays(boxes).conservative(np.array([0.0, 0.0, 100.0]), 100.0, 20.0, 2.4)
+    points = np.column_stack((rng.uniform(-300, 300, 400), rng.uniform(-300, 300, 400), rng.uniform(1, 400, 400)))
+    np.testing.assert_allclose(arrays.clearance(points), arrays.clearance_numpy(points), rtol=0, atol=1e-9)

@@ -1,0 +1,210 @@
+"""Compiled escape prediction for the safety monitor (`planner.safety.Predictor`).
+
+The monitor predicts the nominal prefix and five escapes at every guidance
+step; in Python that was a per-sample loop (the lateral autopilot at 10 Hz)
+plus a dozen small numpy calls per trajectory, the largest share of a flight's
+wall time. This kernel is the same arithmetic in the same order, so it gives
+the same trajectories to round-off (the Python path, `Predictor(...,
+compiled=False)`, stays the reference the tests compare with).
+
+Output layout: ``prefix`` (M, 3); ``points`` (N, 3), the trajectories one
+after another, ``sizes[i]`` points each, ``codes[i]`` naming them (see
+`CODES`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+G = 9.80665
+TWO_PI = 2.0 * math.pi
+CODES = ("hard_left", "climb_left", "hard_right", "climb_right", "climb")
+
+
+@nb.njit(cache=True, nogil=True)
+def _track(bmax, rmax, tau, gain, tol, v, vh, has_target, target, turn, n, every, dt, t0, settle,
+           x, y, heading, bank, out_t, out_x, out_y, m):
+    """`planner.safety.track_heading`'s loop, writing samples from index ``m``;
+    returns (t, x, y, heading, bank, samples written so far)."""
+    t = t0
+    for k in range(1, n + 1):
+        if has_target:
+            err = (target - heading + math.pi) % TWO_PI - math.pi
+            cmd = max(-bmax, min(bmax, math.atan(gain * err)))
+        else:
+            cmd = turn * bmax
+            err = 0.0
+        rate = max(-rmax, min(rmax, (cmd - bank) / tau))
+        bank += rate * dt
+        heading = (heading + G * math.tan(bank) / v * dt) % TWO_PI
+        x += vh * math.sin(heading) * dt
+        y += vh * math.cos(heading) * dt
+        t += dt
+        if k % every == 0:
+            out_t[m] = t
+            out_x[m] = x
+            out_y[m] = y
+            m += 1
+            if settle and abs(cmd - bank) < tol and abs(err) < tol:
+                break
+    return t, x, y, heading, bank, m
+
+
+@nb.njit(cache=True, nogil=True)
+def _settled(tan_bmax, v, vh, turn, x, y, heading, t0, sample_s, out_t, out_x, out_y, m):
+    """`planner.safety._settled_turn` (one circle), written from index ``m``."""
+    omega = turn * G * tan_bmax / v
+    period = TWO_PI / abs(omega) * 1.0
+    count = int(math.ceil(period / sample_s))
+    r = vh / omega
+    ch, sh = math.cos(heading), math.sin(heading)
+    for i in range(1, count + 1):
+        t = t0 + float(i) * sample_s
+        psi = heading + omega * (t - t0)
+        out_t[m] = t
+        out_x[m] = x + r * (ch - math.cos(psi))
+        out_y[m] = y + r * (math.sin(psi) - sh)
+        m += 1
+    return m
+
+
+@nb.njit(cache=True, nogil=True)
+def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h, dt,
+                   v, heading0, bank0, z_start, w_start, origin_e, origin_n, wind_e, wind_n,
+                   has_nominal, nom_heading, nom_vrate, n_prefix, every_prefix,
+                   sample_s, n_roll, every, with_hard_left, with_hard_right, with_climb, straight, n_straight):
+    """The whole `Predictor.predict`; see the module docstring for the output."""
+    gain = heading_gain * v / G
+    # -- nominal prefix
+    pmax = n_prefix // every_prefix + 1 if has_nominal else 0
+    pt = np.empty(pmax)
+    px = np.empty(pmax)
+    py = np.empty(pmax)
+    lx, ly, lh, lb = 0.0, 0.0, heading0, bank0
+    t0, z0, w0 = 0.0, z_start, w_start
+    mp = 0
+    vrate = 0.0
+    if has_nominal:
+        vrate = max(-vl, min(vl, nom_vrate))
+        vh = math.sqrt(max(v * v - vrate * vrate, 0.0))
+        t0, lx, ly, lh, lb, mp = _track(bmax, rmax, tau_bank, gain, tol, v, vh, True, nom_heading, 0.0, n_prefix,
+                                        every_prefix, dt, 0.0, False, lx, ly, lh, lb, pt, px, py, 0)
+    prefix = np.empty((mp, 3))
+    for i in range(mp):
+        decay = math.exp(-pt[i] / tau_h)
+        zp = z0 + vrate * pt[i] + (w0 - vrate) * tau_h * (1.0 - decay)
+        prefix[i, 0] = origin_e + px[i] + wind_e * pt[i]
+        prefix[i, 1] = origin_n + py[i] + wind_n * pt[i]
+        prefix[i, 2] = zp
+    if mp:
+        decay = math.exp(-pt[mp - 1] / tau_h)
+        z_last = z0 + vrate * pt[mp - 1] + (w0 - vrate) * tau_h * (1.0 - decay)
+        w_last = vrate + (w0 - vrate) * decay
+        z0, w0 = z_last, w_last
+    # -- trajectories, buffered: at most 6
+    roll_max = n_roll // every + 1
+    circle_max = int(math.ceil(TWO_PI / abs(G * tan_bmax / v) / sample_s)) + 1
+    straight_max = n_straight // every + int(math.ceil(straight / sample_s)) + 2
+    cap = 6 * (straight_max + roll_max + circle_max)
+    tt = np.empty(cap)
+    xx = np.empty(cap)
+    yy = np.empty(cap)
+    target = np.empty(6)
+    sizes = np.zeros(6, dtype=np.int64)
+    codes = np.zeros(6, dtype=np.int64)
+    k_traj = 0
+    m = 0
+    vh_level = v
+    vh_climb = math.sqrt(max(v * v - vl * vl, 0.0))
+    scale = vh_climb / vh_level
+    for side in range(2):
+        turn = -1.0 if side == 0 else 1.0
+        if (side == 0 and not with_hard_left) or (side == 1 and not with_hard_right):
+            continue
+        start = m
+        t1, sx, sy, sh, sb, m = _track(bmax, rmax, tau_bank, gain, tol, v, vh_level, False, 0.0, turn, n_roll, every,
+                                       dt, t0, True, lx, ly, lh, lb, tt, xx, yy, m)
+        m = _settled(tan_bmax, v, vh_level, turn, sx, sy, sh, t1, sample_s, tt, xx, yy, m)
+        count = m - start
+        # the climbing turn: the same heading history, scaled
+        for i in range(count):
+            tt[m + i] = tt[start + i]
+            xx[m + i] = lx + scale * (xx[start + i] - lx)
+            yy[m + i] = ly + scale * (yy[start + i] - ly)
+        # the hard turn: lat + (x - lat), as the Python path writes it
+        for i in range(start, m):
+            xx[i] = lx + (xx[i] - lx)
+            yy[i] = ly + (yy[i] - ly)
+        codes[k_traj], sizes[k_traj], target[k_traj] = 2 * side, count, 0.0
+        codes[k_traj + 1], sizes[k_traj + 1], target[k_traj + 1] = 2 * side + 1, count, vl
+        k_traj += 2
+        m += count
+    if with_climb:
+        st = np.empty(straight_max)
+        sxs = np.empty(straight_max)
+        sys_ = np.empty(straight_max)
+        ms = 0
+        sx, sy, sh, sb = lx, ly, lh, lb
+        t1 = t0
+        if straight > 0.0:
+            t1, sx, sy, sh, sb, ms = _track(bmax, rmax, tau_bank, gain, tol, v, vh_climb, True, lh, 0.0, n_straight,
+                                            every, dt, t0, True, sx, sy, sh, sb, st, sxs, sys_, 0)
+            rest = t0 + straight - t1
+            if rest > 1e-9:
+                nk = int(math.ceil(rest / sample_s - 1e-9))
+                ve = vh_climb * math.sin(sh)
+                vn = vh_climb * math.cos(sh)
+                for i in range(1, nk + 1):
+                    k = float(i) * sample_s
+                    st[ms] = t1 + k
+                    sxs[ms] = sx + ve * k
+                    sys_[ms] = sy + vn * k
+                    ms += 1
+                sx, sy = sxs[ms - 1], sys_[ms - 1]
+                t1 = st[ms - 1]
+        for side in range(2):
+            turn = -1.0 if side == 0 else 1.0
+            start = m
+            for i in range(ms):
+                tt[m], xx[m], yy[m] = st[i], sxs[i], sys_[i]
+                m += 1
+            t2, x2, y2, h2, b2, m = _track(bmax, rmax, tau_bank, gain, tol, v, vh_climb, False, 0.0, turn, n_roll,
+                                           every, dt, t1, True, sx, sy, sh, sb, tt, xx, yy, m)
+            m = _settled(tan_bmax, v, vh_climb, turn, x2, y2, h2, t2, sample_s, tt, xx, yy, m)
+            codes[k_traj], sizes[k_traj], target[k_traj] = 4, m - start, vl
+            k_traj += 1
+    points = np.empty((m, 3))
+    i = 0
+    for j in range(k_traj):
+        w = target[j]
+        for _ in range(sizes[j]):
+            ts = tt[i] - t0
+            decay = math.exp(-ts / tau_h)
+            points[i, 0] = origin_e + xx[i] + wind_e * tt[i]
+            points[i, 1] = origin_n + yy[i] + wind_n * tt[i]
+            points[i, 2] = z0 + w * ts + (w0 - w) * tau_h * (1.0 - decay)
+            i += 1
+    return prefix, points, sizes[:k_traj], codes[:k_traj]
+
+
+@nb.njit(cache=True, nogil=True)
+def box_clearance(points, centre, cos, sin, half, top):
+    """`planner.safety.BoxArrays.clearance`, one point at a time (no (N, boxes) temporaries)."""
+    n = points.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        best = np.inf
+        for j in range(centre.shape[0]):
+            de = points[i, 0] - centre[j, 0]
+            dn = points[i, 1] - centre[j, 1]
+            qx = max(abs(cos[j] * de + sin[j] * dn) - half[j, 0], 0.0)
+            qy = max(abs(cos[j] * dn - sin[j] * de) - half[j, 1], 0.0)
+            qz = max(points[i, 2] - top[j], 0.0)
+            d = qx * qx + qy * qy + qz * qz
+            if d < best:
+                best = d
+        out[i] = math.sqrt(best)
+    return out
