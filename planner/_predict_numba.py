@@ -58,7 +58,7 @@ def _settled(tan_bmax, v, vh, turn, x, y, heading, t0, sample_s, out_t, out_x, o
     """`planner.safety._settled_turn` (one circle), written from index ``m``."""
     omega = turn * G * tan_bmax / v
     period = TWO_PI / abs(omega) * 1.0
-    count = int(math.ceil(period / sample_s))
+    count = math.ceil(period / sample_s)
     r = vh / omega
     ch, sh = math.cos(heading), math.sin(heading)
     for i in range(1, count + 1):
@@ -106,8 +106,8 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
         z0, w0 = z_last, w_last
     # -- trajectories, buffered: at most 6
     roll_max = n_roll // every + 1
-    circle_max = int(math.ceil(TWO_PI / abs(G * tan_bmax / v) / sample_s)) + 1
-    straight_max = n_straight // every + int(math.ceil(straight / sample_s)) + 2
+    circle_max = math.ceil(TWO_PI / abs(G * tan_bmax / v) / sample_s) + 1
+    straight_max = n_straight // every + math.ceil(straight / sample_s) + 2
     cap = 6 * (straight_max + roll_max + circle_max)
     tt = np.empty(cap)
     xx = np.empty(cap)
@@ -154,7 +154,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
                                             every, dt, t0, True, sx, sy, sh, sb, st, sxs, sys_, 0)
             rest = t0 + straight - t1
             if rest > 1e-9:
-                nk = int(math.ceil(rest / sample_s - 1e-9))
+                nk = math.ceil(rest / sample_s - 1e-9)
                 ve = vh_climb * math.sin(sh)
                 vn = vh_climb * math.cos(sh)
                 for i in range(1, nk + 1):
@@ -171,7 +171,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
             for i in range(ms):
                 tt[m], xx[m], yy[m] = st[i], sxs[i], sys_[i]
                 m += 1
-            t2, x2, y2, h2, b2, m = _track(bmax, rmax, tau_bank, gain, tol, v, vh_climb, False, 0.0, turn, n_roll,
+            t2, x2, y2, h2, _b2, m = _track(bmax, rmax, tau_bank, gain, tol, v, vh_climb, False, 0.0, turn, n_roll,
                                            every, dt, t1, True, sx, sy, sh, sb, tt, xx, yy, m)
             m = _settled(tan_bmax, v, vh_climb, turn, x2, y2, h2, t2, sample_s, tt, xx, yy, m)
             codes[k_traj], sizes[k_traj], target[k_traj] = 4, m - start, vl

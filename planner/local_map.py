@@ -12,6 +12,12 @@ updated from range-finder hits, and the boxes it implies.
   cut in two across the rectangle's longer side, and each connected piece is
   treated again (depth-limited). One rectangle round a U-shaped corridor
   would swallow the corridor, and the aircraft in it.
+- Re-clustering is cheap, as it runs after nearly every scan that sees an
+  obstacle: the gap closing and labelling are compiled (`planner._map_numba`),
+  and a cluster whose cells are the cells it had at the last clustering keeps
+  its cut pieces and rectangles (only the heights are read again), also when
+  the window has scrolled, unless a cut of it passed through cell centres
+  (round-off then decides, and the window position with it).
 
 Heights are estimated conservatively. A beam that hits a side face proves
 only that the column is at least that tall; the top is *seen* when the next
@@ -38,6 +44,7 @@ from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
+from planner._map_numba import close_and_label
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -79,6 +86,8 @@ class LocalMap:
         self.anchor = (0, 0)  # world cell index of grid cell [0, 0]
         self._centred = False
         self._boxes: list[Box] | None = []
+        # cluster (world cells) -> its pieces and their rectangles, for the clusters of the last clustering
+        self._piece_cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
 
     # -- window ---------------------------------------------------------------
     def world_cell(self, east: FloatArray, north: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -157,23 +166,37 @@ class LocalMap:
         return list(self._boxes)
 
     def _cluster_boxes(self) -> list[MapBox]:
-        h = self.heights()
         # Close one-cell gaps first: a yawed face seen at a grazing angle leaves
         # its hits in cells that do not touch, and a gap in the map is a gap
         # the flow will try to fly through. Closed cells take the height of
-        # their tallest neighbour.
-        k = max(self.params.close_cells, 1)
-        occupied = ndimage.binary_closing(h > 0.0, structure=_EIGHT, iterations=k) | (h > 0.0)
-        h = np.where(h > 0.0, h, np.where(occupied, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
-        labels, _ = ndimage.label(occupied, structure=_EIGHT)
+        # their tallest neighbour (compiled: `planner._map_numba`).
+        h, labels, count = close_and_label(self.heights(), max(self.params.close_cells, 1))
+        flat = np.flatnonzero(labels)
+        flat = flat[np.argsort(labels.ravel()[flat], kind="stable")]  # by label, raster order within each
+        ends = np.cumsum(np.bincount(labels.ravel()[flat], minlength=count + 1)[1:])
+        n = self.n
+        anchor = np.array(self.anchor, dtype=np.int64)
+        cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
         out: list[MapBox] = []
-        for index, window in enumerate(ndimage.find_objects(labels), start=1):
-            if window is None:
-                continue
-            ii, jj = np.nonzero(labels[window] == index)
-            cells = np.column_stack((ii + window[0].start, jj + window[1].start))
-            for piece, rect in self._pieces(cells, 0):
-                out.append(MapBox(rectangle_box(rect, float(h[piece[:, 0], piece[:, 1]].max())), len(piece)))
+        start = 0
+        for end in ends:
+            cells = np.column_stack((flat[start:end] // n, flat[start:end] % n))
+            start = end
+            world = (cells + anchor).tobytes()
+            key: bytes | tuple[tuple[int, int], bytes] = world
+            pieces = self._piece_cache.get(world)
+            if pieces is None:
+                key = (self.anchor, world)
+                pieces = self._piece_cache.get(key)
+            if pieces is None:  # a cluster not seen as it is now: cut it, fit its rectangles
+                ties: list[bool] = []
+                pieces = [(piece + anchor, rectangle_box(rect, 1.0)) for piece, rect in self._pieces(cells, 0, ties)]
+                key = (self.anchor, world) if any(ties) else world
+            cache[key] = pieces
+            for piece, b in pieces:
+                height = float(h[piece[:, 0] - anchor[0], piece[:, 1] - anchor[1]].max())
+                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece)))
+        self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out
 
     def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
@@ -182,9 +205,16 @@ class LocalMap:
         y0 = (self.anchor[1] + cells[:, 1]) * c
         return np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
 
-    def _pieces(self, cells: NDArray[np.int64], depth: int) -> list[tuple[NDArray[np.int64], Polygon]]:
+    def _pieces(self, cells: NDArray[np.int64], depth: int, ties: list[bool] | None = None
+                ) -> list[tuple[NDArray[np.int64], Polygon]]:
         """The cluster, or its connected pieces after cuts where it fills its
-        rectangle poorly; each with its minimum-area rectangle."""
+        rectangle poorly; each with its minimum-area rectangle.
+
+        The rectangles are fitted in world coordinates, but a cut compares cell
+        centres in window coordinates: where a cell lies on the cut within
+        round-off, which side it goes depends on where the window is, and a
+        True is appended to ``ties`` (the result may then be reused only at
+        this window position)."""
         p = self.params
         rect = MultiPoint(self._corners(cells)).minimum_rotated_rectangle
         if (len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0
@@ -196,16 +226,20 @@ class LocalMap:
         axis = axis / np.hypot(*axis)
         along = (cells + 0.5) @ axis
         cut = 0.5 * (along.min() + along.max())
+        if ties is not None:
+            ties.append(bool(np.any(np.abs(along - cut) < _TIE)))
         out: list[tuple[NDArray[np.int64], Polygon]] = []
         for side in (along < cut, along >= cut):
             part = cells[side]
             if len(part) == 0:
                 continue
             for piece in _connected(part):
-                out.extend(self._pieces(piece, depth + 1))
+                out.extend(self._pieces(piece, depth + 1, ties))
         return out
 
 
+_Piece = tuple[NDArray[np.int64], Box]  # a piece's world cells and its box (height 1: the map's heights change)
+_TIE = 1e-6  # cells: a cell centre this close to a cut goes to a side decided by round-off
 _EIGHT = np.ones((3, 3), dtype=bool)
 
 

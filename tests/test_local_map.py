@@ -140,3 +140,141 @@ def test_the_beam_above_each_hit_is_found_as_a_beam_by_beam_lookup_finds_it(rng)
             beams[(a, e)] = r
         expected = [beams.get((a, e + 1), m.inf) for a, e in zip(i, j, strict=True)]
         np.testing.assert_array_equal(_upper_beam_range(scan), expected)
+
+
+# -- the compiled clustering against the scipy + shapely implementation it replaced --------------------
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+def _reference_pieces(m: LocalMap, cells: np.ndarray, depth: int) -> list[tuple[np.ndarray, object]]:
+    """The clustering's cut-and-refit rule as it was written before the cache (scipy, shapely)."""
+    from shapely import MultiPoint
+
+    p, c = m.params, m.params.cell_m
+    x0, y0 = (m.anchor[0] + cells[:, 0]) * c, (m.anchor[1] + cells[:, 1]) * c
+    corners = np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
+    rect = MultiPoint(corners).minimum_rotated_rectangle
+    if (len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0
+            or len(cells) * c**2 >= p.min_fill * rect.area):
+        return [(cells, rect)]
+    xy = np.asarray(rect.exterior.coords)[:3]
+    edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
+    axis = edge_a if np.hypot(*edge_a) >= np.hypot(*edge_b) else edge_b
+    axis = axis / np.hypot(*axis)
+    along = (cells + 0.5) @ axis
+    cut = 0.5 * (along.min() + along.max())
+    out = []
+    for side in (along < cut, along >= cut):
+        part = cells[side]
+        if len(part) == 0:
+            continue
+        lo = part.min(axis=0)
+        grid = np.zeros(tuple(part.max(axis=0) - lo + 1), dtype=bool)
+        grid[part[:, 0] - lo[0], part[:, 1] - lo[1]] = True
+        labels, count = ndimage.label(grid, structure=_EIGHT)
+        index = labels[part[:, 0] - lo[0], part[:, 1] - lo[1]]
+        for k in range(1, count + 1):
+            out.extend(_reference_pieces(m, part[index == k], depth + 1))
+    return out
+
+
+def _reference_boxes(m: LocalMap) -> list[tuple[Box, int]]:
+    """`LocalMap._cluster_boxes` as it was: scipy closing, maximum filter and label, then the pieces."""
+    h = m.heights()
+    k = max(m.params.close_cells, 1)
+    occupied = ndimage.binary_closing(h > 0.0, structure=_EIGHT, iterations=k) | (h > 0.0)
+    h = np.where(h > 0.0, h, np.where(occupied, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
+    labels, _ = ndimage.label(occupied, structure=_EIGHT)
+    out = []
+    for index, window in enumerate(ndimage.find_objects(labels), start=1):
+        ii, jj = np.nonzero(labels[window] == index)
+        cells = np.column_stack((ii + window[0].start, jj + window[1].start))
+        for piece, rect in _reference_pieces(m, cells, 0):
+            out.append((rectangle_box(rect, float(h[piece[:, 0], piece[:, 1]].max())), len(piece)))
+    return out
+
+
+def _random_map(rng, params: MapParams, anchor: tuple[int, int]) -> LocalMap:
+    """Walls, L and U shapes and scattered hits: what cuts, closes and splits."""
+    m = LocalMap(params)
+    m.anchor, m._centred = anchor, True
+    n = m.n
+    for _ in range(rng.integers(1, 6)):
+        i, j = rng.integers(0, n, 2)
+        length, width = rng.integers(1, 14), rng.integers(1, 3)
+        cells = [(i + a, j + b) for a in range(length) for b in range(width)]
+        if rng.uniform() < 0.5:  # an L or a U: a second or third arm
+            cells += [(i + a, j + width + b) for a in range(width) for b in range(rng.integers(2, 10))]
+        if rng.uniform() < 0.3:
+            cells += [(i + length - 1 - a, j + width + b) for a in range(width) for b in range(rng.integers(2, 10))]
+        if rng.uniform() < 0.3:  # a grazing face: every other cell
+            cells = cells[::2]
+        h = rng.uniform(20, 300)
+        for a, b in cells:
+            if 0 <= a < n and 0 <= b < n:
+                m.hit_max[a, b] = max(m.hit_max[a, b], h * rng.uniform(0.8, 1.0))
+                if rng.uniform() < 0.5:
+                    m.seen_top[a, b] = h
+                else:
+                    m.sensor_top[a, b] = h * 1.2
+    m._boxes = None
+    return m
+
+
+def test_compiled_closing_and_labels_equal_scipys(rng):
+    from planner._map_numba import close_and_label
+
+    for k in (1, 2):
+        for _ in range(60):
+            h = np.where(rng.uniform(size=(30, 30)) < rng.uniform(0.05, 0.4), rng.uniform(1, 300, (30, 30)), 0.0)
+            closed = ndimage.binary_closing(h > 0, structure=_EIGHT, iterations=k) | (h > 0)
+            heights = np.where(h > 0, h, np.where(closed, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
+            labels, count = ndimage.label(closed, structure=_EIGHT)
+            ours_h, ours_labels, ours_count = close_and_label(h, k)
+            assert ours_count == count
+            np.testing.assert_array_equal(ours_labels, labels)
+            np.testing.assert_array_equal(ours_h, heights)
+
+
+@pytest.mark.parametrize("params", [MapParams(), MapParams(close_cells=2, min_fill=0.6), MapParams(min_fill=0.0)])
+def test_map_boxes_equal_the_scipy_shapely_implementation_as_the_window_scrolls(rng, params):
+    """Random maps, each read at several window positions (the cache of cut
+    clusters is reused across scrolls) and with heights changed in between:
+    the same boxes, in the same order, as the implementation it replaced."""
+    for _ in range(25):
+        m = _random_map(rng, params, (int(rng.integers(-200, 200)), int(rng.integers(-200, 200))))
+        for step in range(4):
+            if step:
+                m.recentre(np.array([(m.anchor[0] + m.n // 2 + rng.integers(-2, 3)) * params.cell_m + 1.0,
+                                     (m.anchor[1] + m.n // 2 + rng.integers(-2, 3)) * params.cell_m + 1.0, 0.0]))
+                m.hit_max *= np.where(rng.uniform(size=m.hit_max.shape) < 0.1, 1.1, 1.0)
+                m._boxes = None
+            ours = [(mb.box, mb.cells) for mb in m._cluster_boxes()]
+            assert ours == _reference_boxes(m)
+
+
+# recorded in a paper-1 flight (cell_m 10, anchor (-30, -45)): (i, j, highest hit, fan-top bound); a wall seen
+# at a grazing angle, whose cut passes through cell centres within round-off
+_RECORDED = [(15, 11, 227.8, 480.8), (16, 11, 248.3, 477.0), (16, 12, 268.8, 473.0), (17, 12, 297.3, 477.3),
+             (18, 12, 316.0, 477.8), (19, 12, 344.6, 478.4), (20, 12, 354.4, 479.1), (21, 12, 371.4, 479.8),
+             (22, 12, 378.4, 464.7), (22, 13, 385.4, 477.8), (23, 13, 396.0, 478.8), (24, 13, 396.0, 477.5),
+             (25, 13, 393.4, 479.2), (26, 13, 394.7, 478.6), (27, 13, 392.5, 478.3), (27, 14, 305.9, 449.9),
+             (28, 14, 394.6, 478.5), (29, 11, 374.3, 469.6), (29, 12, 390.5, 477.4), (29, 13, 387.8, 431.6),
+             (29, 14, 393.1, 442.4), (30, 5, 329.4, 471.5), (30, 6, 355.3, 478.9), (30, 7, 370.5, 476.7),
+             (30, 8, 344.5, 462.7), (30, 9, 381.2, 479.0), (30, 10, 394.1, 473.7), (30, 11, 383.3, 470.5),
+             (31, 1, 263.4, 474.8), (31, 3, 282.3, 473.3), (31, 4, 291.8, 468.1), (31, 5, 329.4, 470.8)]
+
+
+def test_a_recorded_cluster_cut_on_a_tie_keeps_the_boxes_of_each_window_position():
+    """Where a cut passes through cell centres, which side a cell goes to
+    depends (by round-off) on where the window is: the cut clusters cached
+    at one window position must not be reused at another, so the boxes
+    equal the replaced implementation's at every position."""
+    m = LocalMap(MapParams(cell_m=10.0))
+    m.anchor, m._centred = (-30, -45), True
+    for i, j, hit, top in _RECORDED:
+        m.hit_max[i, j], m.sensor_top[i, j] = hit, top
+    for di, dj in ((0, 0), (1, 0), (0, 1), (1, 1), (-1, 0), (2, -1), (0, 0)):
+        m.recentre(np.array([(m.anchor[0] + m.n // 2 + di) * 10.0 + 1.0, (m.anchor[1] + m.n // 2 + dj) * 10.0 + 1.0]))
+        assert [(mb.box, mb.cells) for mb in m._cluster_boxes()] == _reference_boxes(m)
