@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.params import Params
+from sim_vehicle._dynamics_numba import aircraft_step
 
 G = 9.80665
 
@@ -90,6 +91,10 @@ class Aircraft:
         self._bank_max = math.radians(params.max_bank_deg)
         self._roll_rate_max = math.radians(params.max_roll_rate_dps)
         self._turn_sign = 0.0  # committed direction of a large turn (see `_heading_error`)
+        self._limits = np.array([params.heading_gain_per_s, self._bank_max, self._roll_rate_max,
+                                 params.bank_time_constant_s, params.vrate_limit_mps, params.vrate_time_constant_s,
+                                 params.min_airspeed_mps, params.max_speed_mps, params.airspeed_time_constant_s,
+                                 math.radians(90.0), math.radians(120.0)])
 
     def _heading_error(self, target_rad: float) -> float:
         """Heading error, with the turn direction committed once a turn of more
@@ -133,6 +138,21 @@ class Aircraft:
         s.airspeed_mps += (target_speed - indicated) * (1.0 - math.exp(-dt / p.airspeed_time_constant_s))
         s.position = s.position + (s.air_velocity() + wind_mps) * dt
         s.t += dt
+
+    def step_compiled(self, dt: float, heading_rad: float, vrate_mps: float, airspeed_mps: float,
+                      wind_mps: NDArray[np.float64], gust_mps: NDArray[np.float64], gust_heading_rad: float) -> float:
+        """`step` compiled (`sim_vehicle._dynamics_numba.aircraft_step`), for the
+        simulator's 50 Hz loop: in mean wind ``wind_mps`` (ENU) plus the gust
+        ``gust_mps`` (u along the path, v right, w up) as seen at heading
+        ``gust_heading_rad``. Same arithmetic as `step` with ``wind_mps`` + the
+        rotated gust and ``gust_along_mps`` = u. Returns the distance flown."""
+        s = self.state
+        (s.position, s.heading_rad, s.airspeed_mps, s.vrate_mps, s.bank_rad, self._turn_sign,
+         flown) = aircraft_step(dt, heading_rad, vrate_mps, airspeed_mps, wind_mps, gust_mps, gust_heading_rad,
+                                s.position, s.heading_rad, s.airspeed_mps, s.vrate_mps, s.bank_rad, self._turn_sign,
+                                self._limits)
+        s.t += dt
+        return flown
 
     def indicated_airspeed(self, gust_along_mps: float = 0.0) -> float:
         return self.state.airspeed_mps - gust_along_mps

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from bridge.params import Params
 from bridge.scan import Scan
 from planner import Box
+from sim_vehicle._dynamics_numba import true_clearance
 from sim_vehicle.aircraft import Aircraft, AircraftParams, AircraftState
 from sim_vehicle.autopilot import AutopilotEmulator, Command, CommandResult
 from sim_vehicle.range_finder import RangeFinder, SensorParams
@@ -87,11 +88,10 @@ class SimulatedVehicle:
         targets = self.autopilot.targets(st)
         if self.steps % GUST_EVERY == 0:
             self.gust = self.turbulence.step(DT_S * GUST_EVERY, st.position[2], st.airspeed_mps)
-        before = st.position.copy()
-        self.aircraft.step(DT_S, targets.heading_rad, targets.vrate_mps, targets.airspeed_mps,
-                           self.wind + self._gust_enu(), gust_along_mps=float(self.gust[0]))
+        flown = self.aircraft.step_compiled(DT_S, targets.heading_rad, targets.vrate_mps, targets.airspeed_mps,
+                                            self.wind, self.gust, st.heading_rad)
         self.steps += 1
-        return float(np.linalg.norm(st.position - before))
+        return flown
 
 
 class Clearance:
@@ -105,6 +105,14 @@ class Clearance:
         self.half = np.array([[b.size[0] / 2, b.size[1] / 2, b.height / 2] for b in boxes]).reshape(-1, 3)
 
     def __call__(self, p: NDArray[np.float64]) -> float:
+        """Compiled (`sim_vehicle._dynamics_numba.true_clearance`): the flight
+        measures it at every 50 Hz step; `numpy` is the same formula vectorised."""
+        if not self.n:
+            return math.inf
+        return true_clearance(p, self.centre, self.cos, self.sin, self.half)
+
+    def numpy(self, p: NDArray[np.float64]) -> float:
+        """`__call__` in numpy (the reference for the compiled one)."""
         if not self.n:
             return math.inf
         de, dn, du = p[0] - self.centre[:, 0], p[1] - self.centre[:, 1], p[2] - self.centre[:, 2]
@@ -130,7 +138,8 @@ class FlightMonitor:
     def sample(self, position: NDArray[np.float64], airspeed_mps: float, vrate_mps: float) -> float:
         """Record one sample; returns its clearance."""
         if self._last is not None:
-            self.path_m += float(np.linalg.norm(position - self._last))
+            d = position - self._last
+            self.path_m += math.sqrt(float(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
         self._last = np.array(position, dtype=float)
         d = self.clearance(position)
         self.min_clearance = min(self.min_clearance, d)

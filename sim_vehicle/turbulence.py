@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -80,6 +81,7 @@ class DrydenTurbulence:
         self._rng = np.random.default_rng(seed)
         self._bin = altitude_bin_m
         self._states: list[NDArray[np.float64]] | None = None
+        self._filters: dict[tuple[float, float, float], list[tuple[Any, ...]]] = {}
 
     def step(self, dt: float, altitude_m: float, airspeed_mps: float) -> NDArray[np.float64]:
         """Advance by ``dt`` and return (u, v, w). Parameters follow the
@@ -88,11 +90,16 @@ class DrydenTurbulence:
             return np.zeros(3)
         h = max(self._bin, round(altitude_m / self._bin) * self._bin)
         v = max(1.0, round(airspeed_mps * 2.0) / 2.0)
-        lengths, sigmas = dryden_parameters(h, self.w20_mps)
+        key = (h, v, dt)
+        filters = self._filters.get(key)
+        if filters is None:  # the parameters of this altitude and airspeed bin, once (the step runs at 10 Hz)
+            lengths, sigmas = dryden_parameters(h, self.w20_mps)
+            filters = [(float(sigmas[i]), *_discrete(kind, float(lengths[i] / v), float(dt)))
+                       for i, kind in enumerate(("u", "v", "w"))]
+            self._filters[key] = filters
         out = np.empty(3)
         new_states = []
-        for i, kind in enumerate(("u", "v", "w")):
-            Ad, chol_q, C, chol_p = _discrete(kind, float(lengths[i] / v), float(dt))
+        for i, (sigma, Ad, chol_q, C, chol_p) in enumerate(filters):
             if self._states is None:
                 x = chol_p @ self._rng.standard_normal(Ad.shape[0])
             else:
@@ -101,6 +108,6 @@ class DrydenTurbulence:
                     x = chol_p @ self._rng.standard_normal(Ad.shape[0])
             x = Ad @ x + chol_q @ self._rng.standard_normal(Ad.shape[0])
             new_states.append(x)
-            out[i] = sigmas[i] * float((C @ x)[0])
+            out[i] = sigma * float((C @ x)[0])
         self._states = new_states
         return out

@@ -202,3 +202,35 @@ def test_range_noise_and_dropout_are_seeded_and_have_their_statistics():
     residual = np.array([r - lookup[(round(x, 9), round(y, 9))]
                          for x, y, r in zip(a.azimuth_rad, a.elevation_rad, a.range_m, strict=True)])
     assert residual.std() == pytest.approx(2.0, rel=0.15)
+
+
+def test_compiled_vehicle_step_flies_the_python_steps_trajectory(rng):
+    """The simulator's compiled step (`Aircraft.step_compiled`, the 50 Hz loop's)
+    and the Python `Aircraft.step` fed the same wind plus rotated gust give the
+    same trajectory to round-off: turns past 120° (the committed direction),
+    climbs, gusts, airspeed changes."""
+    wind = np.array([3.0, -2.0, 0.0])
+    a, b = make(30.0), make(30.0)
+    for k in range(3000):
+        if k % 250 == 0:
+            heading, vrate, speed = rng.uniform(0, 2 * math.pi), rng.uniform(-5, 5), rng.uniform(15, 35)
+        gust = rng.normal(0.0, 2.0, 3)
+        s, c = math.sin(b.state.heading_rad), math.cos(b.state.heading_rad)
+        gust_enu = np.array([gust[0] * s + gust[1] * c, gust[0] * c - gust[1] * s, gust[2]])
+        before = b.state.position.copy()
+        flown = a.step_compiled(0.02, heading, vrate, speed, wind, gust, a.state.heading_rad)
+        b.step(0.02, heading, vrate, speed, wind + gust_enu, gust_along_mps=float(gust[0]))
+        assert flown == pytest.approx(float(np.linalg.norm(b.state.position - before)), abs=1e-9)
+    for name in ("heading_rad", "airspeed_mps", "vrate_mps", "bank_rad", "t"):
+        assert getattr(a.state, name) == pytest.approx(getattr(b.state, name), abs=1e-9)
+    np.testing.assert_allclose(a.state.position, b.state.position, rtol=0, atol=1e-8)
+
+
+def test_compiled_true_clearance_equals_the_numpy_formula(rng):
+    from sim_vehicle.simulation import Clearance
+
+    boxes = [Box((rng.uniform(-200, 200), rng.uniform(-200, 200)), (rng.uniform(10, 80), rng.uniform(10, 80)),
+                 rng.uniform(20, 300), rng.uniform(-90, 90)) for _ in range(9)]
+    clearance = Clearance(boxes)
+    for p in np.column_stack((rng.uniform(-300, 300, 300), rng.uniform(-300, 300, 300), rng.uniform(-5, 400, 300))):
+        assert clearance(p) == pytest.approx(clearance.numpy(p), abs=1e-9)
