@@ -8,7 +8,11 @@
   obstacle is known the leg start follows the aircraft, so the flow points at
   the goal from wherever the last avoidance manoeuvre left it
   (``flow_anchor = "current"`` re-anchors at every re-solve instead).
-- The field is re-solved only when the set of known boxes or the leg changes.
+- The field is re-solved only when the set of known boxes or the leg changes
+  materially (``resolve_tolerance_m``: a box added or removed, or one that
+  moved, grew or rose by more than that; a new leg start or goal). With no
+  box known the leg start follows the aircraft: the empty field is then
+  re-pointed, not re-solved (it has nothing else to solve).
 - A goal is reached within ``goal_radius_m`` (3D); then the next goal, or, after
   the last, the mission is complete.
 - If a solve fails (goal inside a known box, infeasible or singular), the last
@@ -18,6 +22,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,6 +52,41 @@ def _horizontal_distance(box: Box, x: FloatArray) -> float:
     return float(box.distance(np.array([[x[0], x[1], min(x[2], box.height / 2)]]))[0])
 
 
+def _same_field(solved: tuple, key: tuple, tolerance_m: float) -> bool:
+    """Whether the field solved for ``solved`` (boxes, leg start, goal index)
+    serves ``key`` unchanged within ``tolerance_m`` (`MissionParams.resolve_tolerance_m`):
+    the same leg, as many boxes, each within the tolerance. A map update that
+    changes nothing, or next to nothing (a height raised by a hair), then
+    costs no solve."""
+    if tolerance_m <= 0.0 or solved[1:] != key[1:] or len(solved[0]) != len(key[0]):
+        return False
+    for (c0, s0, h0, y0), (c1, s1, h1, y1) in zip(solved[0], key[0], strict=True):
+        if (abs(c0[0] - c1[0]) > tolerance_m or abs(c0[1] - c1[1]) > tolerance_m
+                or abs(s0[0] - s1[0]) > tolerance_m or abs(s0[1] - s1[1]) > tolerance_m
+                or abs(h0 - h1) > tolerance_m):
+            return False
+        turn = abs((y0 - y1 + 90.0) % 180.0 - 90.0)  # yaw is an axis: 0 and 180 are one
+        if math.radians(turn) * 0.5 * max(s0[0], s1[0]) > tolerance_m:
+            return False
+    return True
+
+
+def _redirected(field: PotentialField, start: FloatArray) -> PotentialField | None:
+    """The field with no boxes for a new leg start, from the last one: with no
+    panels `PotentialField.solve` computes only the flow's direction, and the
+    leg start of the empty field follows the aircraft, so this is what a
+    solve would return, at a small fraction of its cost. None if ``field``
+    has boxes or the leg has no direction."""
+    if field.boxes or len(field.strengths):
+        return None
+    x_s = np.array(start, dtype=float).reshape(-1)
+    leg = field.goal - x_s
+    length = float(np.linalg.norm(leg))
+    if x_s.shape != (3,) or not (np.all(np.isfinite(x_s)) and length > 0.0):
+        return None
+    return dataclasses.replace(field, start=x_s, flow_direction=leg / length)
+
+
 class MissionParams(Params, frozen=True):
     goal_radius_m: Annotated[float, msgspec.Meta(gt=0.0)] = 50.0
     guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
@@ -57,6 +97,10 @@ class MissionParams(Params, frozen=True):
     climb_aware: bool = False  # boxes the aircraft cannot climb over in the distance left go to the field taller
     climb_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0  # over a box's top, for `climb_aware`
     blend_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.0  # old → new field's reference after a re-solve
+    resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.05
+    """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
+    height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
+    re-solves. A few centimetres is far below the map's cells and the panels' accuracy"""
 
 
 @dataclass(frozen=True)
@@ -236,9 +280,15 @@ class AvoidancePlanner:
             start = self.goal + np.array([0.0, 1.0, 0.0])
         boxes = self._field_boxes if self.mission.climb_aware else self._boxes
         key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in boxes), tuple(start), self.goal_index)
-        if key == self._solved_key and self.field is not None:
+        if self.field is not None and self._solved_key is not None and (
+                key == self._solved_key or _same_field(self._solved_key, key, self.mission.resolve_tolerance_m)):
             return
         self._solved_key = key
+        same_goal = self.field is not None and np.array_equal(self.field.goal, self.goal)
+        redirected = _redirected(self.field, start) if not boxes and same_goal and self.field is not None else None
+        if redirected is not None and redirected.params == self.field_params:  # no boxes: only the direction
+            self.field, self.field_valid = redirected, True
+            return
         if not self.mission.adapt_field:  # today's rule: keep the last good field
             try:
                 self.field = PotentialField.solve(boxes, start, self.goal, self.field_params)

@@ -106,3 +106,46 @@ def test_blend_turns_the_reference_from_the_old_field_to_the_new_over_blend_s():
     done = planner._blended(11.0, x, u_new)
     assert angle(first, u_old) < 1e-6 and 0.2 * swing < angle(half, u_old) < 0.8 * swing
     assert np.allclose(done, u_new)
+
+
+WALL = Box((0.0, -900.0), (300.0, 20.0), 400.0, 0.0)
+
+
+def test_a_map_update_that_changes_no_box_beyond_the_tolerance_costs_no_solve():
+    """The same boxes, or boxes moved, grown, raised or turned by less than
+    `resolve_tolerance_m`, keep the solved field (no solve); beyond it, or a
+    box added, the field is solved again."""
+    planner = _planner_with([WALL])
+    field, solves = planner.field, planner.solves
+    tol = planner.mission.resolve_tolerance_m
+    small = [Box((WALL.center[0] + 0.8 * tol, WALL.center[1] - 0.8 * tol), (WALL.size[0] + 0.8 * tol, WALL.size[1]),
+                 WALL.height + 0.8 * tol, WALL.yaw_deg + np.degrees(0.8 * tol / (WALL.size[0] / 2)))]
+    for boxes in ([WALL], small):
+        planner._boxes = boxes
+        planner._ensure_field(START)
+        assert planner.field is field and planner.solves == solves
+    for boxes in ([Box(WALL.center, WALL.size, WALL.height + 2 * tol, 0.0)],
+                  [Box(WALL.center, WALL.size, WALL.height, np.degrees(2 * tol / (WALL.size[0] / 2)))],
+                  [WALL, Box((200.0, -500.0), (30.0, 30.0), 200.0, 0.0)]):
+        planner._boxes = boxes
+        planner._ensure_field(START)
+        assert planner.field is not field and planner.solves == solves + 1
+        field, solves = planner.field, planner.solves
+
+
+def test_with_no_box_known_the_field_follows_the_leg_start_as_a_solve_would():
+    """With no box the leg start follows the aircraft; the field is re-pointed
+    rather than solved, and it is the field `PotentialField.solve` gives for
+    that start: the same flow everywhere."""
+    planner = _planner_with([])
+    solves = planner.solves
+    rng = np.random.default_rng(3)
+    points = np.column_stack((rng.uniform(-500, 500, 50), rng.uniform(-2500, 500, 50), rng.uniform(50, 300, 50)))
+    for start in (np.array([30.0, -100.0, 175.0]), np.array([-80.0, -400.0, 160.0])):
+        planner._leg_start = start
+        planner._ensure_field(start)
+        reference = PotentialField.solve([], start, GOAL, PARAMS)
+        np.testing.assert_array_equal(planner.field.flow_direction, reference.flow_direction)
+        np.testing.assert_array_equal(planner.field.velocity(points), reference.velocity(points))
+        assert planner.field.lambda_g == reference.lambda_g
+    assert planner.solves == solves
