@@ -17,7 +17,9 @@ updated from range-finder hits, and the boxes it implies.
   and a cluster whose cells are the cells it had at the last clustering keeps
   its cut pieces and rectangles (only the heights are read again), also when
   the window has scrolled, unless a cut of it passed through cell centres
-  (round-off then decides, and the window position with it).
+  (round-off then decides, and the window position with it). A map update
+  that changes no cell's height, and a scroll that keeps everything the map
+  holds well inside the window, keep the boxes without clustering.
 
 Heights are estimated conservatively. A beam that hits a side face proves
 only that the column is at least that tall; the top is *seen* when the next
@@ -88,6 +90,8 @@ class LocalMap:
         self._boxes: list[Box] | None = []
         # cluster (world cells) -> its pieces and their rectangles, for the clusters of the last clustering
         self._piece_cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
+        # the last clustering: (anchor, heights, boxes), so a map update that changes no height costs nothing
+        self._clustered: tuple[tuple[int, int], FloatArray, list[Box]] | None = None
 
     # -- window ---------------------------------------------------------------
     def world_cell(self, east: FloatArray, north: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -102,10 +106,32 @@ class LocalMap:
             return
         if self._centred:
             di, dj = new[0] - self.anchor[0], new[1] - self.anchor[1]
+            keep = self._scroll_keeps_boxes(di, dj)
             for name in ("hit_max", "seen_top", "sensor_top"):
                 setattr(self, name, _shift(getattr(self, name), di, dj))
-            self._boxes = None
+            if keep and self._clustered is not None:
+                self._clustered = (new, _shift(self._clustered[1], di, dj), self._clustered[2])
+            else:
+                self._boxes = None
         self.anchor, self._centred = new, True
+
+    def _scroll_keeps_boxes(self, di: int, dj: int) -> bool:
+        """Whether scrolling by (di, dj) cells leaves the boxes as they are: the
+        boxes are of this window's clustering, everything the map holds is at
+        least 2k+1 cells (k = ``close_cells``) inside both windows, so no cell
+        leaves and the gap closing never meets an edge, and no cluster was cut
+        on a tie (see `_pieces`). Then clustering the scrolled window would
+        give the same boxes, and the scroll costs no clustering."""
+        if (self._boxes is None or self._clustered is None or self._clustered[0] != self.anchor
+                or any(isinstance(k, tuple) for k in self._piece_cache)):
+            return False
+        held = (self.hit_max > 0.0) | (self.seen_top > 0.0) | (self.sensor_top > 0.0)
+        rows, cols = np.flatnonzero(held.any(axis=1)), np.flatnonzero(held.any(axis=0))
+        if not len(rows):
+            return True
+        m, n = 2 * max(self.params.close_cells, 1) + 1, self.n
+        return all(lo >= m and hi < n - m and lo - d >= m and hi - d < n - m
+                   for lo, hi, d in ((rows[0], rows[-1], di), (cols[0], cols[-1], dj)))
 
     # -- update ---------------------------------------------------------------
     def update(self, scan: Scan) -> None:
@@ -162,15 +188,22 @@ class LocalMap:
     def boxes(self) -> list[Box]:
         """Boxes from the 8-connected clusters of occupied cells (cached until the map changes)."""
         if self._boxes is None:
-            self._boxes = [mb.box for mb in self._cluster_boxes()]
+            h = self.heights()
+            last = self._clustered
+            if last is not None and last[0] == self.anchor and np.array_equal(last[1], h):
+                self._boxes = last[2]  # the cells changed, their heights did not: the same boxes
+            else:
+                self._boxes = [mb.box for mb in self._cluster_boxes(h)]
+                self._clustered = (self.anchor, h, self._boxes)
         return list(self._boxes)
 
-    def _cluster_boxes(self) -> list[MapBox]:
+    def _cluster_boxes(self, heights: FloatArray | None = None) -> list[MapBox]:
         # Close one-cell gaps first: a yawed face seen at a grazing angle leaves
         # its hits in cells that do not touch, and a gap in the map is a gap
         # the flow will try to fly through. Closed cells take the height of
         # their tallest neighbour (compiled: `planner._map_numba`).
-        h, labels, count = close_and_label(self.heights(), max(self.params.close_cells, 1))
+        h, labels, count = close_and_label(self.heights() if heights is None else heights,
+                                           max(self.params.close_cells, 1))
         flat = np.flatnonzero(labels)
         flat = flat[np.argsort(labels.ravel()[flat], kind="stable")]  # by label, raster order within each
         ends = np.cumsum(np.bincount(labels.ravel()[flat], minlength=count + 1)[1:])

@@ -250,8 +250,9 @@ def test_map_boxes_equal_the_scipy_shapely_implementation_as_the_window_scrolls(
                                      (m.anchor[1] + m.n // 2 + rng.integers(-2, 3)) * params.cell_m + 1.0, 0.0]))
                 m.hit_max *= np.where(rng.uniform(size=m.hit_max.shape) < 0.1, 1.1, 1.0)
                 m._boxes = None
-            ours = [(mb.box, mb.cells) for mb in m._cluster_boxes()]
-            assert ours == _reference_boxes(m)
+            reference = _reference_boxes(m)
+            assert m.boxes() == [b for b, _ in reference]  # through the caches: heights, scrolls
+            assert [(mb.box, mb.cells) for mb in m._cluster_boxes()] == reference
 
 
 # recorded in a paper-1 flight (cell_m 10, anchor (-30, -45)): (i, j, highest hit, fan-top bound); a wall seen
@@ -278,3 +279,24 @@ def test_a_recorded_cluster_cut_on_a_tie_keeps_the_boxes_of_each_window_position
     for di, dj in ((0, 0), (1, 0), (0, 1), (1, 1), (-1, 0), (2, -1), (0, 0)):
         m.recentre(np.array([(m.anchor[0] + m.n // 2 + di) * 10.0 + 1.0, (m.anchor[1] + m.n // 2 + dj) * 10.0 + 1.0]))
         assert [(mb.box, mb.cells) for mb in m._cluster_boxes()] == _reference_boxes(m)
+
+
+def test_an_update_that_changes_no_height_and_a_scroll_well_inside_the_window_cost_no_clustering(monkeypatch):
+    """A rise of a fan-top bound under a seen top changes no height, and a scroll
+    that keeps every held cell well inside the window changes no box: both
+    keep the boxes without clustering, and they are what clustering gives.
+    A scroll that takes a cell near the edge clusters again."""
+    m = LocalMap(MapParams(cell_m=10.0))
+    m.recentre(np.array([5.0, 5.0, 100.0]))
+    fill(m, [(28 + a, 30) for a in range(6)], 120.0)
+    first = m.boxes()
+    calls = []
+    original = LocalMap._cluster_boxes
+    monkeypatch.setattr(LocalMap, "_cluster_boxes", lambda self, h=None: calls.append(1) or original(self, h))
+    m.sensor_top[29, 30] = 500.0  # below a seen top: the height stays
+    m._boxes = None
+    assert m.boxes() == first and not calls
+    m.recentre(np.array([25.0, -15.0, 100.0]))  # two cells east, two south
+    assert m.boxes() == first == [b for b, _ in _reference_boxes(m)] and not calls
+    m.recentre(np.array([-235.0, 5.0, 100.0]))  # the wall now 2 cells from the east edge
+    assert m.boxes() == [b for b, _ in _reference_boxes(m)] and calls
