@@ -100,8 +100,8 @@ class LocalMap:
 
     def recentre(self, position: FloatArray) -> None:
         """Scroll so the UAV's cell is at the centre; keep what stays inside."""
-        ie, jn = self.world_cell(position[0], position[1])
-        new = (int(ie) - self.n // 2, int(jn) - self.n // 2)
+        c = self.params.cell_m  # scalar `world_cell`: this runs twice per guidance step
+        new = (math.floor(float(position[0]) / c) - self.n // 2, math.floor(float(position[1]) / c) - self.n // 2)
         if self._centred and new == self.anchor:
             return
         if self._centred:
@@ -161,14 +161,14 @@ class LocalMap:
         if not inside.any():
             return
         i, j = i[inside], j[inside]
-        before = (self.hit_max.copy(), self.seen_top.copy(), self.sensor_top.copy())
+        before = (self.hit_max[i, j], self.seen_top[i, j], self.sensor_top[i, j])  # only these cells can change
         np.maximum.at(self.hit_max, (i, j), z_hit[inside])
         seen = top_seen[inside]
         np.maximum.at(self.seen_top, (i[seen], j[seen]), np.maximum(z_upper[inside][seen], z_hit[inside][seen]))
         unseen = ~seen
         np.maximum.at(self.sensor_top, (i[unseen], j[unseen]), z_fan[inside][unseen])
-        if not all(np.array_equal(a, b) for a, b in zip(before, (self.hit_max, self.seen_top, self.sensor_top),
-                                                         strict=True)):
+        if not all(np.array_equal(a, g[i, j]) for a, g in zip(before, (self.hit_max, self.seen_top, self.sensor_top),
+                                                               strict=True)):
             self._boxes = None
 
     # -- read -----------------------------------------------------------------

@@ -355,6 +355,16 @@ class Predictor:
         (an escape already in progress)."""
         if not self.compiled:
             return self._predict_python(snap, wind, nominal, climb_left_s, only)
+        prefix, points, sizes, codes = self.predict_arrays(snap, wind, nominal, climb_left_s, only)
+        return Prediction([CODES[c] for c in codes], np.split(points, np.cumsum(sizes)[:-1]), prefix)
+
+    def predict_arrays(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
+                       climb_left_s: float | None = None, only: str | None = None
+                       ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+        """`predict` compiled, as the kernel returns it: the prefix (M, 3), every
+        trajectory's points one after another (N, 3), their sizes and their
+        names' indices in `planner._predict_numba.CODES` (the monitor reads the
+        clearances straight from these)."""
         m, p = self.model, self.params
         straight = p.climb_straight_s if climb_left_s is None else max(climb_left_s, 0.0)
         has_nominal = nominal is not None and p.nominal_horizon_s > 0.0
@@ -369,8 +379,7 @@ class Predictor:
             p.sample_s, self._n_roll, self._every, only in (None, "hard_left", "climb_left"),
             only in (None, "hard_right", "climb_right"), only in (None, "climb"), straight,
             max(1, round(straight / self.dt)))
-        bounds = np.cumsum(sizes)[:-1]
-        return Prediction([CODES[c] for c in codes], np.split(points, bounds), prefix)
+        return prefix, points, sizes, codes
 
     def _predict_python(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
                         climb_left_s: float | None = None, only: str | None = None) -> Prediction:
@@ -513,17 +522,24 @@ class SafetyMonitor:
         """Clearance (beyond the expanded known boxes) of the nominal prefix and
         of each escape after it (the best of ``climb``'s two circles); with
         ``only``, of that escape (and perhaps a few more)."""
-        pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s, only)
-        sizes = [len(p) for p in pred.points]
-        allpts = np.concatenate([pred.prefix, *pred.points])
-        d = self._arrays.clearance(allpts)
-        n0 = len(pred.prefix)
-        prefix_clear = float(d[:n0].min()) if n0 else float(self._arrays.clearance(
+        if self.predictor.compiled:
+            prefix, points, sizes, codes = self.predictor.predict_arrays(snap, self._wind, nominal, climb_left_s, only)
+            names = [CODES[c] for c in codes]
+            n0 = len(prefix)
+            d = self._arrays.clearance(points)
+            d0 = self._arrays.clearance(prefix) if n0 else d[:0]
+        else:
+            pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s, only)
+            names, sizes = pred.names, [len(p) for p in pred.points]
+            n0 = len(pred.prefix)
+            both = self._arrays.clearance(np.concatenate([pred.prefix, *pred.points]))
+            d0, d = both[:n0], both[n0:]
+        prefix_clear = float(d0.min()) if n0 else float(self._arrays.clearance(
             np.asarray(snap.position_m, dtype=float)[None])[0])
-        mins = np.minimum.reduceat(d[n0:], np.cumsum([0, *sizes[:-1]]))
+        mins = np.minimum.reduceat(d, np.concatenate(([0], np.cumsum(sizes)[:-1])))
         out: dict[str, float] = {}
-        for name, c in zip(pred.names, mins, strict=True):
-            out[name] = max(out.get(name, -math.inf), min(float(c), prefix_clear))
+        for name, c in zip(names, mins.tolist(), strict=True):
+            out[name] = max(out.get(name, -math.inf), min(c, prefix_clear))
         return prefix_clear, out
 
     def _escape_command(self, name: str, snap: Snapshot, t: float, airspeed: float) -> tuple[float, float, float]:

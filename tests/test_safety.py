@@ -226,3 +226,30 @@ def test_compiled_box_clearance_equals_the_numpy_formula(rng):
     arrays = BoxArrays(boxes).conservative(np.array([0.0, 0.0, 100.0]), 100.0, 20.0, 2.4)
     points = np.column_stack((rng.uniform(-300, 300, 400), rng.uniform(-300, 300, 400), rng.uniform(1, 400, 400)))
     np.testing.assert_allclose(arrays.clearance(points), arrays.clearance_numpy(points), rtol=0, atol=1e-9)
+
+
+def test_escape_clearances_from_the_compiled_path_equal_the_python_paths(rng):
+    """The monitor's clearances (nominal prefix and each escape, climb's best
+    circle) read from the compiled kernels equal those of the Python
+    predictor and numpy distances, so the monitor decides the same."""
+    from planner.safety import Predictor
+
+    params = SafetyParams(model=MODEL)
+    compiled, python = SafetyMonitor(params), SafetyMonitor(params)
+    python.predictor = Predictor(MODEL, params, compiled=False)
+    boxes = [Box((rng.uniform(-300, 300), rng.uniform(-300, 300)), (rng.uniform(10, 120), rng.uniform(10, 60)),
+                 rng.uniform(100, 300), rng.uniform(0, 180)) for _ in range(6)]
+    for k in range(40):
+        snap = Snapshot(np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(120, 250)]),
+                        rng.uniform(0, 2 * math.pi), rng.uniform(-0.5, 0.5), 22.0, rng.uniform(-2, 2))
+        for m in (compiled, python):
+            m._set_boxes(boxes, snap.position_m)
+        nominal = None if k % 3 == 0 else (rng.uniform(0, 2 * math.pi), rng.uniform(-3, 3))
+        only = (None, "climb", "hard_right")[k % 3]
+        a_prefix, a = compiled.escape_clearances(snap, nominal, None if k % 2 else 2.5, only)
+        python._arrays.clearance = python._arrays.clearance_numpy
+        b_prefix, b = python.escape_clearances(snap, nominal, None if k % 2 else 2.5, only)
+        assert a_prefix == pytest.approx(b_prefix, abs=1e-9)
+        assert a.keys() == b.keys()
+        for name in a:
+            assert a[name] == pytest.approx(b[name], abs=1e-9)
