@@ -41,7 +41,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
@@ -273,7 +272,6 @@ class LocalMap:
 
 _Piece = tuple[NDArray[np.int64], Box]  # a piece's world cells and its box (height 1: the map's heights change)
 _TIE = 1e-6  # cells: a cell centre this close to a cut goes to a side decided by round-off
-_EIGHT = np.ones((3, 3), dtype=bool)
 
 
 def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
@@ -281,7 +279,7 @@ def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
     lo = cells.min(axis=0)
     grid = np.zeros(tuple(cells.max(axis=0) - lo + 1), dtype=bool)
     grid[cells[:, 0] - lo[0], cells[:, 1] - lo[1]] = True
-    labels, count = ndimage.label(grid, structure=_EIGHT)
+    _, labels, count = close_and_label(grid.astype(float), 0)  # k = 0: labels only, numbered as scipy's
     index = labels[cells[:, 0] - lo[0], cells[:, 1] - lo[1]]
     return [cells[index == k] for k in range(1, count + 1)]
 

@@ -225,10 +225,10 @@ def _random_map(rng, params: MapParams, anchor: tuple[int, int]) -> LocalMap:
 def test_compiled_closing_and_labels_equal_scipys(rng):
     from planner._map_numba import close_and_label
 
-    for k in (1, 2):
+    for k in (0, 1, 2):  # 0: labels only (the pieces' connected parts)
         for _ in range(60):
             h = np.where(rng.uniform(size=(30, 30)) < rng.uniform(0.05, 0.4), rng.uniform(1, 300, (30, 30)), 0.0)
-            closed = ndimage.binary_closing(h > 0, structure=_EIGHT, iterations=k) | (h > 0)
+            closed = (ndimage.binary_closing(h > 0, structure=_EIGHT, iterations=k) if k else h > 0) | (h > 0)
             heights = np.where(h > 0, h, np.where(closed, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
             labels, count = ndimage.label(closed, structure=_EIGHT)
             ours_h, ours_labels, ours_count = close_and_label(h, k)
