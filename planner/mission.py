@@ -97,10 +97,11 @@ class MissionParams(Params, frozen=True):
     climb_aware: bool = False  # boxes the aircraft cannot climb over in the distance left go to the field taller
     climb_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0  # over a box's top, for `climb_aware`
     blend_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.0  # old → new field's reference after a re-solve
-    resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.05
+    resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
-    re-solves. A few centimetres is far below the map's cells and the panels' accuracy"""
+    re-solves (the default: a flight near its limits is chaotic, and 0.05 m turned `panelnav eval` seed 29's
+    timeout into a collision while halving its solves; 0.001 m changed no flight measured)"""
 
 
 @dataclass(frozen=True)

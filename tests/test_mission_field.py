@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from planner import Box, FieldParams, InfeasibleFieldError, PotentialField
-from planner.mission import AvoidancePlanner
+from planner.mission import AvoidancePlanner, MissionParams
 
 START, GOAL = np.array([0.0, 0.0, 180.0]), np.array([0.0, -2000.0, 150.0])
 PARAMS = FieldParams(safety_ratio=0.9)
@@ -111,13 +111,27 @@ def test_blend_turns_the_reference_from_the_old_field_to_the_new_over_blend_s():
 WALL = Box((0.0, -900.0), (300.0, 20.0), 400.0, 0.0)
 
 
+def test_the_same_boxes_cost_no_solve_and_with_a_tolerance_neither_do_boxes_changed_within_it():
+    """Exactly the same boxes never re-solve (the default, tolerance 0, re-solves any change)."""
+    planner = _planner_with([WALL])
+    field, solves = planner.field, planner.solves
+    planner._boxes = [Box(WALL.center, WALL.size, WALL.height, WALL.yaw_deg)]
+    planner._ensure_field(START)
+    assert planner.field is field and planner.solves == solves
+    planner._boxes = [Box(WALL.center, WALL.size, WALL.height + 0.01, WALL.yaw_deg)]
+    planner._ensure_field(START)
+    assert planner.solves == solves + 1
+
+
 def test_a_map_update_that_changes_no_box_beyond_the_tolerance_costs_no_solve():
     """The same boxes, or boxes moved, grown, raised or turned by less than
     `resolve_tolerance_m`, keep the solved field (no solve); beyond it, or a
     box added, the field is solved again."""
-    planner = _planner_with([WALL])
+    tol = 0.05
+    planner = AvoidancePlanner([GOAL], PARAMS, mission=MissionParams(resolve_tolerance_m=tol))
+    planner._boxes, planner._leg_start = [WALL], START.copy()
+    planner._ensure_field(START)
     field, solves = planner.field, planner.solves
-    tol = planner.mission.resolve_tolerance_m
     small = [Box((WALL.center[0] + 0.8 * tol, WALL.center[1] - 0.8 * tol), (WALL.size[0] + 0.8 * tol, WALL.size[1]),
                  WALL.height + 0.8 * tol, WALL.yaw_deg + np.degrees(0.8 * tol / (WALL.size[0] / 2)))]
     for boxes in ([WALL], small):
