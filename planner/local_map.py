@@ -12,6 +12,14 @@ updated from range-finder hits, and the boxes it implies.
   cut in two across the rectangle's longer side, and each connected piece is
   treated again (depth-limited). One rectangle round a U-shaped corridor
   would swallow the corridor, and the aircraft in it.
+- Re-clustering is cheap, as it runs after nearly every scan that sees an
+  obstacle: the gap closing and labelling are compiled (`planner._map_numba`),
+  and a cluster whose cells are the cells it had at the last clustering keeps
+  its cut pieces and rectangles (only the heights are read again), also when
+  the window has scrolled, unless a cut of it passed through cell centres
+  (round-off then decides, and the window position with it). A map update
+  that changes no cell's height, and a scroll that keeps everything the map
+  holds well inside the window, keep the boxes without clustering.
 
 Heights are estimated conservatively. A beam that hits a side face proves
 only that the column is at least that tall; the top is *seen* when the next
@@ -33,11 +41,11 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
+from planner._map_numba import close_and_label
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -79,6 +87,10 @@ class LocalMap:
         self.anchor = (0, 0)  # world cell index of grid cell [0, 0]
         self._centred = False
         self._boxes: list[Box] | None = []
+        # cluster (world cells) -> its pieces and their rectangles, for the clusters of the last clustering
+        self._piece_cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
+        # the last clustering: (anchor, heights, boxes), so a map update that changes no height costs nothing
+        self._clustered: tuple[tuple[int, int], FloatArray, list[Box]] | None = None
 
     # -- window ---------------------------------------------------------------
     def world_cell(self, east: FloatArray, north: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -87,16 +99,38 @@ class LocalMap:
 
     def recentre(self, position: FloatArray) -> None:
         """Scroll so the UAV's cell is at the centre; keep what stays inside."""
-        ie, jn = self.world_cell(position[0], position[1])
-        new = (int(ie) - self.n // 2, int(jn) - self.n // 2)
+        c = self.params.cell_m  # scalar `world_cell`: this runs twice per guidance step
+        new = (math.floor(float(position[0]) / c) - self.n // 2, math.floor(float(position[1]) / c) - self.n // 2)
         if self._centred and new == self.anchor:
             return
         if self._centred:
             di, dj = new[0] - self.anchor[0], new[1] - self.anchor[1]
+            keep = self._scroll_keeps_boxes(di, dj)
             for name in ("hit_max", "seen_top", "sensor_top"):
                 setattr(self, name, _shift(getattr(self, name), di, dj))
-            self._boxes = None
+            if keep and self._clustered is not None:
+                self._clustered = (new, _shift(self._clustered[1], di, dj), self._clustered[2])
+            else:
+                self._boxes = None
         self.anchor, self._centred = new, True
+
+    def _scroll_keeps_boxes(self, di: int, dj: int) -> bool:
+        """Whether scrolling by (di, dj) cells leaves the boxes as they are: the
+        boxes are of this window's clustering, everything the map holds is at
+        least 2k+1 cells (k = ``close_cells``) inside both windows, so no cell
+        leaves and the gap closing never meets an edge, and no cluster was cut
+        on a tie (see `_pieces`). Then clustering the scrolled window would
+        give the same boxes, and the scroll costs no clustering."""
+        if (self._boxes is None or self._clustered is None or self._clustered[0] != self.anchor
+                or any(isinstance(k, tuple) for k in self._piece_cache)):
+            return False
+        held = (self.hit_max > 0.0) | (self.seen_top > 0.0) | (self.sensor_top > 0.0)
+        rows, cols = np.flatnonzero(held.any(axis=1)), np.flatnonzero(held.any(axis=0))
+        if not len(rows):
+            return True
+        m, n = 2 * max(self.params.close_cells, 1) + 1, self.n
+        return all(lo >= m and hi < n - m and lo - d >= m and hi - d < n - m
+                   for lo, hi, d in ((rows[0], rows[-1], di), (cols[0], cols[-1], dj)))
 
     # -- update ---------------------------------------------------------------
     def update(self, scan: Scan) -> None:
@@ -126,14 +160,14 @@ class LocalMap:
         if not inside.any():
             return
         i, j = i[inside], j[inside]
-        before = (self.hit_max.copy(), self.seen_top.copy(), self.sensor_top.copy())
+        before = (self.hit_max[i, j], self.seen_top[i, j], self.sensor_top[i, j])  # only these cells can change
         np.maximum.at(self.hit_max, (i, j), z_hit[inside])
         seen = top_seen[inside]
         np.maximum.at(self.seen_top, (i[seen], j[seen]), np.maximum(z_upper[inside][seen], z_hit[inside][seen]))
         unseen = ~seen
         np.maximum.at(self.sensor_top, (i[unseen], j[unseen]), z_fan[inside][unseen])
-        if not all(np.array_equal(a, b) for a, b in zip(before, (self.hit_max, self.seen_top, self.sensor_top),
-                                                         strict=True)):
+        if not all(np.array_equal(a, g[i, j]) for a, g in zip(before, (self.hit_max, self.seen_top, self.sensor_top),
+                                                               strict=True)):
             self._boxes = None
 
     # -- read -----------------------------------------------------------------
@@ -153,27 +187,48 @@ class LocalMap:
     def boxes(self) -> list[Box]:
         """Boxes from the 8-connected clusters of occupied cells (cached until the map changes)."""
         if self._boxes is None:
-            self._boxes = [mb.box for mb in self._cluster_boxes()]
+            h = self.heights()
+            last = self._clustered
+            if last is not None and last[0] == self.anchor and np.array_equal(last[1], h):
+                self._boxes = last[2]  # the cells changed, their heights did not: the same boxes
+            else:
+                self._boxes = [mb.box for mb in self._cluster_boxes(h)]
+                self._clustered = (self.anchor, h, self._boxes)
         return list(self._boxes)
 
-    def _cluster_boxes(self) -> list[MapBox]:
-        h = self.heights()
+    def _cluster_boxes(self, heights: FloatArray | None = None) -> list[MapBox]:
         # Close one-cell gaps first: a yawed face seen at a grazing angle leaves
         # its hits in cells that do not touch, and a gap in the map is a gap
         # the flow will try to fly through. Closed cells take the height of
-        # their tallest neighbour.
-        k = max(self.params.close_cells, 1)
-        occupied = ndimage.binary_closing(h > 0.0, structure=_EIGHT, iterations=k) | (h > 0.0)
-        h = np.where(h > 0.0, h, np.where(occupied, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
-        labels, _ = ndimage.label(occupied, structure=_EIGHT)
+        # their tallest neighbour (compiled: `planner._map_numba`).
+        h, labels, count = close_and_label(self.heights() if heights is None else heights,
+                                           max(self.params.close_cells, 1))
+        flat = np.flatnonzero(labels)
+        flat = flat[np.argsort(labels.ravel()[flat], kind="stable")]  # by label, raster order within each
+        ends = np.cumsum(np.bincount(labels.ravel()[flat], minlength=count + 1)[1:])
+        n = self.n
+        anchor = np.array(self.anchor, dtype=np.int64)
+        cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
         out: list[MapBox] = []
-        for index, window in enumerate(ndimage.find_objects(labels), start=1):
-            if window is None:
-                continue
-            ii, jj = np.nonzero(labels[window] == index)
-            cells = np.column_stack((ii + window[0].start, jj + window[1].start))
-            for piece, rect in self._pieces(cells, 0):
-                out.append(MapBox(rectangle_box(rect, float(h[piece[:, 0], piece[:, 1]].max())), len(piece)))
+        start = 0
+        for end in ends:
+            cells = np.column_stack((flat[start:end] // n, flat[start:end] % n))
+            start = end
+            world = (cells + anchor).tobytes()
+            key: bytes | tuple[tuple[int, int], bytes] = world
+            pieces = self._piece_cache.get(world)
+            if pieces is None:
+                key = (self.anchor, world)
+                pieces = self._piece_cache.get(key)
+            if pieces is None:  # a cluster not seen as it is now: cut it, fit its rectangles
+                ties: list[bool] = []
+                pieces = [(piece + anchor, rectangle_box(rect, 1.0)) for piece, rect in self._pieces(cells, 0, ties)]
+                key = (self.anchor, world) if any(ties) else world
+            cache[key] = pieces
+            for piece, b in pieces:
+                height = float(h[piece[:, 0] - anchor[0], piece[:, 1] - anchor[1]].max())
+                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece)))
+        self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out
 
     def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
@@ -182,9 +237,16 @@ class LocalMap:
         y0 = (self.anchor[1] + cells[:, 1]) * c
         return np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
 
-    def _pieces(self, cells: NDArray[np.int64], depth: int) -> list[tuple[NDArray[np.int64], Polygon]]:
+    def _pieces(self, cells: NDArray[np.int64], depth: int, ties: list[bool] | None = None
+                ) -> list[tuple[NDArray[np.int64], Polygon]]:
         """The cluster, or its connected pieces after cuts where it fills its
-        rectangle poorly; each with its minimum-area rectangle."""
+        rectangle poorly; each with its minimum-area rectangle.
+
+        The rectangles are fitted in world coordinates, but a cut compares cell
+        centres in window coordinates: where a cell lies on the cut within
+        round-off, which side it goes depends on where the window is, and a
+        True is appended to ``ties`` (the result may then be reused only at
+        this window position)."""
         p = self.params
         rect = MultiPoint(self._corners(cells)).minimum_rotated_rectangle
         if (len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0
@@ -196,17 +258,20 @@ class LocalMap:
         axis = axis / np.hypot(*axis)
         along = (cells + 0.5) @ axis
         cut = 0.5 * (along.min() + along.max())
+        if ties is not None:
+            ties.append(bool(np.any(np.abs(along - cut) < _TIE)))
         out: list[tuple[NDArray[np.int64], Polygon]] = []
         for side in (along < cut, along >= cut):
             part = cells[side]
             if len(part) == 0:
                 continue
             for piece in _connected(part):
-                out.extend(self._pieces(piece, depth + 1))
+                out.extend(self._pieces(piece, depth + 1, ties))
         return out
 
 
-_EIGHT = np.ones((3, 3), dtype=bool)
+_Piece = tuple[NDArray[np.int64], Box]  # a piece's world cells and its box (height 1: the map's heights change)
+_TIE = 1e-6  # cells: a cell centre this close to a cut goes to a side decided by round-off
 
 
 def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
@@ -214,7 +279,7 @@ def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
     lo = cells.min(axis=0)
     grid = np.zeros(tuple(cells.max(axis=0) - lo + 1), dtype=bool)
     grid[cells[:, 0] - lo[0], cells[:, 1] - lo[1]] = True
-    labels, count = ndimage.label(grid, structure=_EIGHT)
+    _, labels, count = close_and_label(grid.astype(float), 0)  # k = 0: labels only, numbered as scipy's
     index = labels[cells[:, 0] - lo[0], cells[:, 1] - lo[1]]
     return [cells[index == k] for k in range(1, count + 1)]
 
