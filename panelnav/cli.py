@@ -308,12 +308,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if value is not None and value < (0 if name == "ablation_n" else 1):
             raise UserError(f"--{name.replace('_', '-')} must be at least {0 if name == 'ablation_n' else 1}")
 
-    from panelnav.progress import Progress
+    import time
+
+    from bridge.stop_signals import signal_name
+    from panelnav.eval_ray import EvalStoppedError
+    from panelnav.progress import Progress, runs_line
 
     bar = Progress()
+    t0 = time.monotonic()
 
-    def progress(done: int, total: int) -> None:
-        bar.update(f"  {done}/{total} flights", force=done == total)
+    def progress(done: int, total: int, collisions: int) -> None:
+        bar.update(runs_line(done, total, collisions, time.monotonic() - t0), force=done == total)
 
     variants = None
     if args.variants is not None:
@@ -321,8 +326,19 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         unknown = [v for v in variants if v not in VARIANTS]
         if unknown:
             raise UserError(f"--variants: unknown {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
-    summary = evaluate(args.n, args.seed, args.workers, args.out, args.ablation_n, args.base or DEFAULT_BASE,
-                       progress=progress, variants=variants)
+    if args.ray is not None:
+        from panelnav.eval_ray import require_ray
+
+        require_ray()  # missing: one line saying how to install it, before any work
+    ray = None if args.ray is None else True if args.ray == "" else args.ray
+    try:
+        summary = evaluate(args.n, args.seed, args.workers, args.out, args.ablation_n, args.base or DEFAULT_BASE,
+                           progress=progress, variants=variants, ray=ray)
+    except EvalStoppedError as stopped:
+        bar.finish()
+        print(f"panelnav eval: interrupted ({signal_name(stopped.signum)}) after {stopped.done} of "
+              f"{stopped.total} flights; Ray shut down, nothing written", file=sys.stderr)
+        return 128 + stopped.signum
     bar.finish()
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
@@ -517,6 +533,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base", help="scenario whose planner, map, sensor and aircraft settings every run uses "
                                   "(default configs/scenarios/paper-1.yaml)")
     p.add_argument("--variants", help="comma-separated ablations to fly (default all), e.g. 'monitor off'")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="fly as Ray tasks: alone, on a local Ray instance started for this run (--workers CPUs); "
+                        "'auto' or HOST:PORT joins a cluster started with `ray start` (needs panelnav[ray])")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_eval)
 

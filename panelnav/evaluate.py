@@ -21,6 +21,7 @@ which `panelnav fly` replays as it was flown.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import functools
@@ -29,6 +30,7 @@ import math
 import multiprocessing
 import os
 import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -92,11 +94,17 @@ def _base(base_path: str, variant: str) -> Scenario:
 
 
 def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
-    """One flight (a worker's job): (variant, seed, base scenario path)."""
+    """One flight (a pool worker's job): (variant, seed, base scenario path)."""
+    variant, seed, base_path = job
+    return run_flight(variant, seed, _base(base_path, variant))
+
+
+def run_flight(variant: str, seed: int, base: Scenario) -> dict[str, Any]:
+    """One flight's row: seed ``seed``'s mission on ``base`` (the variant's
+    settings already applied). A Ray task gets ``base`` itself rather than a
+    path, so a node of a cluster needs no copy of the file."""
     from panelnav.fly import fly
 
-    variant, seed, base_path = job
-    base = _base(base_path, variant)
     mission = random_mission(seed, base)
     sc = mission.scenario
     result = fly(sc, seed=seed)
@@ -130,23 +138,50 @@ def _scenario_yaml(sc: Scenario) -> str:
 
 def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str | Path = "out/eval",
              ablation_n: int = 40, base_path: str | Path = DEFAULT_BASE,
-             progress: Any = None, variants: list[str] | None = None) -> dict[str, Any]:
+             progress: Callable[[int, int, int], None] | None = None, variants: list[str] | None = None,
+             ray: str | bool | None = None, ray_temp_dir: str | None = None) -> dict[str, Any]:
     """Fly ``n`` base runs (seeds ``seed`` … ``seed + n - 1``) and every ablation
     (or those named in ``variants``) on the first ``ablation_n`` of them; write
-    the files; return the summary."""
-    workers = workers or os.cpu_count() or 1
+    the files; return the summary.
+
+    The flights run in a local process pool of ``workers``, or with ``ray`` as
+    Ray tasks: ``True`` on a private local instance (``workers`` CPUs, default
+    all; session files in ``ray_temp_dir`` if given), ``"auto"`` or an address
+    on a running cluster. Either way the rows are in job order, so the same
+    seeds give the same table. ``progress(done, total, collisions)`` is called
+    as each flight finishes. A stop signal during a Ray run raises
+    `panelnav.eval_ray.EvalStoppedError` (nothing written)."""
     base_path = str(base_path)
     jobs = [("base", seed + i, base_path) for i in range(n)]
     ablations = [v for v in VARIANTS if v != "base" and (variants is None or v in variants)]
     jobs += [(v, seed + i, base_path) for v in ablations for i in range(min(ablation_n, n))]
+    runner = "process pool" if ray is None or ray is False else \
+        "Ray, local instance" if ray is True else f"Ray cluster at {ray}"
     t0 = time.monotonic()
-    rows: list[dict[str, Any]] = []
-    # spawn, not fork: the caller may hold Zenoh's (Rust) runtime threads, which a fork does not survive
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        for i, row in enumerate(pool.map(run_one, jobs, chunksize=4)):
-            rows.append(row)
+    slots: list[dict[str, Any] | None] = [None] * len(jobs)
+    collisions = 0
+    with contextlib.ExitStack() as stack:
+        if ray is None or ray is False:
+            workers = workers or os.cpu_count() or 1
+            # spawn, not fork: the caller may hold Zenoh's (Rust) runtime threads, which a fork does not survive
+            pool = stack.enter_context(ProcessPoolExecutor(max_workers=workers,
+                                                           mp_context=multiprocessing.get_context("spawn")))
+            finished: Iterator[tuple[int, dict[str, Any]]] = enumerate(pool.map(run_one, jobs, chunksize=4))
+        else:
+            from panelnav.eval_ray import ray_flights
+
+            scenarios = {v: _with(load_scenario(base_path), VARIANTS[v]) for v in {job[0] for job in jobs}}
+            address = None if ray is True else ray
+            finished = stack.enter_context(contextlib.closing(ray_flights(
+                run_flight, [(v, s, scenarios[v]) for v, s, _ in jobs], address=address, num_cpus=workers,
+                temp_dir=ray_temp_dir)))
+            workers = (workers or os.cpu_count() or 1) if address is None else None  # a cluster's: its own
+        for done, (i, row) in enumerate(finished, start=1):
+            slots[i] = row
+            collisions += row["outcome"] == "collision"
             if progress is not None:
-                progress(i + 1, len(jobs))
+                progress(done, len(jobs), collisions)
+    rows = [row for row in slots if row is not None]
     wall = time.monotonic() - t0
     out = Path(out)
     (out / "failures").mkdir(parents=True, exist_ok=True)
@@ -162,7 +197,8 @@ def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str |
             f"# panelnav eval failure ({r['outcome']}{', ' + r['cause'] if r['cause'] else ''}): "
             f"replay with `panelnav fly {out / 'failures' / ('seed-' + str(r['seed']) + '.yaml')}`\n"
             + _scenario_yaml(sc))
-    summary = {"n": n, "seed": seed, "workers": workers, "wall_s": round(wall, 1), "flights": len(rows),
+    summary = {"n": n, "seed": seed, "workers": workers, "runner": runner, "wall_s": round(wall, 1),
+               "flights": len(rows),
                "variants": {v: _summarise([r for r in rows if r["variant"] == v]) for v in VARIANTS
                             if any(r["variant"] == v for r in rows)},
                "failures": [{k: r[k] for k in ("seed", "kind", "boxes", "outcome", "cause")} for r in failures]}
@@ -224,8 +260,9 @@ def _histograms(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def format_summary(s: dict[str, Any]) -> str:
-    lines = [f"panelnav eval: {s['flights']} flights in {s['wall_s']:.0f} s on {s['workers']} workers "
-             f"(base n={s['n']}, seeds {s['seed']}..{s['seed'] + s['n'] - 1})", "",
+    where = f"{s['workers']} workers" if s["workers"] else "the cluster's CPUs"
+    lines = [f"panelnav eval: {s['flights']} flights in {s['wall_s']:.0f} s on {where} "
+             f"({s.get('runner', 'process pool')}; base n={s['n']}, seeds {s['seed']}..{s['seed'] + s['n'] - 1})", "",
              f"{'variant':<22}{'runs':>5}{'reached':>9}{'collide':>8}{'stall':>6}{'timeout':>8}{'infeas':>7}"
              f"{'clear p5':>9}{'p50':>6}{'ratio p50':>10}{'p95':>6}"]
     for name, v in s["variants"].items():

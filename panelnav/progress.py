@@ -19,7 +19,7 @@ from typing import TextIO
 
 from panelnav.logs import json_active
 
-__all__ = ["Progress"]
+__all__ = ["Progress", "runs_line"]
 
 log = logging.getLogger(__name__)
 
@@ -60,3 +60,23 @@ class Progress:
             self.stream.write("\n")
             self.stream.flush()
         self._shown = False
+
+
+def runs_line(done: int, total: int, collisions: int, elapsed_s: float, width: int = 20) -> str:
+    """The line of a batch of runs (`eval`, pool or Ray): a bar, runs done of the
+    total, collisions so far (the number a long evaluation is watched for),
+    the rate and the time left at that rate."""
+    filled = int(width * done / total) if total else width
+    rate = 60.0 * done / elapsed_s if done and elapsed_s > 0 else 0.0
+    eta = f"ETA {_duration(60.0 * (total - done) / rate)}" if rate > 0 else "ETA -"
+    return (f"  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} runs, {collisions} collision"
+            f"{'' if collisions == 1 else 's'}, {rate:.1f} runs/min, {eta}")
+
+
+def _duration(seconds: float) -> str:
+    seconds = round(seconds)
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {seconds % 3600 // 60:02d} min"
