@@ -57,7 +57,11 @@ def require_ray() -> None:
     """A `UserError` saying how to install Ray if it is missing (the CLI prints it
     as one line, before any work). Looked up, not imported: the variables of a
     local instance must be set before the import."""
-    if importlib.util.find_spec("ray") is None:
+    try:
+        found = importlib.util.find_spec("ray") is not None
+    except (ImportError, ValueError):  # a broken install, or one blocked in sys.modules
+        found = False
+    if not found:
         raise UserError(INSTALL_HINT)
 
 
