@@ -30,6 +30,7 @@ import os
 import secrets
 import shutil
 import signal
+import socket
 import tempfile
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -97,12 +98,14 @@ def _ray_session(address: str | None, num_cpus: int | None, temp_dir: str | None
         options |= {"num_cpus": num_cpus or os.cpu_count() or 1, "_temp_dir": temp_dir,
                     "object_store_memory": OBJECT_STORE_BYTES}
     try:
-        try:
-            ray.init(address="local" if local else address, **options)
-        except (ConnectionError, ValueError, RuntimeError) as exc:
-            if local:
-                raise
-            raise UserError(f"--ray {address}: cannot join the Ray cluster: {str(exc).splitlines()[0]}") from None
+        if local:
+            ray.init(address="local", **options)
+        else:
+            _reachable(address)
+            try:
+                ray.init(address=address, **options)
+            except (ConnectionError, ValueError, RuntimeError) as exc:  # AuthenticationError is a ConnectionError
+                raise UserError(f"--ray {address}: cannot join the Ray cluster: {str(exc).splitlines()[0]}") from None
         yield ray
     finally:
         ray.shutdown()
@@ -111,6 +114,19 @@ def _ray_session(address: str | None, num_cpus: int | None, temp_dir: str | None
         if own_dir and temp_dir is not None:
             shutil.rmtree(temp_dir, ignore_errors=True)
         _restore(before)
+
+
+def _reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A `UserError` if ``host:port`` takes no connection: Ray itself retries an
+    unreachable head for minutes before it gives up. (``auto`` is Ray's to find.)"""
+    host, sep, port = address.rpartition(":")
+    if address == "auto" or not sep or not port.isdigit() or "://" in address:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise UserError(f"--ray {address}: no Ray cluster answers there ({exc.strerror or exc}); "
+                        "start one with `ray start --head`") from None
 
 
 def _restore(before: dict[str, str | None]) -> None:
