@@ -164,8 +164,9 @@ def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str |
         if ray is None or ray is False:
             workers = workers or os.cpu_count() or 1
             # spawn, not fork: the caller may hold Zenoh's (Rust) runtime threads, which a fork does not survive
-            pool = stack.enter_context(ProcessPoolExecutor(max_workers=workers,
-                                                           mp_context=multiprocessing.get_context("spawn")))
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+            # on a stop signal (or any error) the queued flights are dropped, not flown before exiting
+            stack.callback(pool.shutdown, wait=True, cancel_futures=True)
             finished: Iterator[tuple[int, dict[str, Any]]] = enumerate(pool.map(run_one, jobs, chunksize=4))
         else:
             from panelnav.eval_ray import ray_flights
