@@ -41,7 +41,7 @@ from panelnav.errors import UserError
 
 __all__ = ["EvalStoppedError", "ray_flights"]
 
-INSTALL_HINT = "--ray needs Ray: python -m pip install 'panelnav[ray]' (or 'ray>=2.9')"
+INSTALL_HINT = "--ray needs Ray: python -m pip install 'panelnav[ray]' (or 'ray>=2.50')"
 POLL_S = 0.5  # how long one wait for a finished task may block: a stop is seen within it
 OBJECT_STORE_BYTES = 100 * 1024 * 1024  # rows are tiny; Ray's default (30 % of memory) only costs shm
 

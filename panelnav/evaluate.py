@@ -1,7 +1,8 @@
 """`panelnav eval`: Monte Carlo safety evaluation of the avoidance.
 
 Seeded random missions (`panelnav.eval_fields`) are flown in-process
-(`panelnav.fly`) in parallel across cores. Every run gets an outcome —
+(`panelnav.fly`) in parallel across cores, or as Ray tasks on a local
+instance or a cluster (`panelnav.eval_ray`, same rows). Every run gets an outcome —
 collision, stall, infeasible field, timeout or reached — the minimum
 clearance to the true obstacles, the minimum airspeed, the time and the path
 length relative to the straight line. A collision is classified avoidable or
