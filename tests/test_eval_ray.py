@@ -28,8 +28,8 @@ import pytest
 from panelnav.evaluate import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
-# seeds 1 and 2, and seed 1 again with the monitor off: it collides (avoidable, known for seconds),
-# so the collision columns are compared too
+# seeds 1 and 2, and seed 1 again with the monitor off: that one collides, so the collision columns
+# (cause, avoidable, known for, coverage) are compared too
 CASE = {"n": 2, "seed": 1, "ablation_n": 1, "variants": ["monitor off"]}
 LOOPBACK = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}
 
@@ -147,6 +147,9 @@ def _names(processes: set[tuple[int, str]]) -> set[str]:
 
 
 def test_ray_rows_equal_the_process_pools_for_the_same_seeds_on_loopback_leaving_no_process(tmp_path, short_tmp):
+    """runs.csv read back row by row (every column, as written) and summary.json
+    (but its wall time and runner) are the pool's; while Ray flies, what it
+    started is recorded, and afterwards each of those processes is gone."""
     pool = evaluate(workers=2, out=tmp_path / "pool", **CASE)
     before = _descendants(os.getpid())  # multiprocessing's resource tracker stays (the pool's, not Ray's)
     seen: dict[str, object] = {}
@@ -155,7 +158,7 @@ def test_ray_rows_equal_the_process_pools_for_the_same_seeds_on_loopback_leaving
         if not seen:  # Ray is up and flying: what it started, and what those listen on
             processes = _descendants(os.getpid()) - before
             seen.update({"processes": processes, "names": _names(processes),
-                     "listening": _listening({pid for pid, _ in processes})})
+                         "listening": _listening({pid for pid, _ in processes})})
         seen["last"] = (done, total, collisions)
 
     ray = evaluate(workers=2, out=tmp_path / "ray", ray=True, ray_temp_dir=str(short_tmp), progress=progress,
@@ -185,7 +188,7 @@ def test_sigterm_during_eval_ray_stops_it_and_shuts_ray_down(tmp_path, short_tmp
     """Stopped once the first flight is in (Ray up, the rest in flight): exit 143, one
     line, no traceback, nothing written, every process it started gone and its
     session folder removed."""
-    proc = _cli("-m", "panelnav.cli", "eval", "--n", "4", "--seed", "2", "--ablation-n", "0", "--workers", "2",
+    proc = _cli("-m", "panelnav.cli", "eval", "--n", "8", "--seed", "2", "--ablation-n", "0", "--workers", "2",
                 "--ray", "--out", str(tmp_path / "out"), env={"TMPDIR": str(short_tmp)})
     lines: queue.Queue[str] = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stderr], daemon=True)  # type: ignore[union-attr]
@@ -210,7 +213,7 @@ def test_sigterm_during_eval_ray_stops_it_and_shuts_ray_down(tmp_path, short_tmp
         err.append(lines.get())
     text = "".join(err)
     assert proc.returncode == 128 + signal.SIGTERM, text
-    assert re.search(r"interrupted \(SIGTERM\) after [1-3] of 4 flights; Ray shut down", text), text
+    assert re.search(r"interrupted \(SIGTERM\) after [1-7] of 8 flights; Ray shut down", text), text
     assert "Traceback" not in text and not (tmp_path / "out" / "runs.csv").exists()
     assert {"raylet", "gcs_server"} <= names
     assert _still_alive(started) == set()
