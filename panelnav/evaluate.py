@@ -137,6 +137,24 @@ def _scenario_yaml(sc: Scenario) -> str:
     return yaml.safe_dump(data, sort_keys=False)
 
 
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """Workers started inside get ``OMP_NUM_THREADS=1`` (unless it is set): one
+    flight per core already fills the machine, and numpy's BLAS threads on top
+    of that (two per worker on 2 cores) made the pool about twice as slow as
+    Ray, which sets the same in its workers (measured: 12 flights in 68 and
+    93 s without, 50 and 34 s with, Ray 34 s). Read by the child at its start,
+    so it is set around the spawn, and this process's environment is left as it was."""
+    previous = os.environ.get("OMP_NUM_THREADS")
+    if previous is None:
+        os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+
+
 def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str | Path = "out/eval",
              ablation_n: int = 40, base_path: str | Path = DEFAULT_BASE,
              progress: Callable[[int, int, int], None] | None = None, variants: list[str] | None = None,
@@ -168,7 +186,8 @@ def evaluate(n: int = 500, seed: int = 0, workers: int | None = None, out: str |
             pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
             # on a stop signal (or any error) the queued flights are dropped, not flown before exiting
             stack.callback(pool.shutdown, wait=True, cancel_futures=True)
-            finished: Iterator[tuple[int, dict[str, Any]]] = enumerate(pool.map(run_one, jobs, chunksize=4))
+            with _one_blas_thread():  # map submits every chunk now, so every worker starts inside
+                finished: Iterator[tuple[int, dict[str, Any]]] = enumerate(pool.map(run_one, jobs, chunksize=4))
         else:
             from panelnav.eval_ray import ray_flights
 
