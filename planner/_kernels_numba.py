@@ -28,7 +28,7 @@ _FRAME = 17  # origin, e1, e2, normal, centroid, far2, K
 _EDGE = 7  # vx, vy, tx, ty, mx, my, s
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, nogil=True, inline="always")
 def _angle_arg(tau, d, r, c):
     den = (r + c) * (d * d * r + c * tau * tau)
     if den > 0.0:
@@ -36,7 +36,7 @@ def _angle_arg(tau, d, r, c):
     return 0.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, nogil=True, inline="always")
 def _pair(x0, x1, x2, row, qx, qy, r):
     """phi'(x) of one panel and its gradient in the panel frame (along e1, e2, n)."""
     d0 = x0 - row[0]
@@ -129,7 +129,7 @@ def _pair(x0, x1, x2, row, qx, qy, r):
     return phi, gl, gm, -omega
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _influence(pts, table):
     n = pts.shape[0]
     m = table.shape[0]
@@ -148,7 +148,7 @@ def _influence(pts, table):
     return phi, grad
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, nogil=True, inline="always")
 def _sum_panels(x0, x1, x2, w, table, qx, qy, r):
     """Σ_j w_j phi'_j(x) and Σ_j w_j grad phi'_j(x) (ENU) at one point."""
     acc_f = 0.0
@@ -169,7 +169,7 @@ def _sum_panels(x0, x1, x2, w, table, qx, qy, r):
 def _make_weighted(parallel: bool):
     loop = nb.prange if parallel else range
 
-    @nb.njit(cache=True, parallel=parallel)
+    @nb.njit(cache=True, nogil=True, parallel=parallel)
     def weighted(pts, w, table):
         out = np.empty((pts.shape[0], 4))
         for p in loop(pts.shape[0]):
@@ -193,7 +193,7 @@ _weighted_parallel = _make_weighted(True)
 def _make_velocity(parallel: bool):
     loop = nb.prange if parallel else range
 
-    @nb.njit(cache=True, parallel=parallel)
+    @nb.njit(cache=True, nogil=True, parallel=parallel)
     def velocity(pts, w, table, uniform, goal, lambda_g):
         """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x), fused."""
         out = np.empty((pts.shape[0], 3))
@@ -225,7 +225,7 @@ _velocity_parallel = _make_velocity(True)
 def _make_normal_matrix(parallel: bool):
     loop = nb.prange if parallel else range
 
-    @nb.njit(cache=True, parallel=parallel)
+    @nb.njit(cache=True, nogil=True, parallel=parallel)
     def normal_matrix(centres, table):
         m = table.shape[0]
         out = np.empty((m, m))
@@ -288,3 +288,238 @@ def flow_velocity(pts: FloatArray, w: FloatArray, g: PanelGeometry, uniform: Flo
                   lambda_g: float) -> FloatArray:
     kernel = _velocity_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _velocity_serial
     return kernel(pts, w, _table(g), uniform, goal, lambda_g)
+
+
+# ---------------------------------------------------------------------------
+# Rectangle kernels: rectangular faces split into k x l rectangular panels
+# (`planner.panel_geometry.FaceGrid`). The same closed forms as `_pair`,
+# specialised to a rectangle in its own frame so every quantity stays in
+# registers (no vertex table, no edge loop), with two exact savings:
+#   - a rectangle's in-plane gradient is L_left - L_right along e1 and
+#     L_bottom - L_top along e2, each one log1p of the ratio (the larger
+#     argument on top, so no cancellation): 2 log1p per panel, not 4;
+#   - far from a panel the two fan triangles' Van Oosterom–Strackee angles are
+#     added as one atan2 (both denominators are positive there): 1, not 2.
+# Measured 1.6-1.7x faster than `_pair` on the P matrix. A variant sharing
+# vertex distances between a subdivided face's panels through scratch arrays
+# was slower than this register-only form, and was dropped.
+# ---------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _stable_sum(r, a, h2):
+    """r + a without cancellation when a < 0: r + a = h2 / (r - a), h2 = r² - a²."""
+    if a < 0.0:
+        den = r - a
+        return h2 / den if den > 0.0 else 0.0
+    return r + a
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _log_ratio(xa, xb):
+    """log1p(xa) - log1p(xb) in one log1p, the larger argument on top."""
+    if xa >= xb:
+        return math.log1p((xa - xb) / (1.0 + xb))
+    return -math.log1p((xb - xa) / (1.0 + xa))
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _rect(pu, pv, z, du, dv, far2):
+    """grad phi' of the rectangle [0, du] x [0, dv] at (pu, pv, z) in its frame,
+    all in registers: (along e1, along e2, along n)."""
+    zz = z * z
+    xa = -pu
+    xb = du - pu
+    ya = -pv
+    yb = dv - pv
+    xa2 = xa * xa
+    xb2 = xb * xb
+    ha = ya * ya + zz  # to the lines v = 0 and v = dv
+    hb = yb * yb + zz
+    va = xa2 + zz  # to the lines u = 0 and u = du
+    vb = xb2 + zz
+    r00 = math.sqrt(xa2 + ha)
+    r10 = math.sqrt(xb2 + ha)
+    r01 = math.sqrt(xa2 + hb)
+    r11 = math.sqrt(xb2 + hb)
+    x_bottom = 2.0 * du / max(_stable_sum(r00, xa, ha) + _stable_sum(r10, -xb, ha), _D_FLOOR)
+    x_top = 2.0 * du / max(_stable_sum(r01, xa, hb) + _stable_sum(r11, -xb, hb), _D_FLOOR)
+    x_left = 2.0 * dv / max(_stable_sum(r00, ya, va) + _stable_sum(r01, -yb, va), _D_FLOOR)
+    x_right = 2.0 * dv / max(_stable_sum(r10, ya, vb) + _stable_sum(r11, -yb, vb), _D_FLOOR)
+    gl = _log_ratio(x_left, x_right)
+    gm = _log_ratio(x_bottom, x_top)
+    omega = 0.0
+    if z != 0.0:
+        cu = xa + 0.5 * du
+        cv = ya + 0.5 * dv
+        if cu * cu + cv * cv + zz > far2:
+            ac = xa * xb + ya * yb + zz
+            den1 = r00 * r10 * r11 + (xa * xb + ha) * r11 + ac * r10 + (xb2 + ya * yb + zz) * r00
+            den2 = r00 * r11 * r01 + ac * r01 + (xa2 + ya * yb + zz) * r11 + (xb * xa + hb) * r00
+            num = z * du * dv
+            if den1 > 0.0 and den2 > 0.0:
+                omega = 2.0 * math.atan2(num * (den1 + den2), den1 * den2 - num * num)
+            else:
+                omega = 2.0 * (math.atan2(num, den1) + math.atan2(num, den2))
+        else:
+            c = abs(z)
+            h00 = _angle_arg(xa, ya, r00, c)
+            h10 = _angle_arg(xb, ya, r10, c)
+            h01 = _angle_arg(xa, yb, r01, c)
+            h11 = _angle_arg(xb, yb, r11, c)
+            w00 = _angle_arg(ya, xa, r00, c)
+            w10 = _angle_arg(ya, xb, r10, c)
+            w01 = _angle_arg(yb, xa, r01, c)
+            w11 = _angle_arg(yb, xb, r11, c)
+            pr = 1.0
+            pim = 0.0
+            for e in range(4):
+                if e == 0:  # bottom, (i, j) -> (i+1, j)
+                    ea = -h00
+                    eb = -h10
+                elif e == 1:  # right
+                    ea = w10
+                    eb = w11
+                elif e == 2:  # top, (i+1, j+1) -> (i, j+1)
+                    ea = -h11
+                    eb = -h01
+                else:  # left
+                    ea = w01
+                    eb = w00
+                re_ = 1.0 + ea * eb
+                im_ = eb - ea
+                pr, pim = pr * re_ - pim * im_, pr * im_ + pim * re_
+                scale = max(abs(pr), abs(pim))
+                if scale > 1e150:
+                    pr /= scale
+                    pim /= scale
+            inside = ya <= 0.0 and xb >= 0.0 and yb >= 0.0 and xa <= 0.0
+            omega = math.atan2(pim, pr)
+            if omega < 0.0:
+                omega = omega + 2.0 * math.pi if (inside or omega < -0.5 * math.pi) else 0.0
+            if z < 0.0:
+                omega = -omega
+    return gl, gm, -omega
+
+
+def _make_rect_matrix(parallel: bool):
+    loop = nb.prange if parallel else range
+
+    @nb.njit(cache=True, nogil=True, parallel=parallel)
+    def rect_matrix(out, rows, centres, normals, faces):
+        """out[r, panel] = n_r · grad phi'_panel(c_r) for r in ``rows`` and
+        every cell of every face; the self term is -2π."""
+        for t in loop(rows.shape[0]):
+            r = rows[t]
+            x0 = centres[r, 0]
+            x1 = centres[r, 1]
+            x2 = centres[r, 2]
+            n0 = normals[r, 0]
+            n1 = normals[r, 1]
+            n2 = normals[r, 2]
+            for f in range(faces.shape[0]):
+                face = faces[f]
+                d0 = x0 - face[0]
+                d1 = x1 - face[1]
+                d2 = x2 - face[2]
+                pu = d0 * face[3] + d1 * face[4] + d2 * face[5]
+                pv = d0 * face[6] + d1 * face[7] + d2 * face[8]
+                z = d0 * face[9] + d1 * face[10] + d2 * face[11]
+                du = face[12]
+                dv = face[13]
+                k = int(face[14])
+                l = int(face[15])
+                far2 = face[17]
+                a1 = n0 * face[3] + n1 * face[4] + n2 * face[5]
+                a2 = n0 * face[6] + n1 * face[7] + n2 * face[8]
+                a3 = n0 * face[9] + n1 * face[10] + n2 * face[11]
+                col = int(face[16])
+                for i in range(k):
+                    for j in range(l):
+                        if col == r:
+                            out[r, col] = -2.0 * math.pi
+                        else:
+                            gl, gm, gn = _rect(pu - i * du, pv - j * dv, z, du, dv, far2)
+                            out[r, col] = gl * a1 + gm * a2 + gn * a3
+                        col += 1
+        return out
+
+    return rect_matrix
+
+
+_rect_matrix_serial = _make_rect_matrix(False)
+_rect_matrix_parallel = _make_rect_matrix(True)
+
+
+def _make_rect_velocity(parallel: bool):
+    loop = nb.prange if parallel else range
+
+    @nb.njit(cache=True, nogil=True, parallel=parallel)
+    def rect_velocity(pts, w, faces, uniform, goal, lambda_g):
+        """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x) over a face grid."""
+        out = np.empty((pts.shape[0], 3))
+        for p in loop(pts.shape[0]):
+            x0 = pts[p, 0]
+            x1 = pts[p, 1]
+            x2 = pts[p, 2]
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for f in range(faces.shape[0]):
+                face = faces[f]
+                d0 = x0 - face[0]
+                d1 = x1 - face[1]
+                d2 = x2 - face[2]
+                pu = d0 * face[3] + d1 * face[4] + d2 * face[5]
+                pv = d0 * face[6] + d1 * face[7] + d2 * face[8]
+                z = d0 * face[9] + d1 * face[10] + d2 * face[11]
+                du = face[12]
+                dv = face[13]
+                k = int(face[14])
+                l = int(face[15])
+                far2 = face[17]
+                col = int(face[16])
+                sl = 0.0
+                sm = 0.0
+                sn = 0.0
+                for i in range(k):
+                    for j in range(l):
+                        gl, gm, gn = _rect(pu - i * du, pv - j * dv, z, du, dv, far2)
+                        wc = w[col]
+                        sl += wc * gl
+                        sm += wc * gm
+                        sn += wc * gn
+                        col += 1
+                s0 += sl * face[3] + sm * face[6] + sn * face[9]
+                s1 += sl * face[4] + sm * face[7] + sn * face[10]
+                s2 += sl * face[5] + sm * face[8] + sn * face[11]
+            g0 = x0 - goal[0]
+            g1 = x1 - goal[1]
+            g2 = x2 - goal[2]
+            rg = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            kk = -lambda_g / (rg * rg * rg) if rg > 0.0 else -math.inf
+            out[p, 0] = uniform[0] + kk * g0 - s0
+            out[p, 1] = uniform[1] + kk * g1 - s1
+            out[p, 2] = uniform[2] + kk * g2 - s2
+        return out
+
+    return rect_velocity
+
+
+_rect_velocity_serial = _make_rect_velocity(False)
+_rect_velocity_parallel = _make_rect_velocity(True)
+
+
+def rect_normal_matrix(out: FloatArray, rows: NDArray[np.int64], centres: FloatArray, normals: FloatArray,
+                       faces: FloatArray) -> FloatArray:
+    """Fill ``out[rows, :]`` (the columns of every panel of ``faces``) with P_ij;
+    parallel over rows above `_PARALLEL_MIN_POINTS`, where threads pay."""
+    kernel = _rect_matrix_parallel if rows.shape[0] >= _PARALLEL_MIN_POINTS else _rect_matrix_serial
+    return kernel(out, rows, centres, normals, faces)
+
+
+def rect_flow_velocity(pts: FloatArray, w: FloatArray, faces: FloatArray, uniform: FloatArray, goal: FloatArray,
+                       lambda_g: float) -> FloatArray:
+    """The fused flow of `flow_velocity` over a face grid."""
+    kernel = _rect_velocity_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _rect_velocity_serial
+    return kernel(pts, w, faces, uniform, goal, lambda_g)

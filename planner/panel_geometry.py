@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FAR_FACTOR", "FloatArray", "PanelGeometry"]
+__all__ = ["FACE_COLUMNS", "FAR_FACTOR", "FaceGrid", "FloatArray", "PanelGeometry"]
 
 FloatArray = NDArray[np.float64]
 
@@ -85,3 +85,60 @@ class PanelGeometry:
         k_col = np.full((len(origin), 1), float(verts.shape[1]))
         table = np.hstack((*arrays[:4], centroid, far2[:, None], k_col, per_edge, tri2))
         return cls(*arrays, np.ascontiguousarray(table))
+
+
+FACE_COLUMNS = 18  # origin, e1, e2, normal, du, dv, k, l, first panel, far2
+
+
+@dataclass(frozen=True)
+class FaceGrid:
+    """Rectangular faces, each split into a k x l grid of rectangular panels.
+
+    Why: the panels of a subdivided face share their vertices and edges, and a
+    rectangle's edge integrals come in opposite pairs, so the compiled grid
+    kernel (`planner._kernels_numba`) evaluates each vertex distance and each
+    edge once per target point and subtracts opposite edges' logarithms in one
+    log1p: the same closed forms as `PanelGeometry`, exact, with fewer
+    transcendental calls. ``table`` has one row per face: origin (the face's
+    vertex 0), unit e1 (towards vertex 1), e2, the outward normal, the cell
+    sizes du, dv, the counts k, l, the index of the face's first panel, and
+    the cells' squared far distance (`FAR_FACTOR` diameters). Cell (i, j) is
+    panel ``first + i * l + j``, the order of `planner.obstacles.subdivide_quad`.
+    """
+
+    table: FloatArray  # (faces, FACE_COLUMNS)
+    k: int
+    l: int
+
+    @property
+    def size(self) -> int:
+        """Number of panels."""
+        return int(self.table.shape[0]) * self.k * self.l
+
+    @classmethod
+    def from_faces(cls, faces: FloatArray, k: int, l: int) -> FaceGrid:
+        """Faces (nf, 4, 3), counter-clockwise seen from outside, rectangles.
+
+        Raises ValueError when a face is not a rectangle to 1e-9 (the kernel
+        assumes e1 ⟂ e2); callers then use the per-panel kernel."""
+        f = np.asarray(faces, dtype=float).reshape(-1, 4, 3)
+        origin = f[:, 0]
+        side1 = f[:, 1] - origin
+        side2 = f[:, 3] - origin
+        len1 = np.linalg.norm(side1, axis=1)
+        len2 = np.linalg.norm(side2, axis=1)
+        e1 = side1 / len1[:, None]
+        normal = np.cross(side1, side2)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        e2 = np.cross(normal, e1)
+        skew = np.abs(np.einsum("ij,ij->i", e1, side2)) / len2
+        closure = np.linalg.norm(f[:, 2] - (f[:, 1] + side2), axis=1) / np.maximum(len1, len2)
+        if f.shape[0] and (skew.max() > 1e-9 or closure.max() > 1e-9):
+            raise ValueError("faces are not rectangles")
+        du = len1 / k
+        dv = len2 / l
+        far2 = (FAR_FACTOR * np.hypot(du, dv)) ** 2
+        first = np.arange(f.shape[0], dtype=float) * (k * l)
+        ones = np.ones(f.shape[0])
+        table = np.column_stack((origin, e1, e2, normal, du, dv, k * ones, l * ones, first, far2))
+        return cls(np.ascontiguousarray(table, dtype=np.float64), int(k), int(l))

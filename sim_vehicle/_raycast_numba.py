@@ -10,7 +10,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, half, height):
     """Directions (n, 3) and nearest entry distance (n,) (inf: no box) of each beam."""
     n = az.shape[0]
