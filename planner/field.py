@@ -22,11 +22,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Annotated
 
 import msgspec
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from bridge.params import Params
@@ -34,17 +34,19 @@ from planner.errors import (
     DegenerateGeometryError,
     GoalInsideObstacleError,
     InfeasibleFieldError,
-    SingularPanelMatrixError,
 )
 from planner.obstacles import Box
+from planner.panel_cache import PanelMatrixCache
+from planner.panel_geometry import FaceGrid
 from planner.panel_integrals import (
     Backend,
     PanelGeometry,
+    default_backend,
     flow_velocity,
     normal_derivative_matrix,
     weighted_potential,
 )
-from planner.panels import Panels, panels_from_boxes
+from planner.panels import Panels
 
 FloatArray = NDArray[np.float64]
 PointLike = Sequence[float] | FloatArray
@@ -116,7 +118,22 @@ class PotentialField:
     a_max: float
     a: float
     flow_direction: FloatArray
-    geometry: PanelGeometry = field(repr=False)
+    faces: FaceGrid | None = field(default=None, repr=False)
+    """The box faces as rectangle grids, for the compiled rectangle kernels; None
+    when the per-panel kernels serve (numpy backend, non-rectangular faces)."""
+
+    @cached_property
+    def geometry(self) -> PanelGeometry:
+        """The per-panel frames and edges (`planner.panel_geometry`), built on first
+        use: the default path evaluates the face grid and never needs them."""
+        return PanelGeometry.from_panels(self.panels.vertices, self.panels.normals)
+
+    @cached_property
+    def _uniform(self) -> FloatArray:
+        return self.params.U * self.flow_direction
+
+    def _rect_kernels(self, backend: Backend | None) -> bool:
+        return self.faces is not None and (backend or default_backend()) == "numba"
 
     @classmethod
     def solve(
@@ -125,13 +142,19 @@ class PotentialField:
         start: PointLike,
         goal: PointLike,
         params: FieldParams | None = None,
+        cache: PanelMatrixCache | None = None,
     ) -> PotentialField:
         """Solve the panel strengths for ``boxes`` on the leg ``start`` → ``goal``.
+
+        ``cache`` (one per planner) keeps the last box set's panel matrix and
+        factorisation: P depends only on the panels, so a solve for the same
+        boxes at another goal or α reuses both, and one after a box changed
+        computes only that box's rows and columns (`planner.panel_cache`).
 
         Raises:
             DegenerateGeometryError: start == goal or non-finite input.
             GoalInsideObstacleError: the goal is inside an expanded obstacle.
-            SingularPanelMatrixError: P is (numerically) singular.
+            SingularPanelMatrixError: P is (numerically) singular (`planner.panel_cache`).
             InfeasibleFieldError: no a > 0 satisfies the convergence condition.
         """
         params = params or FieldParams()
@@ -151,25 +174,16 @@ class PotentialField:
                     f"goal {x_g.tolist()} lies inside expanded obstacle {index} ({box})",
                     box_index=index,
                 )
-        panels = panels_from_boxes(boxes, params.wingspan, params.subdivide)
-        geometry = PanelGeometry.from_panels(panels.vertices, panels.normals)
+        system = (cache or PanelMatrixCache()).system(boxes, params.wingspan, params.subdivide)
+        panels = system.panels
         if len(panels) == 0:
             return cls(boxes, x_s, x_g, params, panels, np.zeros(0), params.lambda_g_empty,
-                       0.0, 0.0, direction, geometry)
+                       0.0, 0.0, direction)
 
         lambda_g = params.alpha * float(panels.areas.sum())
-        P = normal_derivative_matrix(geometry, panels.centres)
         W = sink_uniform_normal_velocity(panels, direction, x_g, params.U, lambda_g)
         A = panels.areas
-        lu, piv = scipy.linalg.lu_factor(P)
-        rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(P, 1), norm="1")[0])
-        if not rcond >= params.min_rcond:
-            raise SingularPanelMatrixError(
-                f"influence matrix P is singular (rcond {rcond:.3g} < {params.min_rcond:g});"
-                " obstacles overlap or panels coincide",
-                rcond=rcond,
-            )
-        y_w, y_a = scipy.linalg.lu_solve((lu, piv), np.column_stack((W, A))).T
+        y_w, y_a = system.solve(np.column_stack((W, A)), params.min_rcond).T  # SingularPanelMatrixError
         a_max = (float(A @ y_w) - lambda_g) / float(A @ y_a)
         if not (math.isfinite(a_max) and a_max > 0.0):
             raise InfeasibleFieldError(
@@ -181,22 +195,31 @@ class PotentialField:
         a = params.safety_ratio * a_max
         strengths = y_w - a * y_a
         return cls(boxes, x_s, x_g, params, panels, strengths, lambda_g, a_max, a, direction,
-                   geometry)
+                   system.faces)
 
     def velocity(self, points: object, backend: Backend | None = None) -> FloatArray:
         """u = -grad phi at each point, shape (N, 3). Infinite at the goal itself.
         ``backend`` picks the kernel ("numba" or "numpy"; default
         `planner.panel_integrals.default_backend`)."""
+        if self._rect_kernels(backend):
+            from planner import _kernels_numba as kn
+
+            assert self.faces is not None
+            return kn.rect_flow_velocity(_points(points), self.strengths, self.faces.table, self._uniform,
+                                         self.goal, self.lambda_g)
         return flow_velocity(_points(points), self.geometry, self.strengths, self._uniform, self.goal,
                              self.lambda_g, backend)
 
     def panel_matrix(self, backend: Backend | None = None) -> FloatArray:
         """P_ij = n_i · grad phi'_j(c_i) at the panel centres, shape (m, m) (Eq. 14)."""
-        return normal_derivative_matrix(self.geometry, self.panels.centres, backend)
+        if self._rect_kernels(backend):
+            from planner import _kernels_numba as kn
 
-    @property
-    def _uniform(self) -> FloatArray:
-        return self.params.U * self.flow_direction
+            assert self.faces is not None
+            m = len(self.panels)
+            return kn.rect_normal_matrix(np.empty((m, m)), np.arange(m), self.panels.centres,
+                                         self.panels.normals, self.faces.table)
+        return normal_derivative_matrix(self.geometry, self.panels.centres, backend)
 
     def potential(self, points: object) -> FloatArray:
         """phi at each point, shape (N,). -inf at the goal itself."""

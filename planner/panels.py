@@ -78,8 +78,14 @@ def panels_from_boxes(
     """
     if not boxes:
         return Panels.empty()
+    return panels_from_faces(box_faces(expanded_mirrored_vertices(boxes, wingspan)), subdivide)
+
+
+def panels_from_faces(faces: FloatArray, subdivide: tuple[int, int] = (1, 1)) -> Panels:
+    """Panel the (n, 6, 4, 3) face rings of n box prisms (`planner.obstacles.box_faces`),
+    k x l panels per face; split out of `panels_from_boxes` so a caller that
+    already has the faces (`planner.panel_cache`) does not build them twice."""
     k, l = subdivide
-    faces = box_faces(expanded_mirrored_vertices(boxes, wingspan))  # (n, 6, 4, 3)
     parts = subdivide_quad(faces, k, l) if (k, l) != (1, 1) else faces[:, :, None]
-    owner = np.repeat(np.arange(len(boxes)), 6 * k * l)
+    owner = np.repeat(np.arange(faces.shape[0]), 6 * k * l)
     return Panels.from_vertices(parts.reshape(-1, 4, 3), owner)

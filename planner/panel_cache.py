@@ -1,0 +1,246 @@
+"""The panel matrix P of a box set, its solve, and their reuse between solves.
+
+Why: P_ij = n_i · grad phi'_j(c_i) depends only on the panels, not on the
+leg, the goal or the sink strength, and it is most of a solve's cost. The
+planner re-solves the same boxes at a second α (`planner.mission`), and in
+flight the map changes one box at a time. A `PanelMatrixCache` keeps the last
+box set's `PanelSystem`:
+
+- the same box set again: P and its LU factorisation are reused, only the
+  right-hand side (W, A) is new;
+- boxes added, removed or changed: the P blocks between unchanged boxes are
+  copied (they are the same numbers: the same geometry through the same
+  kernel) and only the rows and columns of the new boxes are computed.
+
+Memory is bounded: one box set (one m x m matrix and its factors).
+
+Solving: below `ITERATIVE_MIN_PANELS` unknowns a dense LU (scipy), with the
+reciprocal condition number checked (dgecon) so overlapping or coincident
+panels raise `SingularPanelMatrixError`. From there on the O(m³) LU costs
+more than the O(m²) matrix; GMRES with a block-Jacobi preconditioner (each
+box's own block inverted) converges in a few tens of matrix products to a
+true relative residual of `ITERATIVE_RTOL`, checked after the iteration. If
+it does not converge (a singular or nearly singular P), the LU path runs and
+its rcond check decides.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from planner.errors import SingularPanelMatrixError
+from planner.obstacles import Box, box_faces, expanded_mirrored_vertices
+from planner.panel_geometry import FaceGrid, FloatArray, PanelGeometry
+from planner.panel_integrals import default_backend, normal_derivative_matrix
+from planner.panels import Panels, panels_from_faces
+
+__all__ = ["ITERATIVE_MIN_PANELS", "ITERATIVE_RTOL", "PanelMatrixCache", "PanelSystem", "build_system"]
+
+ITERATIVE_MIN_PANELS = 1200  # measured: LU of 540 unknowns ~10 ms, of 2,700 ~230 ms (+60 ms dgecon)
+ITERATIVE_RTOL = 1e-13  # relative residual the iteration runs to; accepted if the true one is <= 1e-12
+_ACCEPT_RTOL = 1e-12
+_MAX_ITERATIONS = 150
+
+
+@dataclass
+class PanelSystem:
+    """One box set's panels, face grid, P and (once needed) its factorisation.
+
+    ``faces`` is None when the compiled rectangle kernel is not used (numpy
+    backend, or faces that are not rectangles); P then comes from the
+    per-panel kernel."""
+
+    tag: tuple
+    keys: tuple[bytes, ...]
+    panels: Panels
+    faces: FaceGrid | None
+    P: FloatArray
+    lu: tuple[FloatArray, NDArray[np.int32]] | None = field(default=None, repr=False)
+    rcond: float | None = None
+    iterations: int = 0  # GMRES iterations of the last iterative solve (0: LU)
+
+    def solve(self, rhs: FloatArray, min_rcond: float) -> FloatArray:
+        """Y with P Y = rhs, (m, q).
+
+        Raises SingularPanelMatrixError when P is numerically singular."""
+        m = self.P.shape[0]
+        if self.lu is None and m >= ITERATIVE_MIN_PANELS and self.faces is not None:
+            y = self._iterative(rhs)
+            if y is not None:
+                return y
+        self._factor()
+        assert self.rcond is not None and self.lu is not None
+        if not self.rcond >= min_rcond:
+            raise SingularPanelMatrixError(
+                f"influence matrix P is singular (rcond {self.rcond:.3g} < {min_rcond:g});"
+                " obstacles overlap or panels coincide",
+                rcond=self.rcond,
+            )
+        self.iterations = 0
+        return scipy.linalg.lu_solve(self.lu, rhs)
+
+    def _factor(self) -> None:
+        if self.lu is not None:
+            return
+        lu, piv = scipy.linalg.lu_factor(self.P)
+        self.rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(self.P, 1), norm="1")[0])
+        self.lu = (lu, piv)
+
+    def _iterative(self, rhs: FloatArray) -> FloatArray | None:
+        """Right block-Jacobi preconditioned GMRES, all right-hand sides in lockstep
+        (one matrix product serves them all); None when it does not converge."""
+        assert self.faces is not None
+        size = 6 * self.faces.k * self.faces.l  # panels per box, contiguous by owner
+        nb = self.P.shape[0] // size
+        idx = np.arange(nb)
+        blocks = self.P.reshape(nb, size, nb, size)[idx, :, idx, :]
+        try:
+            inv = np.linalg.inv(blocks)
+        except np.linalg.LinAlgError:
+            return None
+
+        def precondition(v: FloatArray) -> FloatArray:
+            return np.matmul(inv, v.reshape(nb, size, -1)).reshape(v.shape)
+
+        y, iterations = _gmres(self.P, precondition, rhs, ITERATIVE_RTOL, _MAX_ITERATIONS)
+        if y is None:
+            return None
+        residual = np.linalg.norm(rhs - self.P @ y, axis=0) / np.linalg.norm(rhs, axis=0)
+        if not np.all(residual <= _ACCEPT_RTOL):
+            return None
+        self.iterations = iterations
+        return y
+
+
+def _gmres(A: FloatArray, precondition, B: FloatArray, rtol: float,
+           max_iterations: int) -> tuple[FloatArray | None, int]:
+    """GMRES on A M⁻¹ u = B, x = M⁻¹ u, for every column of B at once (classical
+    Gram-Schmidt twice, vectorised). Returns (X, iterations) or (None, n) if the
+    estimated residual of some column is still above ``rtol``."""
+    n, q = B.shape
+    beta = np.linalg.norm(B, axis=0)
+    if np.any(beta == 0.0):
+        return None, 0
+    V = np.zeros((max_iterations + 1, n, q))
+    H = np.zeros((q, max_iterations + 1, max_iterations))
+    V[0] = B / beta
+    for j in range(max_iterations):
+        w = A @ precondition(V[j])
+        for _ in range(2):
+            h = np.einsum("knq,nq->qk", V[: j + 1], w)
+            w -= np.einsum("knq,qk->nq", V[: j + 1], h)
+            H[:, : j + 1, j] += h
+        hn = np.linalg.norm(w, axis=0)
+        H[:, j + 1, j] = hn
+        V[j + 1] = w / np.where(hn > 0.0, hn, 1.0)
+        coefficients = []
+        done = True
+        for c in range(q):
+            e1 = np.zeros(j + 2)
+            e1[0] = beta[c]
+            yc = np.linalg.lstsq(H[c, : j + 2, : j + 1], e1, rcond=None)[0]
+            res = np.linalg.norm(H[c, : j + 2, : j + 1] @ yc - e1) / beta[c]
+            done = done and bool(res <= rtol or hn[c] == 0.0)
+            coefficients.append(yc)
+        if done:
+            u = np.stack([np.einsum("kn,k->n", V[: j + 1, :, c], coefficients[c]) for c in range(q)], axis=1)
+            return precondition(u), j + 1
+    return None, max_iterations
+
+
+def _box_keys(vertices: FloatArray) -> tuple[bytes, ...]:
+    return tuple(v.tobytes() for v in vertices)
+
+
+def _panel_index(boxes: NDArray[np.int64], size: int) -> NDArray[np.int64]:
+    """Panel indices of the given boxes (each box's panels are contiguous)."""
+    return (boxes[:, None] * size + np.arange(size)[None, :]).reshape(-1)
+
+
+def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, int],
+                 previous: PanelSystem | None = None) -> tuple[PanelSystem, str]:
+    """The `PanelSystem` of ``boxes``, reusing what ``previous`` has in common.
+
+    Returns (system, how): how is "reused" (the same box set: ``previous``
+    itself, factorisation included), "incremental" (P blocks of unchanged
+    boxes copied) or "built"."""
+    backend = default_backend()
+    k, l = subdivide
+    tag = (float(wingspan), (int(k), int(l)), backend)
+    vertices = expanded_mirrored_vertices(list(boxes), wingspan) if boxes else np.zeros((0, 8, 3))
+    keys = _box_keys(vertices)
+    if previous is not None and previous.tag == tag and previous.keys == keys:
+        return previous, "reused"
+    if not boxes:
+        return PanelSystem(tag, keys, Panels.empty(), None, np.zeros((0, 0))), "built"
+    faces = box_faces(vertices)
+    panels = panels_from_faces(faces, (k, l))
+    grid: FaceGrid | None = None
+    if backend == "numba":
+        try:
+            grid = FaceGrid.from_faces(faces.reshape(-1, 4, 3), k, l)
+        except ValueError:
+            grid = None
+    if grid is None:
+        geometry = PanelGeometry.from_panels(panels.vertices, panels.normals)
+        return PanelSystem(tag, keys, panels, None, normal_derivative_matrix(geometry, panels.centres)), "built"
+
+    from planner import _kernels_numba as kn
+
+    size = 6 * k * l
+    m = len(panels)
+    P = np.empty((m, m))
+    how = "built"
+    kept_new: list[int] = []
+    kept_old: list[int] = []
+    if previous is not None and previous.tag == tag and previous.faces is not None:
+        old_at: dict[bytes, list[int]] = {}
+        for index, key in enumerate(previous.keys):
+            old_at.setdefault(key, []).append(index)
+        for index, key in enumerate(keys):
+            if old_at.get(key):
+                kept_new.append(index)
+                kept_old.append(old_at[key].pop(0))
+    fresh = np.setdiff1d(np.arange(len(keys)), np.asarray(kept_new, dtype=np.int64)).astype(np.int64)
+    centres = np.ascontiguousarray(panels.centres)
+    normals = np.ascontiguousarray(panels.normals)
+    if kept_new:
+        assert previous is not None
+        how = "incremental"
+        new_idx = _panel_index(np.asarray(kept_new, dtype=np.int64), size)
+        old_idx = _panel_index(np.asarray(kept_old, dtype=np.int64), size)
+        P[np.ix_(new_idx, new_idx)] = previous.P[np.ix_(old_idx, old_idx)]
+        if fresh.size:
+            fresh_faces = (fresh[:, None] * 6 + np.arange(6)[None, :]).reshape(-1)
+            kn.rect_normal_matrix(P, new_idx, centres, normals, np.ascontiguousarray(grid.table[fresh_faces]))
+    if fresh.size:
+        kn.rect_normal_matrix(P, _panel_index(fresh, size), centres, normals, grid.table)
+    return PanelSystem(tag, keys, panels, grid, P), how
+
+
+class PanelMatrixCache:
+    """The last box set's `PanelSystem`, for `PotentialField.solve(..., cache=)`.
+
+    One per planner: a solve for the same boxes (another α, goal or leg)
+    reuses P and its LU; a solve after boxes changed computes only the new
+    boxes' rows and columns. ``counts`` says how often each happened."""
+
+    def __init__(self) -> None:
+        self._last: PanelSystem | None = None
+        self.counts: dict[str, int] = {"reused": 0, "incremental": 0, "built": 0}
+
+    def system(self, boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, int]) -> PanelSystem:
+        """The system for ``boxes``, kept as the new last one."""
+        system, how = build_system(boxes, wingspan, subdivide, self._last)
+        self.counts[how] += 1
+        self._last = system
+        return system
+
+    def clear(self) -> None:
+        """Forget the last box set (frees its matrix)."""
+        self._last = None
