@@ -10,7 +10,15 @@ point stays serial (thread start-up would cost more than the work).
 from __future__ import annotations
 
 import math
+import os
 from typing import TYPE_CHECKING
+
+# Numba's OpenMP threads spin for a while after every parallel region; on a
+# 2-core machine they then starve OpenBLAS's own threads: a 300 x 300 LU right
+# after the parallel P matrix took 150 ms instead of 1 ms (measured). Passive
+# waiting costs the kernels nothing measurable. Read when libgomp loads (the
+# first parallel kernel), so setting it here is early enough; a user's value wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numba as nb
 import numpy as np
@@ -296,8 +304,8 @@ def flow_velocity(pts: FloatArray, w: FloatArray, g: PanelGeometry, uniform: Flo
 # specialised to a rectangle in its own frame so every quantity stays in
 # registers (no vertex table, no edge loop), with two exact savings:
 #   - a rectangle's in-plane gradient is L_left - L_right along e1 and
-#     L_bottom - L_top along e2, each one log1p of the ratio (the larger
-#     argument on top, so no cancellation): 2 log1p per panel, not 4;
+#     L_bottom - L_top along e2, each one log1p of the ratio (`_log_ratio`):
+#     2 log1p and 2 divisions per panel, not 4 and 6;
 #   - far from a panel the two fan triangles' Van Oosterom–Strackee angles are
 #     added as one atan2 (both denominators are positive there): 1, not 2.
 # Measured 1.6-1.7x faster than `_pair` on the P matrix. A variant sharing
@@ -316,11 +324,17 @@ def _stable_sum(r, a, h2):
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _log_ratio(xa, xb):
-    """log1p(xa) - log1p(xb) in one log1p, the larger argument on top."""
-    if xa >= xb:
-        return math.log1p((xa - xb) / (1.0 + xb))
-    return -math.log1p((xb - xa) / (1.0 + xa))
+def _log_ratio(da, db, two_s):
+    """L_a - L_b for two parallel edges of length s, L = log1p(2s / d) with
+    d = r_a + r_b - s (`_pair`'s dd): log1p(xa) - log1p(xb) with x = 2s/d is
+    log1p((xa - xb) / (1 + xb)) = log1p(2s (db - da) / (da (db + 2s))), one
+    division and one log1p instead of three and two; the smaller d (larger
+    argument) on top, so the log1p argument is >= 0 and nothing cancels."""
+    da = max(da, _D_FLOOR)
+    db = max(db, _D_FLOOR)
+    if da <= db:
+        return math.log1p(two_s * (db - da) / (da * (db + two_s)))
+    return -math.log1p(two_s * (da - db) / (db * (da + two_s)))
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -342,12 +356,13 @@ def _rect(pu, pv, z, du, dv, far2):
     r10 = math.sqrt(xb2 + ha)
     r01 = math.sqrt(xa2 + hb)
     r11 = math.sqrt(xb2 + hb)
-    x_bottom = 2.0 * du / max(_stable_sum(r00, xa, ha) + _stable_sum(r10, -xb, ha), _D_FLOOR)
-    x_top = 2.0 * du / max(_stable_sum(r01, xa, hb) + _stable_sum(r11, -xb, hb), _D_FLOOR)
-    x_left = 2.0 * dv / max(_stable_sum(r00, ya, va) + _stable_sum(r01, -yb, va), _D_FLOOR)
-    x_right = 2.0 * dv / max(_stable_sum(r10, ya, vb) + _stable_sum(r11, -yb, vb), _D_FLOOR)
-    gl = _log_ratio(x_left, x_right)
-    gm = _log_ratio(x_bottom, x_top)
+    # d = r_a + r_b - s of the four edges, without cancellation (`_pair`'s dd)
+    d_bottom = _stable_sum(r00, xa, ha) + _stable_sum(r10, -xb, ha)
+    d_top = _stable_sum(r01, xa, hb) + _stable_sum(r11, -xb, hb)
+    d_left = _stable_sum(r00, ya, va) + _stable_sum(r01, -yb, va)
+    d_right = _stable_sum(r10, ya, vb) + _stable_sum(r11, -yb, vb)
+    gl = _log_ratio(d_left, d_right, 2.0 * dv)
+    gm = _log_ratio(d_bottom, d_top, 2.0 * du)
     omega = 0.0
     if z != 0.0:
         cu = xa + 0.5 * du

@@ -86,7 +86,11 @@ def _points(points: object) -> FloatArray:
         pts = pts.reshape(1, 3)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {np.shape(points)}")
-    if not np.all(np.isfinite(pts)):
+    # A few points (the guidance's one-point query) are checked in Python: the
+    # ufunc call costs ~2 µs, more than the compiled kernel's work for a small map.
+    finite = (all(math.isfinite(v) for row in pts.tolist() for v in row) if pts.shape[0] <= 4
+              else bool(np.isfinite(pts).all()))
+    if not finite:
         raise ValueError("points must be finite")
     return pts
 

@@ -34,6 +34,7 @@ from planner.field import FieldParams, PotentialField
 from planner.guidance import reference
 from planner.local_map import LocalMap, MapParams
 from planner.obstacles import Box
+from planner.panel_cache import PanelMatrixCache
 from planner.safety import SafetyEvent, SafetyMonitor, SafetyParams, Snapshot
 
 FloatArray = NDArray[np.float64]
@@ -98,6 +99,7 @@ class AvoidancePlanner:
         self.goal_index = 0
         self.complete = False
         self.field: PotentialField | None = None
+        self._panel_cache = PanelMatrixCache()  # P and its LU of the last box set (planner.panel_cache)
         self.solves = 0
         self.solve_failures = 0
         self._leg_start: FloatArray | None = None
@@ -241,13 +243,13 @@ class AvoidancePlanner:
         self._solved_key = key
         if not self.mission.adapt_field:  # today's rule: keep the last good field
             try:
-                self.field = PotentialField.solve(boxes, start, self.goal, self.field_params)
+                self.field = PotentialField.solve(boxes, start, self.goal, self.field_params, cache=self._panel_cache)
                 self.solves += 1
                 self.field_valid = True
             except FieldError:
                 self.solve_failures += 1
                 if self.field is None or not np.array_equal(self.field.goal, self.goal):
-                    self.field = PotentialField.solve([], start, self.goal, self.field_params)
+                    self.field = PotentialField.solve([], start, self.goal, self.field_params, cache=self._panel_cache)
             return
         field, note = self._solve_adapted(list(boxes), start, x)
         if field is not None:
@@ -261,7 +263,7 @@ class AvoidancePlanner:
         self.field_valid = False  # no field for these boxes: the safety monitor flies an escape
         self.events.append(SafetyEvent("field_invalid", "", note, "alarm"))
         if self.field is None or not np.array_equal(self.field.goal, self.goal):
-            self.field = PotentialField.solve([], start, self.goal, self.field_params)
+            self.field = PotentialField.solve([], start, self.goal, self.field_params, cache=self._panel_cache)
 
     def _solve_adapted(self, boxes: list[Box], start: FloatArray, x: FloatArray) -> tuple[PotentialField | None, str]:
         """A field for the known ``boxes``, adapting the parameters when the paper's
@@ -304,13 +306,14 @@ class AvoidancePlanner:
                                                                                                str]:
         """Solve at the paper's α, else at the α the linear rule gives (see `_solve_adapted`)."""
         try:
-            return PotentialField.solve(boxes, start, self.goal, params), ""
+            return PotentialField.solve(boxes, start, self.goal, params, cache=self._panel_cache), ""
         except GoalInsideObstacleError as exc:
             return None, f"goal inside {exc.box_index}"
         except InfeasibleFieldError as first:
             alpha2 = 2.0 * params.alpha
             try:
-                field = PotentialField.solve(boxes, start, self.goal, msgspec.structs.replace(params, alpha=alpha2))
+                field = PotentialField.solve(boxes, start, self.goal, msgspec.structs.replace(params, alpha=alpha2),
+                                             cache=self._panel_cache)
                 return field, f"no outflow at alpha {params.alpha:g} (a_max {first.a_max:.3g}): alpha {alpha2:g}"
             except InfeasibleFieldError as second:
                 slope = (second.a_max - first.a_max) / (alpha2 - params.alpha)
@@ -319,7 +322,8 @@ class AvoidancePlanner:
                 if not (math.isfinite(alpha) and alpha > 0.0):
                     return None, f"no outflow for any alpha (a_max {first.a_max:.3g} at alpha {params.alpha:g})"
                 try:
-                    field = PotentialField.solve(boxes, start, self.goal, msgspec.structs.replace(params, alpha=alpha))
+                    field = PotentialField.solve(boxes, start, self.goal, msgspec.structs.replace(params, alpha=alpha),
+                                                 cache=self._panel_cache)
                 except FieldError as exc:
                     return None, f"no field after adapting alpha to {alpha:.3g}: {exc}"
                 return field, f"no outflow at alpha {params.alpha:g} (a_max {first.a_max:.3g}): alpha {alpha:.3g}"

@@ -26,7 +26,8 @@ its rcond check decides.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +46,34 @@ ITERATIVE_MIN_PANELS = 1200  # measured: LU of 540 unknowns ~10 ms, of 2,700 ~23
 ITERATIVE_RTOL = 1e-13  # relative residual the iteration runs to; accepted if the true one is <= 1e-12
 _ACCEPT_RTOL = 1e-12
 _MAX_ITERATIONS = 150
+_SINGLE_THREAD_MAX = 1200  # below this many unknowns LAPACK runs on one thread
+
+
+_blas: object | None = None
+
+
+@contextlib.contextmanager
+def _one_blas_thread(m: int) -> Iterator[None]:
+    """LAPACK on one thread for small systems. Why: on this 2-core machine
+    shared with other work, OpenBLAS's two threads waited on each other and a
+    300 x 300 LU took 150 ms instead of 0.9 ms on one thread (measured). Without
+    threadpoolctl (an optional dependency) nothing is limited."""
+    global _blas
+    if m >= _SINGLE_THREAD_MAX:
+        yield
+        return
+    if _blas is None:
+        try:
+            import threadpoolctl
+        except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
+            _blas = False
+        else:
+            _blas = threadpoolctl.ThreadpoolController().select(user_api="blas")
+    if _blas is False:
+        yield
+        return
+    with _blas.limit(limits=1):  # type: ignore[attr-defined]
+        yield
 
 
 @dataclass
@@ -82,13 +111,15 @@ class PanelSystem:
                 rcond=self.rcond,
             )
         self.iterations = 0
-        return scipy.linalg.lu_solve(self.lu, rhs)
+        with _one_blas_thread(m):
+            return scipy.linalg.lu_solve(self.lu, rhs)
 
     def _factor(self) -> None:
         if self.lu is not None:
             return
-        lu, piv = scipy.linalg.lu_factor(self.P)
-        self.rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(self.P, 1), norm="1")[0])
+        with _one_blas_thread(self.P.shape[0]):
+            lu, piv = scipy.linalg.lu_factor(self.P)
+            self.rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(self.P, 1), norm="1")[0])
         self.lu = (lu, piv)
 
     def _iterative(self, rhs: FloatArray) -> FloatArray | None:
@@ -117,7 +148,7 @@ class PanelSystem:
         return y
 
 
-def _gmres(A: FloatArray, precondition, B: FloatArray, rtol: float,
+def _gmres(A: FloatArray, precondition: Callable[[FloatArray], FloatArray], B: FloatArray, rtol: float,
            max_iterations: int) -> tuple[FloatArray | None, int]:
     """GMRES on A M⁻¹ u = B, x = M⁻¹ u, for every column of B at once (classical
     Gram-Schmidt twice, vectorised). Returns (X, iterations) or (None, n) if the
@@ -235,10 +266,12 @@ class PanelMatrixCache:
         self.counts: dict[str, int] = {"reused": 0, "incremental": 0, "built": 0}
 
     def system(self, boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, int]) -> PanelSystem:
-        """The system for ``boxes``, kept as the new last one."""
+        """The system for ``boxes``, kept as the new last one (an empty box set is
+        not kept: the empty-map fallback must not evict the matrix of the boxes)."""
         system, how = build_system(boxes, wingspan, subdivide, self._last)
         self.counts[how] += 1
-        self._last = system
+        if system.keys:
+            self._last = system
         return system
 
     def clear(self) -> None:
