@@ -98,8 +98,9 @@ class PanelSystem:
 
         Raises SingularPanelMatrixError when P is numerically singular."""
         m = self.P.shape[0]
-        if self.lu is None and m >= ITERATIVE_MIN_PANELS and self.faces is not None:
-            y = self._iterative(rhs)
+        if (self.lu is None and m >= ITERATIVE_MIN_PANELS and self.faces is not None
+                and not _coincident_panels(self.panels)):
+            y = self._iterative(rhs, min_rcond)
             if y is not None:
                 return y
         self._factor()
@@ -122,9 +123,10 @@ class PanelSystem:
             self.rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(self.P, 1), norm="1")[0])
         self.lu = (lu, piv)
 
-    def _iterative(self, rhs: FloatArray) -> FloatArray | None:
+    def _iterative(self, rhs: FloatArray, min_rcond: float) -> FloatArray | None:
         """Right block-Jacobi preconditioned GMRES, all right-hand sides in lockstep
-        (one matrix product serves them all); None when it does not converge."""
+        (one matrix product serves them all); None when it does not converge or
+        the Krylov projection is as ill-conditioned as ``min_rcond`` refuses."""
         assert self.faces is not None
         size = 6 * self.faces.k * self.faces.l  # panels per box, contiguous by owner
         nb = self.P.shape[0] // size
@@ -138,8 +140,8 @@ class PanelSystem:
         def precondition(v: FloatArray) -> FloatArray:
             return np.matmul(inv, v.reshape(nb, size, -1)).reshape(v.shape)
 
-        y, iterations = _gmres(self.P, precondition, rhs, ITERATIVE_RTOL, _MAX_ITERATIONS)
-        if y is None:
+        y, iterations, rcond_h = _gmres(self.P, precondition, rhs, ITERATIVE_RTOL, _MAX_ITERATIONS)
+        if y is None or not rcond_h >= min_rcond:
             return None
         residual = np.linalg.norm(rhs - self.P @ y, axis=0) / np.linalg.norm(rhs, axis=0)
         if not np.all(residual <= _ACCEPT_RTOL):
@@ -149,14 +151,15 @@ class PanelSystem:
 
 
 def _gmres(A: FloatArray, precondition: Callable[[FloatArray], FloatArray], B: FloatArray, rtol: float,
-           max_iterations: int) -> tuple[FloatArray | None, int]:
+           max_iterations: int) -> tuple[FloatArray | None, int, float]:
     """GMRES on A M⁻¹ u = B, x = M⁻¹ u, for every column of B at once (classical
-    Gram-Schmidt twice, vectorised). Returns (X, iterations) or (None, n) if the
-    estimated residual of some column is still above ``rtol``."""
+    Gram-Schmidt twice, vectorised). Returns (X, iterations, the smallest
+    reciprocal 2-norm condition number of the Hessenberg matrices), or X None
+    if the estimated residual of some column is still above ``rtol``."""
     n, q = B.shape
     beta = np.linalg.norm(B, axis=0)
     if np.any(beta == 0.0):
-        return None, 0
+        return None, 0, 0.0
     V = np.zeros((max_iterations + 1, n, q))
     H = np.zeros((q, max_iterations + 1, max_iterations))
     V[0] = B / beta
@@ -180,8 +183,19 @@ def _gmres(A: FloatArray, precondition: Callable[[FloatArray], FloatArray], B: F
             coefficients.append(yc)
         if done:
             u = np.stack([np.einsum("kn,k->n", V[: j + 1, :, c], coefficients[c]) for c in range(q)], axis=1)
-            return precondition(u), j + 1
-    return None, max_iterations
+            sv = [np.linalg.svd(H[c, : j + 2, : j + 1], compute_uv=False) for c in range(q)]
+            return precondition(u), j + 1, float(min(v[-1] / v[0] for v in sv))
+    return None, max_iterations, 0.0
+
+
+def _coincident_panels(panels: Panels) -> bool:
+    """Two panels with the same centre (to 1e-6 of the smallest panel's size):
+    P is singular, and GMRES may still converge for a right-hand side in its
+    range, so such a system goes to the LU path and its rcond check."""
+    from scipy.spatial import cKDTree
+
+    radius = 1e-6 * float(np.sqrt(panels.areas.min()))
+    return bool(cKDTree(panels.centres).query_pairs(radius))
 
 
 def _box_keys(vertices: FloatArray) -> tuple[bytes, ...]:
