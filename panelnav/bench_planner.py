@@ -3,7 +3,14 @@
 Every number is measured in this run, next to its baselines, so the ratios
 hold even on a noisy machine:
 
-- compiled: the numba kernels (the default path);
+- compiled: the numba kernels (the default path: rectangle kernels on the box
+  faces, `planner.panel_cache` for P and its solve);
+- before: the path as it was before issue 13 part 2, kept callable here
+  (`_before_solve`): the per-panel numba kernel for P and the velocity, a
+  fresh geometry table and LU per solve;
+- cached: a re-solve for the same boxes at another α (P and LU reused) and
+  one after a single box changed (only its rows and columns computed), each
+  with a `planner.PanelMatrixCache` as the planner keeps one;
 - numpy: the pure-numpy broadcast kernels (same formulas);
 - python: a plain Python loop over panels and edges (the same formulas, the
   compiled kernel's pair function run as ordinary Python);
@@ -21,11 +28,16 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import msgspec
 import numpy as np
+import scipy.linalg
 
 from planner import Box, FieldParams, PotentialField
 from planner import _kernels_numba as kn  # the plain-Python baseline interprets the kernel's own pair function
-from planner.field import sink_velocity
+from planner.field import sink_uniform_normal_velocity, sink_velocity
+from planner.panel_cache import PanelMatrixCache
+from planner.panel_integrals import PanelGeometry, flow_velocity, normal_derivative_matrix
+from planner.panels import panels_from_boxes
 from planner.quadrature import rectangle_integrals
 
 
@@ -60,6 +72,53 @@ def _mean(fn: Callable[[], object], seconds: float = 0.3, max_calls: int = 20000
         fn()
         calls += 1
     return (time.perf_counter() - t0) / calls
+
+
+def _before_solve(boxes: list[Box], start: np.ndarray, goal: np.ndarray, params: FieldParams) -> tuple:
+    """The solve as it was before issue 13 part 2 (same numbers to round-off):
+    panels, per-panel geometry table, per-panel kernel P, LU with dgecon, strengths.
+    Returns (strengths, geometry) so the velocity baseline can use the table."""
+    panels = panels_from_boxes(boxes, params.wingspan, params.subdivide)
+    geometry = PanelGeometry.from_panels(panels.vertices, panels.normals)
+    P = normal_derivative_matrix(geometry, panels.centres, "numba")
+    direction = (goal - start) / np.linalg.norm(goal - start)
+    lambda_g = params.alpha * float(panels.areas.sum())
+    W = sink_uniform_normal_velocity(panels, direction, goal, params.U, lambda_g)
+    lu, piv = scipy.linalg.lu_factor(P)
+    scipy.linalg.lapack.dgecon(lu, np.linalg.norm(P, 1), norm="1")
+    y_w, y_a = scipy.linalg.lu_solve((lu, piv), np.column_stack((W, panels.areas))).T
+    a_max = (float(panels.areas @ y_w) - lambda_g) / float(panels.areas @ y_a)
+    return y_w - params.safety_ratio * a_max * y_a, geometry
+
+
+def _before_velocity(field: PotentialField, geometry: PanelGeometry) -> Callable[[np.ndarray], np.ndarray]:
+    """The per-panel numba velocity kernel (the default before issue 13 part 2)."""
+    uniform = field.params.U * field.flow_direction
+    return lambda points: flow_velocity(points, geometry, field.strengths, uniform, field.goal, field.lambda_g,
+                                        "numba")
+
+
+def _one_box_changed(boxes: list[Box]) -> list[Box]:
+    """The map update of flight: one box grown by 5 m."""
+    b = boxes[len(boxes) // 2]
+    return [*boxes[: len(boxes) // 2], Box(b.center, b.size, b.height + 5.0, b.yaw_deg), *boxes[len(boxes) // 2 + 1:]]
+
+
+def _cached_cases(boxes: list[Box], start: np.ndarray, goal: np.ndarray, params: FieldParams,
+                  repeats: int) -> dict[str, float]:
+    """Re-solve times with a planner's cache: same boxes at 2 α, and one box changed."""
+    other_alpha = msgspec.structs.replace(params, alpha=2.0 * params.alpha)
+    changed = _one_box_changed(boxes)
+    cache = PanelMatrixCache()
+    PotentialField.solve(boxes, start, goal, params, cache=cache)
+    same = _best(lambda: PotentialField.solve(boxes, start, goal, other_alpha, cache=cache), repeats)
+    best_changed = math.inf
+    for _ in range(repeats):
+        PotentialField.solve(boxes, start, goal, params, cache=cache)
+        t0 = time.perf_counter()
+        PotentialField.solve(changed, start, goal, params, cache=cache)
+        best_changed = min(best_changed, time.perf_counter() - t0)
+    return {"resolve_same_boxes_s": same, "resolve_one_box_changed_s": best_changed}
 
 
 def _python_matrix(field: PotentialField) -> np.ndarray:
@@ -136,6 +195,16 @@ def run_planner_bench(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
                 "velocity_many_s": _best(lambda f=field: f.velocity(many), max(1, repeats // 2)),
                 "many_points": len(many),
             }
+            case.update(_cached_cases(boxes, start, goal, params, repeats))
+            _, before_geometry = _before_solve(boxes, start, goal, params)
+            case["before_solve_s"] = _best(lambda b=boxes, st=start, go=goal, p=params: _before_solve(b, st, go, p),
+                                           max(1, repeats if len(field.panels) < 1000 else repeats // 2))
+            case["before_matrix_s"] = _best(
+                lambda g=before_geometry, c=field.panels.centres: normal_derivative_matrix(g, c, "numba"),
+                max(1, repeats if len(field.panels) < 1000 else repeats // 2))
+            vel_before = _before_velocity(field, before_geometry)
+            case["before_velocity_1pt_s"] = _mean(lambda v=vel_before: v(one))
+            case["before_velocity_many_s"] = _best(lambda v=vel_before: v(many), max(1, repeats // 2))
             if sub == (1, 1) and n in (10, 50):  # baselines: the python loop is too slow beyond 300 panels
                 vel_np = _numpy_velocity(field)
                 case["numpy_velocity_many_s"] = _best(lambda v=vel_np: v(many), 1)
@@ -194,6 +263,21 @@ def format_results(results: dict[str, Any]) -> str:
         lines.append(f"{c['boxes']:>5}  {c['subdivide']}  {c['panels']:>6}  {_fmt(c['solve_s']):>9}"
                      f"  ({_fmt(c['matrix_s']):>8})   {_fmt(c['velocity_1pt_s']):>14}"
                      f"   {_fmt(c['velocity_many_s']):>10} ({c['many_points']})")
+    lines.append("")
+    lines.append("before issue 13 part 2, same run (per-panel kernel, LU per solve; xR = before / now),")
+    lines.append("and re-solves with the planner's cache (same boxes at 2 alpha; one box changed):")
+    for c in results["cases"]:
+        if "before_solve_s" not in c:
+            continue
+
+        def vb(key: str, ref: str, c: dict[str, Any] = c) -> str:
+            return f"{_fmt(c[key])} (x{c[key] / c[ref]:.1f})"
+
+        lines.append(f"  {c['boxes']:>3} boxes {c['subdivide']} ({c['panels']} panels): solve "
+                     f"{vb('before_solve_s', 'solve_s')}, P {vb('before_matrix_s', 'matrix_s')}, "
+                     f"1 pt {vb('before_velocity_1pt_s', 'velocity_1pt_s')}, "
+                     f"N pts {vb('before_velocity_many_s', 'velocity_many_s')}; cached: same boxes "
+                     f"{_fmt(c['resolve_same_boxes_s'])}, one box changed {_fmt(c['resolve_one_box_changed_s'])}")
     lines.append("")
     lines.append("baselines, same run (xR = baseline time / compiled time):")
     for c in results["cases"]:

@@ -304,43 +304,91 @@ def flow_velocity(pts: FloatArray, w: FloatArray, g: PanelGeometry, uniform: Flo
 # specialised to a rectangle in its own frame so every quantity stays in
 # registers (no vertex table, no edge loop), with two exact savings:
 #   - a rectangle's in-plane gradient is L_left - L_right along e1 and
-#     L_bottom - L_top along e2, each one log1p of the ratio (`_log_ratio`):
-#     2 log1p and 2 divisions per panel, not 4 and 6;
+#     L_bottom - L_top along e2, each one log1p of the ratio (`_log_ratio`),
+#     with the edges' r_a + r_b - s kept as fractions (`_edge_d`): 2 log1p and
+#     2 divisions per panel, not 4 log1p and 8-12 divisions;
+#   - near a panel the edge-form angle's arctangent arguments enter only
+#     through the argument of a product, so they are kept as complex numbers
+#     num + i den (`_corner`): no division, one atan2 as in `_pair`;
 #   - far from a panel the two fan triangles' Van Oosterom–Strackee angles are
 #     added as one atan2 (both denominators are positive there): 1, not 2.
-# Measured 1.6-1.7x faster than `_pair` on the P matrix. A variant sharing
+# Measured 2.5x faster than `_pair` on the P matrix (serial). A variant sharing
 # vertex distances between a subdivided face's panels through scratch arrays
 # was slower than this register-only form, and was dropped.
 # ---------------------------------------------------------------------------
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _stable_sum(r, a, h2):
-    """r + a without cancellation when a < 0: r + a = h2 / (r - a), h2 = r² - a²."""
-    if a < 0.0:
-        den = r - a
-        return h2 / den if den > 0.0 else 0.0
-    return r + a
+def _edge_d(ra, a, rb, b, h2):
+    """d = r_a + r_b - s of an edge as a fraction p / q (q > 0), without
+    cancellation: the edge runs from position a to b (a < b) along its line
+    measured from the foot of the perpendicular, h2 the squared distance to the
+    line; r + a = h2 / (r - a) when a < 0 and r - b = h2 / (r + b) when b > 0
+    (`_pair`'s da, db). Kept as a fraction so no division is spent here."""
+    if a >= 0.0:  # both ends beyond the foot: r_a + a direct, r_b - b = h2 / (r_b + b)
+        q = rb + b
+        return (ra + a) * q + h2, q
+    if b <= 0.0:  # both before it: r_a + a = h2 / (r_a - a), r_b - b direct
+        q = ra - a
+        return h2 + (rb - b) * q, q
+    qa = ra - a  # the foot on the edge: both by the h2 form
+    qb = rb + b
+    return h2 * (qa + qb), qa * qb
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _log_ratio(da, db, two_s):
+def _log_ratio(pa, qa, pb, qb, two_s):
     """L_a - L_b for two parallel edges of length s, L = log1p(2s / d) with
-    d = r_a + r_b - s (`_pair`'s dd): log1p(xa) - log1p(xb) with x = 2s/d is
-    log1p((xa - xb) / (1 + xb)) = log1p(2s (db - da) / (da (db + 2s))), one
-    division and one log1p instead of three and two; the smaller d (larger
-    argument) on top, so the log1p argument is >= 0 and nothing cancels."""
-    da = max(da, _D_FLOOR)
-    db = max(db, _D_FLOOR)
-    if da <= db:
-        return math.log1p(two_s * (db - da) / (da * (db + two_s)))
-    return -math.log1p(two_s * (da - db) / (db * (da + two_s)))
+    d = p / q = r_a + r_b - s (`_edge_d`): log1p(xa) - log1p(xb) with x = 2s/d is
+    log1p((xa - xb) / (1 + xb)) = log1p(2s (pb qa - pa qb) / (pa (pb + 2s qb))),
+    one division and one log1p instead of four divisions and two log1p; the
+    smaller d (larger argument) on top, so the log1p argument is >= 0. d is
+    floored at `_D_FLOOR` as in `_pair` (on an edge the logarithm is capped)."""
+    if pa < _D_FLOOR * qa or pb < _D_FLOOR * qb:  # on an edge: `_pair`'s capped form
+        return math.log1p(two_s / max(pa / qa, _D_FLOOR)) - math.log1p(two_s / max(pb / qb, _D_FLOOR))
+    diff = pb * qa - pa * qb
+    if diff >= 0.0:
+        return math.log1p(two_s * diff / (pa * (pb + two_s * qb)))
+    return -math.log1p(-two_s * diff / (pb * (pa + two_s * qa)))
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _cmul(ar, ai, br, bi):
+    """(ar + i ai)(br + i bi), rescaled when large or small: only its argument is used."""
+    cr = ar * br - ai * bi
+    ci = ar * bi + ai * br
+    scale = max(abs(cr), abs(ci))
+    if scale > 1e100 or (0.0 < scale < 1e-100):
+        cr /= scale
+        ci /= scale
+    return cr, ci
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _corner(xi, eta, r, c):
+    """The vertex's two edge-form angle factors as complex numbers whose
+    arguments are `_angle_arg`(xi, eta) and `_angle_arg`(eta, xi): tan F =
+    num / den, so 1 + i tan F = (den + i num) / den and, den being positive,
+    den + i num has the same argument; (1, 0) where F is undefined (den = 0: F = 0)."""
+    num = xi * eta * (xi * xi + eta * eta)
+    rc = r + c
+    dh = rc * (eta * eta * r + c * xi * xi)
+    dv = rc * (xi * xi * r + c * eta * eta)
+    nh = num
+    nv = num
+    if not dh > 0.0:
+        dh = 1.0
+        nh = 0.0
+    if not dv > 0.0:
+        dv = 1.0
+        nv = 0.0
+    return dh, nh, dv, nv
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
 def _rect(pu, pv, z, du, dv, far2):
     """grad phi' of the rectangle [0, du] x [0, dv] at (pu, pv, z) in its frame,
-    all in registers: (along e1, along e2, along n)."""
+    all in registers: (along e1, along e2, along n). Two divisions per panel."""
     zz = z * z
     xa = -pu
     xb = du - pu
@@ -356,18 +404,21 @@ def _rect(pu, pv, z, du, dv, far2):
     r10 = math.sqrt(xb2 + ha)
     r01 = math.sqrt(xa2 + hb)
     r11 = math.sqrt(xb2 + hb)
-    # d = r_a + r_b - s of the four edges, without cancellation (`_pair`'s dd)
-    d_bottom = _stable_sum(r00, xa, ha) + _stable_sum(r10, -xb, ha)
-    d_top = _stable_sum(r01, xa, hb) + _stable_sum(r11, -xb, hb)
-    d_left = _stable_sum(r00, ya, va) + _stable_sum(r01, -yb, va)
-    d_right = _stable_sum(r10, ya, vb) + _stable_sum(r11, -yb, vb)
-    gl = _log_ratio(d_left, d_right, 2.0 * dv)
-    gm = _log_ratio(d_bottom, d_top, 2.0 * du)
+    # the edges' ends relative to the foot of the perpendicular: xa, xb along
+    # the bottom and top edges, ya, yb along the left and right ones
+    p_bottom, q_bottom = _edge_d(r00, xa, r10, xb, ha)
+    p_top, q_top = _edge_d(r01, xa, r11, xb, hb)
+    p_left, q_left = _edge_d(r00, ya, r01, yb, va)
+    p_right, q_right = _edge_d(r10, ya, r11, yb, vb)
+    gl = _log_ratio(p_left, q_left, p_right, q_right, 2.0 * dv)
+    gm = _log_ratio(p_bottom, q_bottom, p_top, q_top, 2.0 * du)
     omega = 0.0
     if z != 0.0:
         cu = xa + 0.5 * du
         cv = ya + 0.5 * dv
         if cu * cu + cv * cv + zz > far2:
+            # Van Oosterom–Strackee, fan (v00, v10, v11), (v00, v11, v01),
+            # each tan(Ω_t / 2) = z · area / D_t; added as one atan2.
             ac = xa * xb + ya * yb + zz
             den1 = r00 * r10 * r11 + (xa * xb + ha) * r11 + ac * r10 + (xb2 + ya * yb + zz) * r00
             den2 = r00 * r11 * r01 + ac * r01 + (xa2 + ya * yb + zz) * r11 + (xb * xa + hb) * r00
@@ -377,37 +428,21 @@ def _rect(pu, pv, z, du, dv, far2):
             else:
                 omega = 2.0 * (math.atan2(num, den1) + math.atan2(num, den2))
         else:
+            # `_pair`'s product over the edges Π (1 + i x_b)(1 - i x_a), with each
+            # factor a vertex's corner factor or its conjugate (F is odd in both
+            # arguments): H00 H11 conj(H10 H01) V00 V11 conj(V10 V01).
             c = abs(z)
-            h00 = _angle_arg(xa, ya, r00, c)
-            h10 = _angle_arg(xb, ya, r10, c)
-            h01 = _angle_arg(xa, yb, r01, c)
-            h11 = _angle_arg(xb, yb, r11, c)
-            w00 = _angle_arg(ya, xa, r00, c)
-            w10 = _angle_arg(ya, xb, r10, c)
-            w01 = _angle_arg(yb, xa, r01, c)
-            w11 = _angle_arg(yb, xb, r11, c)
-            pr = 1.0
-            pim = 0.0
-            for e in range(4):
-                if e == 0:  # bottom, (i, j) -> (i+1, j)
-                    ea = -h00
-                    eb = -h10
-                elif e == 1:  # right
-                    ea = w10
-                    eb = w11
-                elif e == 2:  # top, (i+1, j+1) -> (i, j+1)
-                    ea = -h11
-                    eb = -h01
-                else:  # left
-                    ea = w01
-                    eb = w00
-                re_ = 1.0 + ea * eb
-                im_ = eb - ea
-                pr, pim = pr * re_ - pim * im_, pr * im_ + pim * re_
-                scale = max(abs(pr), abs(pim))
-                if scale > 1e150:
-                    pr /= scale
-                    pim /= scale
+            h00r, h00i, v00r, v00i = _corner(xa, ya, r00, c)
+            h10r, h10i, v10r, v10i = _corner(xb, ya, r10, c)
+            h01r, h01i, v01r, v01i = _corner(xa, yb, r01, c)
+            h11r, h11i, v11r, v11i = _corner(xb, yb, r11, c)
+            pr, pim = _cmul(h00r, h00i, h11r, h11i)
+            pr, pim = _cmul(pr, pim, h10r, -h10i)
+            pr, pim = _cmul(pr, pim, h01r, -h01i)
+            pr, pim = _cmul(pr, pim, v00r, v00i)
+            pr, pim = _cmul(pr, pim, v11r, v11i)
+            pr, pim = _cmul(pr, pim, v10r, -v10i)
+            pr, pim = _cmul(pr, pim, v01r, -v01i)
             inside = ya <= 0.0 and xb >= 0.0 and yb >= 0.0 and xa <= 0.0
             omega = math.atan2(pim, pr)
             if omega < 0.0:

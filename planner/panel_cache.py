@@ -46,7 +46,7 @@ ITERATIVE_MIN_PANELS = 1200  # measured: LU of 540 unknowns ~10 ms, of 2,700 ~23
 ITERATIVE_RTOL = 1e-13  # relative residual the iteration runs to; accepted if the true one is <= 1e-12
 _ACCEPT_RTOL = 1e-12
 _MAX_ITERATIONS = 150
-_SINGLE_THREAD_MAX = 1200  # below this many unknowns LAPACK runs on one thread
+_SINGLE_THREAD_MIN, _SINGLE_THREAD_MAX = 32, 1200  # LAPACK on one thread for this many unknowns
 
 
 _blas: object | None = None
@@ -59,7 +59,7 @@ def _one_blas_thread(m: int) -> Iterator[None]:
     300 x 300 LU took 150 ms instead of 0.9 ms on one thread (measured). Without
     threadpoolctl (an optional dependency) nothing is limited."""
     global _blas
-    if m >= _SINGLE_THREAD_MAX:
+    if not _SINGLE_THREAD_MIN <= m < _SINGLE_THREAD_MAX:  # OpenBLAS keeps tiny systems on one thread itself
         yield
         return
     if _blas is None:
@@ -103,25 +103,20 @@ class PanelSystem:
             y = self._iterative(rhs, min_rcond)
             if y is not None:
                 return y
-        self._factor()
-        assert self.rcond is not None and self.lu is not None
-        if not self.rcond >= min_rcond:
-            raise SingularPanelMatrixError(
-                f"influence matrix P is singular (rcond {self.rcond:.3g} < {min_rcond:g});"
-                " obstacles overlap or panels coincide",
-                rcond=self.rcond,
-            )
-        self.iterations = 0
         with _one_blas_thread(m):
+            if self.lu is None:
+                lu, piv = scipy.linalg.lu_factor(self.P)
+                self.rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(self.P, 1), norm="1")[0])
+                self.lu = (lu, piv)
+            assert self.rcond is not None
+            if not self.rcond >= min_rcond:
+                raise SingularPanelMatrixError(
+                    f"influence matrix P is singular (rcond {self.rcond:.3g} < {min_rcond:g});"
+                    " obstacles overlap or panels coincide",
+                    rcond=self.rcond,
+                )
+            self.iterations = 0
             return scipy.linalg.lu_solve(self.lu, rhs)
-
-    def _factor(self) -> None:
-        if self.lu is not None:
-            return
-        with _one_blas_thread(self.P.shape[0]):
-            lu, piv = scipy.linalg.lu_factor(self.P)
-            self.rcond = float(scipy.linalg.lapack.dgecon(lu, np.linalg.norm(self.P, 1), norm="1")[0])
-        self.lu = (lu, piv)
 
     def _iterative(self, rhs: FloatArray, min_rcond: float) -> FloatArray | None:
         """Right block-Jacobi preconditioned GMRES, all right-hand sides in lockstep

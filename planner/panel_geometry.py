@@ -128,9 +128,9 @@ class FaceGrid:
         len1 = np.linalg.norm(side1, axis=1)
         len2 = np.linalg.norm(side2, axis=1)
         e1 = side1 / len1[:, None]
-        normal = np.cross(side1, side2)
+        normal = _cross(side1, side2)
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        e2 = np.cross(normal, e1)
+        e2 = _cross(normal, e1)
         skew = np.abs(np.einsum("ij,ij->i", e1, side2)) / len2
         closure = np.linalg.norm(f[:, 2] - (f[:, 1] + side2), axis=1) / np.maximum(len1, len2)
         if f.shape[0] and (skew.max() > 1e-9 or closure.max() > 1e-9):
@@ -142,3 +142,13 @@ class FaceGrid:
         ones = np.ones(f.shape[0])
         table = np.column_stack((origin, e1, e2, normal, du, dv, k * ones, l * ones, first, far2))
         return cls(np.ascontiguousarray(table, dtype=np.float64), int(k), int(l))
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise cross product of (n, 3) arrays; np.cross costs ~40 µs of axis
+    handling per call, more than a small map's whole panel matrix."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
