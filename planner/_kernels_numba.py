@@ -312,9 +312,10 @@ def flow_velocity(pts: FloatArray, w: FloatArray, g: PanelGeometry, uniform: Flo
 #     num + i den (`_corner`): no division, one atan2 as in `_pair`;
 #   - far from a panel the two fan triangles' Van Oosterom–Strackee angles are
 #     added as one atan2 (both denominators are positive there): 1, not 2.
-# Measured 2.5x faster than `_pair` on the P matrix (serial). A variant sharing
-# vertex distances between a subdivided face's panels through scratch arrays
-# was slower than this register-only form, and was dropped.
+# `_rect` is the scalar form (2.1x `_pair` on the P matrix, serial, same run);
+# the two-pass cell kernels below use it for their rare cases. A variant
+# sharing vertex distances between a subdivided face's panels through scratch
+# arrays was slower than the register-only form, and was dropped.
 # ---------------------------------------------------------------------------
 
 
@@ -452,97 +453,256 @@ def _rect(pu, pv, z, du, dv, far2):
     return gl, gm, -omega
 
 
-def _make_rect_matrix(parallel: bool):
+# ---------------------------------------------------------------------------
+# Two-pass cell kernels (`planner.panel_geometry.face_cells`). The same
+# formulas as `_rect`, split per target point into
+#   1. a pass over the panels with no branches and no calls (the edge
+#      fractions' cases, far and near solid-angle arguments are all computed
+#      and selected), so the compiler runs several panels per vector instruction;
+#      it writes each panel's two log1p arguments and one atan2 pair;
+#   2. a pass calling log1p, log1p and atan2 (not vectorisable without a vector
+#      maths library), the near-field unwrap, and the rare cases `_rect` does
+#      directly (a point on an edge line, a product out of range).
+# error_model="numpy": a division by zero in a branch not taken gives inf
+# instead of a check and a branch per division.
+# ---------------------------------------------------------------------------
+
+_MODE_ZERO = 0.0  # z == 0: Ω = 0
+_MODE_FAR = 1.0
+_MODE_NEAR_IN = 2.0  # the projection inside the panel (± for the sign of z)
+_MODE_NEAR_OUT = 3.0
+_MODE_DIRECT = 4.0  # recompute by `_rect`
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _edge_d_select(ra, a, rb, b, h2):
+    """`_edge_d` without branches: all three cases computed, one selected."""
+    q_a = rb + b
+    p_a = (ra + a) * q_a + h2
+    q_b = ra - a
+    p_b = h2 + (rb - b) * q_b
+    p_c = h2 * (q_a + q_b)
+    q_c = q_b * q_a
+    p = p_a if a >= 0.0 else (p_b if b <= 0.0 else p_c)
+    q = q_a if a >= 0.0 else (q_b if b <= 0.0 else q_c)
+    return p, q
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _log_arg_select(pa, qa, pb, qb, two_s):
+    """`_log_ratio`'s log1p argument, signed like the result; and whether the
+    floored (on an edge) form is needed instead."""
+    diff = pb * qa - pa * qb
+    pos = diff >= 0.0
+    den = pa * (pb + two_s * qb) if pos else pb * (pa + two_s * qa)
+    arg = two_s * abs(diff) / den
+    floor = pa < _D_FLOOR * qa or pb < _D_FLOOR * qb
+    return (arg if pos else -arg), floor
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _corner_select(xi, eta, r, c):
+    num = xi * eta * (xi * xi + eta * eta)
+    rc = r + c
+    dh = rc * (eta * eta * r + c * xi * xi)
+    dv = rc * (xi * xi * r + c * eta * eta)
+    okh = dh > 0.0
+    okv = dv > 0.0
+    return (dh if okh else 1.0), (num if okh else 0.0), (dv if okv else 1.0), (num if okv else 0.0)
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _cmul_plain(ar, ai, br, bi):
+    return ar * br - ai * bi, ar * bi + ai * br
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode):
+    """Pass 1 for one point over every panel column of ``cells``."""
+    ox = cells[0]
+    oy = cells[1]
+    oz = cells[2]
+    e1x = cells[3]
+    e1y = cells[4]
+    e1z = cells[5]
+    e2x = cells[6]
+    e2y = cells[7]
+    e2z = cells[8]
+    nx = cells[9]
+    ny = cells[10]
+    nz = cells[11]
+    dus = cells[12]
+    dvs = cells[13]
+    far2s = cells[14]
+    for j in range(cells.shape[1]):
+        d0 = x0 - ox[j]
+        d1 = x1 - oy[j]
+        d2 = x2 - oz[j]
+        pu = d0 * e1x[j] + d1 * e1y[j] + d2 * e1z[j]
+        pv = d0 * e2x[j] + d1 * e2y[j] + d2 * e2z[j]
+        z = d0 * nx[j] + d1 * ny[j] + d2 * nz[j]
+        du = dus[j]
+        dv = dvs[j]
+        zz = z * z
+        xa = -pu
+        xb = du - pu
+        ya = -pv
+        yb = dv - pv
+        xa2 = xa * xa
+        xb2 = xb * xb
+        ha = ya * ya + zz
+        hb = yb * yb + zz
+        va = xa2 + zz
+        vb = xb2 + zz
+        r00 = math.sqrt(xa2 + ha)
+        r10 = math.sqrt(xb2 + ha)
+        r01 = math.sqrt(xa2 + hb)
+        r11 = math.sqrt(xb2 + hb)
+        p_bottom, q_bottom = _edge_d_select(r00, xa, r10, xb, ha)
+        p_top, q_top = _edge_d_select(r01, xa, r11, xb, hb)
+        p_left, q_left = _edge_d_select(r00, ya, r01, yb, va)
+        p_right, q_right = _edge_d_select(r10, ya, r11, yb, vb)
+        al, floor_l = _log_arg_select(p_left, q_left, p_right, q_right, 2.0 * dv)
+        am, floor_m = _log_arg_select(p_bottom, q_bottom, p_top, q_top, 2.0 * du)
+        arg_l[j] = al
+        arg_m[j] = am
+        # far: both fan triangles as one atan2
+        ac = xa * xb + ya * yb + zz
+        den1 = r00 * r10 * r11 + (xa * xb + ha) * r11 + ac * r10 + (xb2 + ya * yb + zz) * r00
+        den2 = r00 * r11 * r01 + ac * r01 + (xa2 + ya * yb + zz) * r11 + (xb * xa + hb) * r00
+        numf = z * du * dv
+        yf = numf * (den1 + den2)
+        xf = den1 * den2 - numf * numf
+        far_ok = den1 > 0.0 and den2 > 0.0
+        # near: the edge-form product
+        c = abs(z)
+        h00r, h00i, v00r, v00i = _corner_select(xa, ya, r00, c)
+        h10r, h10i, v10r, v10i = _corner_select(xb, ya, r10, c)
+        h01r, h01i, v01r, v01i = _corner_select(xa, yb, r01, c)
+        h11r, h11i, v11r, v11i = _corner_select(xb, yb, r11, c)
+        pr, pim = _cmul_plain(h00r, h00i, h11r, h11i)
+        pr, pim = _cmul_plain(pr, pim, h10r, -h10i)
+        pr, pim = _cmul_plain(pr, pim, h01r, -h01i)
+        pr, pim = _cmul_plain(pr, pim, v00r, v00i)
+        pr, pim = _cmul_plain(pr, pim, v11r, v11i)
+        pr, pim = _cmul_plain(pr, pim, v10r, -v10i)
+        pr, pim = _cmul_plain(pr, pim, v01r, -v01i)
+        size = max(abs(pr), abs(pim))
+        near_ok = size > 1e-280 and size < 1e280
+        inside = ya <= 0.0 and xb >= 0.0 and yb >= 0.0 and xa <= 0.0
+        cu = xa + 0.5 * du
+        cv = ya + 0.5 * dv
+        far = cu * cu + cv * cv + zz > far2s[j]
+        ang_y[j] = yf if far else pim
+        ang_x[j] = xf if far else pr
+        near_mode = _MODE_NEAR_IN if inside else _MODE_NEAR_OUT
+        near_mode = near_mode if z > 0.0 else -near_mode
+        md = _MODE_FAR if far else near_mode
+        md = _MODE_ZERO if z == 0.0 else md
+        bad = floor_l or floor_m or (far and not far_ok) or (not far and not near_ok and z != 0.0)
+        mode[j] = _MODE_DIRECT if bad else md
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _cell_finish(j, x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode):
+    """Pass 2 for panel j: (gl, gm, gn) in the panel frame."""
+    md = mode[j]
+    if md == _MODE_DIRECT:
+        d0 = x0 - cells[0, j]
+        d1 = x1 - cells[1, j]
+        d2 = x2 - cells[2, j]
+        pu = d0 * cells[3, j] + d1 * cells[4, j] + d2 * cells[5, j]
+        pv = d0 * cells[6, j] + d1 * cells[7, j] + d2 * cells[8, j]
+        z = d0 * cells[9, j] + d1 * cells[10, j] + d2 * cells[11, j]
+        return _rect(pu, pv, z, cells[12, j], cells[13, j], cells[14, j])
+    a = arg_l[j]
+    v = math.log1p(abs(a))
+    gl = v if a >= 0.0 else -v
+    a = arg_m[j]
+    v = math.log1p(abs(a))
+    gm = v if a >= 0.0 else -v
+    omega = 0.0
+    if md == _MODE_FAR:
+        omega = 2.0 * math.atan2(ang_y[j], ang_x[j])
+    elif md != _MODE_ZERO:
+        omega = math.atan2(ang_y[j], ang_x[j])
+        kind = abs(md)
+        if omega < 0.0:
+            omega = omega + 2.0 * math.pi if (kind == _MODE_NEAR_IN or omega < -0.5 * math.pi) else 0.0
+        if md < 0.0:
+            omega = -omega
+    return gl, gm, -omega
+
+
+def _make_cell_matrix(parallel: bool):
     loop = nb.prange if parallel else range
 
-    @nb.njit(cache=True, nogil=True, parallel=parallel)
-    def rect_matrix(out, rows, centres, normals, faces):
-        """out[r, panel] = n_r · grad phi'_panel(c_r) for r in ``rows`` and
-        every cell of every face; the self term is -2π."""
+    @nb.njit(cache=True, nogil=True, parallel=parallel, error_model="numpy")
+    def cell_matrix(out, rows, centres, normals, cells, cols):
+        """out[r, cols[j]] = n_r · grad phi'_j(c_r) for r in ``rows`` and every
+        panel column j of ``cells``; the self term is -2π."""
+        m = cells.shape[1]
         for t in loop(rows.shape[0]):
             r = rows[t]
+            arg_l = np.empty(m)
+            arg_m = np.empty(m)
+            ang_y = np.empty(m)
+            ang_x = np.empty(m)
+            mode = np.empty(m)
             x0 = centres[r, 0]
             x1 = centres[r, 1]
             x2 = centres[r, 2]
             n0 = normals[r, 0]
             n1 = normals[r, 1]
             n2 = normals[r, 2]
-            for f in range(faces.shape[0]):
-                face = faces[f]
-                d0 = x0 - face[0]
-                d1 = x1 - face[1]
-                d2 = x2 - face[2]
-                pu = d0 * face[3] + d1 * face[4] + d2 * face[5]
-                pv = d0 * face[6] + d1 * face[7] + d2 * face[8]
-                z = d0 * face[9] + d1 * face[10] + d2 * face[11]
-                du = face[12]
-                dv = face[13]
-                k = int(face[14])
-                l = int(face[15])
-                far2 = face[17]
-                a1 = n0 * face[3] + n1 * face[4] + n2 * face[5]
-                a2 = n0 * face[6] + n1 * face[7] + n2 * face[8]
-                a3 = n0 * face[9] + n1 * face[10] + n2 * face[11]
-                col = int(face[16])
-                for i in range(k):
-                    for j in range(l):
-                        if col == r:
-                            out[r, col] = -2.0 * math.pi
-                        else:
-                            gl, gm, gn = _rect(pu - i * du, pv - j * dv, z, du, dv, far2)
-                            out[r, col] = gl * a1 + gm * a2 + gn * a3
-                        col += 1
+            _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
+            for j in range(m):
+                col = cols[j]
+                if col == r:
+                    out[r, col] = -2.0 * math.pi
+                    continue
+                gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
+                out[r, col] = (gl * (n0 * cells[3, j] + n1 * cells[4, j] + n2 * cells[5, j])
+                               + gm * (n0 * cells[6, j] + n1 * cells[7, j] + n2 * cells[8, j])
+                               + gn * (n0 * cells[9, j] + n1 * cells[10, j] + n2 * cells[11, j]))
         return out
 
-    return rect_matrix
+    return cell_matrix
 
 
-_rect_matrix_serial = _make_rect_matrix(False)
-_rect_matrix_parallel = _make_rect_matrix(True)
+_cell_matrix_serial = _make_cell_matrix(False)
+_cell_matrix_parallel = _make_cell_matrix(True)
 
 
-def _make_rect_velocity(parallel: bool):
+def _make_cell_velocity(parallel: bool):
     loop = nb.prange if parallel else range
 
-    @nb.njit(cache=True, nogil=True, parallel=parallel)
-    def rect_velocity(pts, w, faces, uniform, goal, lambda_g):
-        """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x) over a face grid."""
+    @nb.njit(cache=True, nogil=True, parallel=parallel, error_model="numpy")
+    def cell_velocity(pts, w, cells, uniform, goal, lambda_g):
+        """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x) over panel columns."""
+        m = cells.shape[1]
         out = np.empty((pts.shape[0], 3))
         for p in loop(pts.shape[0]):
+            arg_l = np.empty(m)
+            arg_m = np.empty(m)
+            ang_y = np.empty(m)
+            ang_x = np.empty(m)
+            mode = np.empty(m)
             x0 = pts[p, 0]
             x1 = pts[p, 1]
             x2 = pts[p, 2]
+            _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
             s0 = 0.0
             s1 = 0.0
             s2 = 0.0
-            for f in range(faces.shape[0]):
-                face = faces[f]
-                d0 = x0 - face[0]
-                d1 = x1 - face[1]
-                d2 = x2 - face[2]
-                pu = d0 * face[3] + d1 * face[4] + d2 * face[5]
-                pv = d0 * face[6] + d1 * face[7] + d2 * face[8]
-                z = d0 * face[9] + d1 * face[10] + d2 * face[11]
-                du = face[12]
-                dv = face[13]
-                k = int(face[14])
-                l = int(face[15])
-                far2 = face[17]
-                col = int(face[16])
-                sl = 0.0
-                sm = 0.0
-                sn = 0.0
-                for i in range(k):
-                    for j in range(l):
-                        gl, gm, gn = _rect(pu - i * du, pv - j * dv, z, du, dv, far2)
-                        wc = w[col]
-                        sl += wc * gl
-                        sm += wc * gm
-                        sn += wc * gn
-                        col += 1
-                s0 += sl * face[3] + sm * face[6] + sn * face[9]
-                s1 += sl * face[4] + sm * face[7] + sn * face[10]
-                s2 += sl * face[5] + sm * face[8] + sn * face[11]
+            for j in range(m):
+                gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
+                gl *= w[j]
+                gm *= w[j]
+                gn *= w[j]
+                s0 += gl * cells[3, j] + gm * cells[6, j] + gn * cells[9, j]
+                s1 += gl * cells[4, j] + gm * cells[7, j] + gn * cells[10, j]
+                s2 += gl * cells[5, j] + gm * cells[8, j] + gn * cells[11, j]
             g0 = x0 - goal[0]
             g1 = x1 - goal[1]
             g2 = x2 - goal[2]
@@ -553,23 +713,24 @@ def _make_rect_velocity(parallel: bool):
             out[p, 2] = uniform[2] + kk * g2 - s2
         return out
 
-    return rect_velocity
+    return cell_velocity
 
 
-_rect_velocity_serial = _make_rect_velocity(False)
-_rect_velocity_parallel = _make_rect_velocity(True)
+_cell_velocity_serial = _make_cell_velocity(False)
+_cell_velocity_parallel = _make_cell_velocity(True)
 
 
-def rect_normal_matrix(out: FloatArray, rows: NDArray[np.int64], centres: FloatArray, normals: FloatArray,
-                       faces: FloatArray) -> FloatArray:
-    """Fill ``out[rows, :]`` (the columns of every panel of ``faces``) with P_ij;
-    parallel over rows above `_PARALLEL_MIN_POINTS`, where threads pay."""
-    kernel = _rect_matrix_parallel if rows.shape[0] >= _PARALLEL_MIN_POINTS else _rect_matrix_serial
-    return kernel(out, rows, centres, normals, faces)
+def cell_normal_matrix(out: FloatArray, rows: NDArray[np.int64], centres: FloatArray, normals: FloatArray,
+                       cells: FloatArray, cols: NDArray[np.int64]) -> FloatArray:
+    """Fill ``out[rows][:, cols]`` with P_ij (the panel columns of ``cells``,
+    `planner.panel_geometry.face_cells`); parallel over rows from
+    `_PARALLEL_MIN_POINTS` rows, where threads pay."""
+    kernel = _cell_matrix_parallel if rows.shape[0] >= _PARALLEL_MIN_POINTS else _cell_matrix_serial
+    return kernel(out, rows, centres, normals, cells, cols)
 
 
-def rect_flow_velocity(pts: FloatArray, w: FloatArray, faces: FloatArray, uniform: FloatArray, goal: FloatArray,
+def cell_flow_velocity(pts: FloatArray, w: FloatArray, cells: FloatArray, uniform: FloatArray, goal: FloatArray,
                        lambda_g: float) -> FloatArray:
-    """The fused flow of `flow_velocity` over a face grid."""
-    kernel = _rect_velocity_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _rect_velocity_serial
-    return kernel(pts, w, faces, uniform, goal, lambda_g)
+    """The fused flow of `flow_velocity` over panel columns."""
+    kernel = _cell_velocity_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _cell_velocity_serial
+    return kernel(pts, w, cells, uniform, goal, lambda_g)

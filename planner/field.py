@@ -136,7 +136,7 @@ class PotentialField:
     def _uniform(self) -> FloatArray:
         return self.params.U * self.flow_direction
 
-    def _rect_kernels(self, backend: Backend | None) -> bool:
+    def _cell_kernels(self, backend: Backend | None) -> bool:
         return self.faces is not None and (backend or default_backend()) == "numba"
 
     @classmethod
@@ -205,24 +205,24 @@ class PotentialField:
         """u = -grad phi at each point, shape (N, 3). Infinite at the goal itself.
         ``backend`` picks the kernel ("numba" or "numpy"; default
         `planner.panel_integrals.default_backend`)."""
-        if self._rect_kernels(backend):
+        if self._cell_kernels(backend):
             from planner import _kernels_numba as kn
 
             assert self.faces is not None
-            return kn.rect_flow_velocity(_points(points), self.strengths, self.faces.table, self._uniform,
+            return kn.cell_flow_velocity(_points(points), self.strengths, self.faces.cells, self._uniform,
                                          self.goal, self.lambda_g)
         return flow_velocity(_points(points), self.geometry, self.strengths, self._uniform, self.goal,
                              self.lambda_g, backend)
 
     def panel_matrix(self, backend: Backend | None = None) -> FloatArray:
         """P_ij = n_i · grad phi'_j(c_i) at the panel centres, shape (m, m) (Eq. 14)."""
-        if self._rect_kernels(backend):
+        if self._cell_kernels(backend):
             from planner import _kernels_numba as kn
 
             assert self.faces is not None
             m = len(self.panels)
-            return kn.rect_normal_matrix(np.empty((m, m)), np.arange(m), self.panels.centres,
-                                         self.panels.normals, self.faces.table)
+            return kn.cell_normal_matrix(np.empty((m, m)), np.arange(m), self.panels.centres,
+                                         self.panels.normals, self.faces.cells, np.arange(m))
         return normal_derivative_matrix(self.geometry, self.panels.centres, backend)
 
     def potential(self, points: object) -> FloatArray:

@@ -256,10 +256,11 @@ def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, in
         old_idx = _panel_index(np.asarray(kept_old, dtype=np.int64), size)
         P[np.ix_(new_idx, new_idx)] = previous.P[np.ix_(old_idx, old_idx)]
         if fresh.size:
-            fresh_faces = (fresh[:, None] * 6 + np.arange(6)[None, :]).reshape(-1)
-            kn.rect_normal_matrix(P, new_idx, centres, normals, np.ascontiguousarray(grid.table[fresh_faces]))
+            fresh_cols = _panel_index(fresh, size)
+            kn.cell_normal_matrix(P, new_idx, centres, normals, np.ascontiguousarray(grid.cells[:, fresh_cols]),
+                                  fresh_cols)
     if fresh.size:
-        kn.rect_normal_matrix(P, _panel_index(fresh, size), centres, normals, grid.table)
+        kn.cell_normal_matrix(P, _panel_index(fresh, size), centres, normals, grid.cells, np.arange(m))
     return PanelSystem(tag, keys, panels, grid, P), how
 
 

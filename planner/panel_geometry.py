@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FACE_COLUMNS", "FAR_FACTOR", "FaceGrid", "FloatArray", "PanelGeometry"]
+__all__ = ["CELL_FIELDS", "FACE_COLUMNS", "FAR_FACTOR", "FaceGrid", "FloatArray", "PanelGeometry", "face_cells"]
 
 FloatArray = NDArray[np.float64]
 
@@ -88,6 +88,7 @@ class PanelGeometry:
 
 
 FACE_COLUMNS = 18  # origin, e1, e2, normal, du, dv, k, l, first panel, far2
+CELL_FIELDS = 15  # origin (3), e1 (3), e2 (3), normal (3), du, dv, far2
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,7 @@ class FaceGrid:
     table: FloatArray  # (faces, FACE_COLUMNS)
     k: int
     l: int
+    cells: FloatArray  # (CELL_FIELDS, panels), see `face_cells`
 
     @property
     def size(self) -> int:
@@ -140,8 +142,9 @@ class FaceGrid:
         far2 = (FAR_FACTOR * np.hypot(du, dv)) ** 2
         first = np.arange(f.shape[0], dtype=float) * (k * l)
         ones = np.ones(f.shape[0])
-        table = np.column_stack((origin, e1, e2, normal, du, dv, k * ones, l * ones, first, far2))
-        return cls(np.ascontiguousarray(table, dtype=np.float64), int(k), int(l))
+        table = np.ascontiguousarray(np.column_stack((origin, e1, e2, normal, du, dv, k * ones, l * ones, first,
+                                                      far2)), dtype=np.float64)
+        return cls(table, int(k), int(l), face_cells(table, int(k), int(l)))
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -152,3 +155,25 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     return out
+
+
+
+def face_cells(t: FloatArray, k: int, l: int) -> FloatArray:
+    """The panels of a face table (`FaceGrid.table`) as columns, (CELL_FIELDS,
+    m): each panel's corner (origin + i du e1 + j dv e2), its face's e1, e2,
+    normal, the sizes du, dv and far2; one contiguous row per field, so the
+    compiled pass over the panels of one target point streams every field and
+    runs several panels per vector instruction (`planner._kernels_numba`)."""
+    i, j = np.meshgrid(np.arange(k), np.arange(l), indexing="ij")
+    i = i.reshape(-1).astype(float)
+    j = j.reshape(-1).astype(float)
+    du, dv = t[:, 12:13], t[:, 13:14]
+    cells = np.empty((CELL_FIELDS, t.shape[0], k * l))
+    for c in range(3):
+        cells[c] = t[:, c:c + 1] + (i[None, :] * du) * t[:, 3 + c:4 + c] + (j[None, :] * dv) * t[:, 6 + c:7 + c]
+    for c in range(3, 12):
+        cells[c] = t[:, c:c + 1]
+    cells[12] = du
+    cells[13] = dv
+    cells[14] = t[:, 17:18]
+    return np.ascontiguousarray(cells.reshape(CELL_FIELDS, -1))

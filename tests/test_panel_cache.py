@@ -25,7 +25,7 @@ from tests.test_panel_integrals import random_rectangle, sample_points
 
 
 def rect_gradients(pts: np.ndarray, grid: FaceGrid) -> np.ndarray:
-    """grad phi'_j(x_i), (N, m, 3), from the rectangle velocity kernel with
+    """grad phi'_j(x_i), (N, m, 3), from the compiled cell velocity kernel with
     unit weights (u = -Σ w_j grad phi'_j when uniform flow and sink are off)."""
     m = grid.size
     out = np.empty((len(pts), m, 3))
@@ -33,7 +33,7 @@ def rect_gradients(pts: np.ndarray, grid: FaceGrid) -> np.ndarray:
     for j in range(m):
         w = np.zeros(m)
         w[j] = 1.0
-        out[:, j] = -kn.rect_flow_velocity(pts, w, grid.table, np.zeros(3), far_goal, 0.0)
+        out[:, j] = -kn.cell_flow_velocity(pts, w, grid.cells, np.zeros(3), far_goal, 0.0)
     return out
 
 
