@@ -22,6 +22,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
@@ -458,20 +461,112 @@ def _rect(pu, pv, z, du, dv, far2):
 # formulas as `_rect`, split per target point into
 #   1. a pass over the panels with no branches and no calls (the edge
 #      fractions' cases, far and near solid-angle arguments are all computed
-#      and selected), so the compiler runs several panels per vector instruction;
-#      it writes each panel's two log1p arguments and one atan2 pair;
-#   2. a pass calling log1p, log1p and atan2 (not vectorisable without a vector
-#      maths library), the near-field unwrap, and the rare cases `_rect` does
-#      directly (a point on an edge line, a product out of range).
+#      and selected; log1p and atan2 in arithmetic, `_log1p_vec`, `_atan2_vec`),
+#      so the compiler runs several panels per vector instruction;
+#   2. a pass that combines, and hands the rare cases to `_rect` (a point on
+#      an edge line, a near-field product out of range).
 # error_model="numpy": a division by zero in a branch not taken gives inf
 # instead of a check and a branch per division.
 # ---------------------------------------------------------------------------
 
-_MODE_ZERO = 0.0  # z == 0: Ω = 0
-_MODE_FAR = 1.0
-_MODE_NEAR_IN = 2.0  # the projection inside the panel (± for the sign of z)
-_MODE_NEAR_OUT = 3.0
-_MODE_DIRECT = 4.0  # recompute by `_rect`
+@intrinsic
+def _f64_bits(typingctx, x):
+    """The IEEE bits of a float64 as an int64 (a bitcast: vectorises)."""
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_f64(typingctx, b):
+    """The float64 with the given IEEE bits."""
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+_LN2_HI = 6.93147180369123816490e-01  # fdlibm's split of ln 2: e * _LN2_HI is exact for |e| < 2^11
+_LN2_LO = 1.90821492927058770002e-10
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _log1p_vec(x):
+    """log1p(x) for x >= 0 (finite) in arithmetic only, so a loop calling it
+    vectorises (libm's log1p is a scalar call). 1 + x = 2^e f, f in [√½, √2)
+    from the bits; log f = 2 atanh(s), s = (f - 1)/(f + 1), |s| <= 0.172, by
+    its series to s^25 (last term < 1e-19 of the sum); the rounding of 1 + x
+    is corrected by (x - (u - 1)) / u. Within 2 ulp of math.log1p (tested)."""
+    u = 1.0 + x
+    c = (x - (u - 1.0)) / u
+    b = _f64_bits(u)
+    e = (b >> 52) - 1023
+    f = _bits_f64((b & 0x000FFFFFFFFFFFFF) | 0x3FF0000000000000)
+    big = f > 1.4142135623730951
+    f = f * 0.5 if big else f
+    e = e + 1 if big else e
+    s = (f - 1.0) / (f + 1.0)
+    s2 = s * s
+    p = 2.0 / 25.0
+    p = p * s2 + 2.0 / 23.0
+    p = p * s2 + 2.0 / 21.0
+    p = p * s2 + 2.0 / 19.0
+    p = p * s2 + 2.0 / 17.0
+    p = p * s2 + 2.0 / 15.0
+    p = p * s2 + 2.0 / 13.0
+    p = p * s2 + 2.0 / 11.0
+    p = p * s2 + 2.0 / 9.0
+    p = p * s2 + 2.0 / 7.0
+    p = p * s2 + 2.0 / 5.0
+    p = p * s2 + 2.0 / 3.0
+    ef = float(e)
+    return ef * _LN2_HI + ((2.0 * s + s * s2 * p) + (ef * _LN2_LO + c))
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _atan2_vec(y, x):
+    """atan2(y, x) for finite y, x in arithmetic only (vectorises; see
+    `_log1p_vec`). t = min/max(|x|, |y|) in [0, 1], reduced by
+    atan t = π/4 + atan((t - 1)/(t + 1)) above tan(π/8) to |t| <= 0.415, whose
+    series to t^43 is below 1e-18; then the octant and quadrant, signed like y
+    (atan2(±0, -1) = ±π as libm). Within 3 ulp of math.atan2 (tested)."""
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    hi = ay if swap else ax
+    lo = ax if swap else ay
+    t = lo / hi if hi > 0.0 else 0.0
+    red = t > 0.41421356237309503
+    t = (t - 1.0) / (t + 1.0) if red else t
+    t2 = t * t
+    p = 1.0 / 45.0
+    p = -p * t2 + 1.0 / 43.0
+    p = -p * t2 + 1.0 / 41.0
+    p = -p * t2 + 1.0 / 39.0
+    p = -p * t2 + 1.0 / 37.0
+    p = -p * t2 + 1.0 / 35.0
+    p = -p * t2 + 1.0 / 33.0
+    p = -p * t2 + 1.0 / 31.0
+    p = -p * t2 + 1.0 / 29.0
+    p = -p * t2 + 1.0 / 27.0
+    p = -p * t2 + 1.0 / 25.0
+    p = -p * t2 + 1.0 / 23.0
+    p = -p * t2 + 1.0 / 21.0
+    p = -p * t2 + 1.0 / 19.0
+    p = -p * t2 + 1.0 / 17.0
+    p = -p * t2 + 1.0 / 15.0
+    p = -p * t2 + 1.0 / 13.0
+    p = -p * t2 + 1.0 / 11.0
+    p = -p * t2 + 1.0 / 9.0
+    p = -p * t2 + 1.0 / 7.0
+    p = -p * t2 + 1.0 / 5.0
+    p = -p * t2 + 1.0 / 3.0
+    a = t - t * t2 * p
+    a = a + 0.25 * math.pi if red else a
+    a = 0.5 * math.pi - a if swap else a
+    a = math.pi - a if math.copysign(1.0, x) < 0.0 else a
+    return math.copysign(a, y)
+
+
 
 
 @nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -517,8 +612,9 @@ def _cmul_plain(ar, ai, br, bi):
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
-def _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode):
-    """Pass 1 for one point over every panel column of ``cells``."""
+def _cell_pass(x0, x1, x2, cells, gl_out, gm_out, gn_out, direct):
+    """Pass 1 for one point over every panel column of ``cells``: grad phi' in
+    each panel's frame, and which panels need `_rect` instead."""
     ox = cells[0]
     oy = cells[1]
     oz = cells[2]
@@ -564,8 +660,10 @@ def _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode):
         p_right, q_right = _edge_d_select(r10, ya, r11, yb, vb)
         al, floor_l = _log_arg_select(p_left, q_left, p_right, q_right, 2.0 * dv)
         am, floor_m = _log_arg_select(p_bottom, q_bottom, p_top, q_top, 2.0 * du)
-        arg_l[j] = al
-        arg_m[j] = am
+        vl = _log1p_vec(abs(al))
+        vm = _log1p_vec(abs(am))
+        gl_out[j] = vl if al >= 0.0 else -vl
+        gm_out[j] = vm if am >= 0.0 else -vm
         # far: both fan triangles as one atan2
         ac = xa * xb + ya * yb + zz
         den1 = r00 * r10 * r11 + (xa * xb + ha) * r11 + ac * r10 + (xb2 + ya * yb + zz) * r00
@@ -593,21 +691,22 @@ def _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode):
         cu = xa + 0.5 * du
         cv = ya + 0.5 * dv
         far = cu * cu + cv * cv + zz > far2s[j]
-        ang_y[j] = yf if far else pim
-        ang_x[j] = xf if far else pr
-        near_mode = _MODE_NEAR_IN if inside else _MODE_NEAR_OUT
-        near_mode = near_mode if z > 0.0 else -near_mode
-        md = _MODE_FAR if far else near_mode
-        md = _MODE_ZERO if z == 0.0 else md
         bad = floor_l or floor_m or (far and not far_ok) or (not far and not near_ok and z != 0.0)
-        mode[j] = _MODE_DIRECT if bad else md
+        # one atan2 for either branch: far 2 atan2(yf, xf); near atan2 of the
+        # product, unwrapped as in `_pair`, signed like z
+        angle = _atan2_vec(yf if far else pim, (xf if far else pr) if not bad else 1.0)
+        unwrapped = angle + 2.0 * math.pi if (inside or angle < -0.5 * math.pi) else 0.0
+        near_omega = unwrapped if angle < 0.0 else angle
+        near_omega = near_omega if z > 0.0 else -near_omega
+        omega = 2.0 * angle if far else near_omega
+        gn_out[j] = 0.0 if z == 0.0 else -omega
+        direct[j] = bad
 
 
 @nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _cell_finish(j, x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode):
-    """Pass 2 for panel j: (gl, gm, gn) in the panel frame."""
-    md = mode[j]
-    if md == _MODE_DIRECT:
+def _cell_finish(j, x0, x1, x2, cells, gl_out, gm_out, gn_out, direct):
+    """Pass 2 for panel j: (gl, gm, gn) in the panel frame, by `_rect` where pass 1 could not."""
+    if direct[j]:
         d0 = x0 - cells[0, j]
         d1 = x1 - cells[1, j]
         d2 = x2 - cells[2, j]
@@ -615,23 +714,7 @@ def _cell_finish(j, x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode):
         pv = d0 * cells[6, j] + d1 * cells[7, j] + d2 * cells[8, j]
         z = d0 * cells[9, j] + d1 * cells[10, j] + d2 * cells[11, j]
         return _rect(pu, pv, z, cells[12, j], cells[13, j], cells[14, j])
-    a = arg_l[j]
-    v = math.log1p(abs(a))
-    gl = v if a >= 0.0 else -v
-    a = arg_m[j]
-    v = math.log1p(abs(a))
-    gm = v if a >= 0.0 else -v
-    omega = 0.0
-    if md == _MODE_FAR:
-        omega = 2.0 * math.atan2(ang_y[j], ang_x[j])
-    elif md != _MODE_ZERO:
-        omega = math.atan2(ang_y[j], ang_x[j])
-        kind = abs(md)
-        if omega < 0.0:
-            omega = omega + 2.0 * math.pi if (kind == _MODE_NEAR_IN or omega < -0.5 * math.pi) else 0.0
-        if md < 0.0:
-            omega = -omega
-    return gl, gm, -omega
+    return gl_out[j], gm_out[j], gn_out[j]
 
 
 def _make_cell_matrix(parallel: bool):
@@ -644,24 +727,23 @@ def _make_cell_matrix(parallel: bool):
         m = cells.shape[1]
         for t in loop(rows.shape[0]):
             r = rows[t]
-            arg_l = np.empty(m)
-            arg_m = np.empty(m)
-            ang_y = np.empty(m)
-            ang_x = np.empty(m)
-            mode = np.empty(m)
+            gl_out = np.empty(m)
+            gm_out = np.empty(m)
+            gn_out = np.empty(m)
+            direct = np.empty(m, dtype=np.bool_)
             x0 = centres[r, 0]
             x1 = centres[r, 1]
             x2 = centres[r, 2]
             n0 = normals[r, 0]
             n1 = normals[r, 1]
             n2 = normals[r, 2]
-            _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
+            _cell_pass(x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
             for j in range(m):
                 col = cols[j]
                 if col == r:
                     out[r, col] = -2.0 * math.pi
                     continue
-                gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
+                gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
                 out[r, col] = (gl * (n0 * cells[3, j] + n1 * cells[4, j] + n2 * cells[5, j])
                                + gm * (n0 * cells[6, j] + n1 * cells[7, j] + n2 * cells[8, j])
                                + gn * (n0 * cells[9, j] + n1 * cells[10, j] + n2 * cells[11, j]))
@@ -683,20 +765,19 @@ def _make_cell_velocity(parallel: bool):
         m = cells.shape[1]
         out = np.empty((pts.shape[0], 3))
         for p in loop(pts.shape[0]):
-            arg_l = np.empty(m)
-            arg_m = np.empty(m)
-            ang_y = np.empty(m)
-            ang_x = np.empty(m)
-            mode = np.empty(m)
+            gl_out = np.empty(m)
+            gm_out = np.empty(m)
+            gn_out = np.empty(m)
+            direct = np.empty(m, dtype=np.bool_)
             x0 = pts[p, 0]
             x1 = pts[p, 1]
             x2 = pts[p, 2]
-            _cell_pass(x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
+            _cell_pass(x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
             s0 = 0.0
             s1 = 0.0
             s2 = 0.0
             for j in range(m):
-                gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, arg_l, arg_m, ang_y, ang_x, mode)
+                gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
                 gl *= w[j]
                 gm *= w[j]
                 gn *= w[j]

@@ -180,3 +180,29 @@ def test_a_solve_on_a_background_thread_gives_the_same_field():
     worker.join()
     np.testing.assert_array_equal(result[0].strengths, here.strengths)
     assert np.all(np.isfinite(probe))
+
+
+@numba.njit
+def _apply_vec(y, x, out_log, out_atan):
+    for i in range(x.shape[0]):
+        out_log[i] = kn._log1p_vec(abs(x[i]))
+        out_atan[i] = kn._atan2_vec(y[i], x[i])
+
+
+def test_arithmetic_log1p_and_atan2_are_within_a_few_ulp_of_libm():
+    """The vectorisable log1p and atan2 of the cell kernels against math's, over
+    300 decades and every quadrant, signed zeros included."""
+    rng = np.random.default_rng(7)
+    n = 200_000
+    mag = 10 ** rng.uniform(-150, 150, n)
+    ang = rng.uniform(-np.pi, np.pi, n)
+    y = np.concatenate([mag * np.sin(ang), rng.normal(size=n), 1e-12 * rng.normal(size=n), [0.0, -0.0, 0.0, -0.0, 1.0]])
+    x = np.concatenate([mag * np.cos(ang), 10 ** rng.uniform(-18, 300, n), rng.uniform(0, 1, n),
+                        [1.0, 1.0, -1.0, -1.0, 0.0]])
+    out_log, out_atan = np.empty_like(x), np.empty_like(x)
+    _apply_vec(y, x, out_log, out_atan)
+    ref_log = np.log1p(np.abs(x))
+    ref_atan = np.arctan2(y, x)
+    assert np.all(np.abs(out_log - ref_log) <= 2 * np.spacing(ref_log) + 1e-320)
+    assert np.all(np.abs(out_atan - ref_atan) <= 3 * np.spacing(np.abs(ref_atan)) + 1e-320)
+    np.testing.assert_array_equal(np.signbit(out_atan[-5:]), np.signbit(ref_atan[-5:]))
