@@ -53,13 +53,14 @@ _blas: object | None = None
 
 
 @contextlib.contextmanager
-def _one_blas_thread(m: int) -> Iterator[None]:
-    """LAPACK on one thread for small systems. Why: on this 2-core machine
-    shared with other work, OpenBLAS's two threads waited on each other and a
-    300 x 300 LU took 150 ms instead of 0.9 ms on one thread (measured). Without
-    threadpoolctl (an optional dependency) nothing is limited."""
+def _one_blas_thread(m: int, force: bool = False) -> Iterator[None]:
+    """BLAS/LAPACK on one thread for small systems (or always, ``force``). Why:
+    on this 2-core machine shared with other work, OpenBLAS's two threads
+    waited on each other: a 300 x 300 LU took 150 ms instead of 0.9 ms on one
+    thread, and the 19 GMRES products of 2,700 unknowns 1.8 s instead of 0.28 s
+    (measured). Without threadpoolctl nothing is limited."""
     global _blas
-    if not _SINGLE_THREAD_MIN <= m < _SINGLE_THREAD_MAX:  # OpenBLAS keeps tiny systems on one thread itself
+    if not (force or _SINGLE_THREAD_MIN <= m < _SINGLE_THREAD_MAX):  # tiny systems: OpenBLAS uses one itself
         yield
         return
     if _blas is None:
@@ -100,7 +101,8 @@ class PanelSystem:
         m = self.P.shape[0]
         if (self.lu is None and m >= ITERATIVE_MIN_PANELS and self.faces is not None
                 and not _coincident_panels(self.panels)):
-            y = self._iterative(rhs, min_rcond)
+            with _one_blas_thread(m, force=True):  # memory-bound products: a 2nd thread only waits (measured 6x)
+                y = self._iterative(rhs, min_rcond)
             if y is not None:
                 return y
         with _one_blas_thread(m):
@@ -132,10 +134,13 @@ class PanelSystem:
         except np.linalg.LinAlgError:
             return None
 
-        def precondition(v: FloatArray) -> FloatArray:
-            return np.matmul(inv, v.reshape(nb, size, -1)).reshape(v.shape)
+        def precondition(v: FloatArray) -> FloatArray:  # rows are vectors: (q, m)
+            return np.einsum("bst,qbt->qbs", inv, v.reshape(v.shape[0], nb, size)).reshape(v.shape)
 
-        y, iterations, rcond_h = _gmres(self.P, precondition, rhs, ITERATIVE_RTOL, _MAX_ITERATIONS)
+        y, iterations, rcond_h = _gmres(self.P, precondition, np.ascontiguousarray(rhs.T), ITERATIVE_RTOL,
+                                        _MAX_ITERATIONS)
+        if y is not None:
+            y = y.T
         if y is None or not rcond_h >= min_rcond:
             return None
         residual = np.linalg.norm(rhs - self.P @ y, axis=0) / np.linalg.norm(rhs, axis=0)
@@ -147,26 +152,29 @@ class PanelSystem:
 
 def _gmres(A: FloatArray, precondition: Callable[[FloatArray], FloatArray], B: FloatArray, rtol: float,
            max_iterations: int) -> tuple[FloatArray | None, int, float]:
-    """GMRES on A M⁻¹ u = B, x = M⁻¹ u, for every column of B at once (classical
-    Gram-Schmidt twice, vectorised). Returns (X, iterations, the smallest
+    """GMRES on A M⁻¹ u = b, x = M⁻¹ u, for every row b of B (q, n) at once:
+    one product with A serves them all, as ``V @ A.T`` (measured 2-3x faster
+    than ``A @ V`` with V (n, 2), which OpenBLAS runs as a narrow GEMM);
+    classical Gram-Schmidt twice. Returns (X (q, n), iterations, the smallest
     reciprocal 2-norm condition number of the Hessenberg matrices), or X None
-    if the estimated residual of some column is still above ``rtol``."""
-    n, q = B.shape
-    beta = np.linalg.norm(B, axis=0)
+    if the estimated residual of some row is still above ``rtol``."""
+    q, n = B.shape
+    beta = np.linalg.norm(B, axis=1)
     if np.any(beta == 0.0):
         return None, 0, 0.0
-    V = np.zeros((max_iterations + 1, n, q))
+    V = np.zeros((max_iterations + 1, q, n))
     H = np.zeros((q, max_iterations + 1, max_iterations))
-    V[0] = B / beta
+    V[0] = B / beta[:, None]
+    AT = A.T
     for j in range(max_iterations):
-        w = A @ precondition(V[j])
+        w = precondition(V[j]) @ AT
         for _ in range(2):
-            h = np.einsum("knq,nq->qk", V[: j + 1], w)
-            w -= np.einsum("knq,qk->nq", V[: j + 1], h)
+            h = np.einsum("kqn,qn->qk", V[: j + 1], w)
+            w -= np.einsum("kqn,qk->qn", V[: j + 1], h)
             H[:, : j + 1, j] += h
-        hn = np.linalg.norm(w, axis=0)
+        hn = np.linalg.norm(w, axis=1)
         H[:, j + 1, j] = hn
-        V[j + 1] = w / np.where(hn > 0.0, hn, 1.0)
+        V[j + 1] = w / np.where(hn > 0.0, hn, 1.0)[:, None]
         coefficients = []
         done = True
         for c in range(q):
@@ -177,7 +185,7 @@ def _gmres(A: FloatArray, precondition: Callable[[FloatArray], FloatArray], B: F
             done = done and bool(res <= rtol or hn[c] == 0.0)
             coefficients.append(yc)
         if done:
-            u = np.stack([np.einsum("kn,k->n", V[: j + 1, :, c], coefficients[c]) for c in range(q)], axis=1)
+            u = np.stack([coefficients[c] @ V[: j + 1, c, :] for c in range(q)])
             sv = [np.linalg.svd(H[c, : j + 2, : j + 1], compute_uv=False) for c in range(q)]
             return precondition(u), j + 1, float(min(v[-1] / v[0] for v in sv))
     return None, max_iterations, 0.0
