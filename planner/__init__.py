@@ -8,6 +8,10 @@ I/O and no bus. Start with :class:`PotentialField`::
                                  start=(0, 0, 180), goal=(0, -2000, 150),
                                  params=FieldParams())
     u = field.velocity([(0, 0, 180)])
+
+A planner that re-solves (another α, a changed map) passes one
+:class:`PanelMatrixCache` to every solve (``cache=``): P and its
+factorisation are reused, only new boxes' rows and columns computed.
 """
 
 from planner.errors import (
@@ -19,6 +23,7 @@ from planner.errors import (
 )
 from planner.field import FieldParams, PotentialField
 from planner.obstacles import Box
+from planner.panel_cache import PanelMatrixCache
 from planner.panels import Panels
 
 __all__ = [
@@ -28,6 +33,7 @@ __all__ = [
     "FieldParams",
     "GoalInsideObstacleError",
     "InfeasibleFieldError",
+    "PanelMatrixCache",
     "Panels",
     "PotentialField",
     "SingularPanelMatrixError",

@@ -123,13 +123,14 @@ class PotentialField:
     a: float
     flow_direction: FloatArray
     faces: FaceGrid | None = field(default=None, repr=False)
-    """The box faces as rectangle grids, for the compiled rectangle kernels; None
-    when the per-panel kernels serve (numpy backend, non-rectangular faces)."""
+    """The box faces as rectangle grids, for the compiled cell kernels
+    (`planner._kernels_numba`); None when the per-panel kernels serve (numpy
+    backend, non-rectangular faces)."""
 
     @cached_property
     def geometry(self) -> PanelGeometry:
         """The per-panel frames and edges (`planner.panel_geometry`), built on first
-        use: the default path evaluates the face grid and never needs them."""
+        use: the default path evaluates the face grid (``faces``) and never needs them."""
         return PanelGeometry.from_panels(self.panels.vertices, self.panels.normals)
 
     @cached_property

@@ -12,21 +12,27 @@ box set's `PanelSystem`:
   copied (they are the same numbers: the same geometry through the same
   kernel) and only the rows and columns of the new boxes are computed.
 
-Memory is bounded: one box set (one m x m matrix and its factors).
+Memory is bounded: one box set (one m x m matrix and its factors). A cache
+may be shared between threads (a lock guards the last system and each
+system's lazy factorisation), though one solving thread per planner is the
+intended use.
 
 Solving: below `ITERATIVE_MIN_PANELS` unknowns a dense LU (scipy), with the
 reciprocal condition number checked (dgecon) so overlapping or coincident
 panels raise `SingularPanelMatrixError`. From there on the O(m³) LU costs
 more than the O(m²) matrix; GMRES with a block-Jacobi preconditioner (each
 box's own block inverted) converges in a few tens of matrix products to a
-true relative residual of `ITERATIVE_RTOL`, checked after the iteration. If
-it does not converge (a singular or nearly singular P), the LU path runs and
-its rcond check decides.
+true relative residual of `ITERATIVE_RTOL`, checked after the iteration. A
+singular P can still let GMRES converge (a right-hand side in its range), so
+the LU path and its rcond check decide whenever two panels coincide, the
+iteration does not converge, or its Hessenberg matrix is as ill-conditioned
+as ``min_rcond`` refuses.
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
@@ -93,11 +99,16 @@ class PanelSystem:
     lu: tuple[FloatArray, NDArray[np.int32]] | None = field(default=None, repr=False)
     rcond: float | None = None
     iterations: int = 0  # GMRES iterations of the last iterative solve (0: LU)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def solve(self, rhs: FloatArray, min_rcond: float) -> FloatArray:
         """Y with P Y = rhs, (m, q).
 
         Raises SingularPanelMatrixError when P is numerically singular."""
+        with self._lock:
+            return self._solve(rhs, min_rcond)
+
+    def _solve(self, rhs: FloatArray, min_rcond: float) -> FloatArray:
         m = self.P.shape[0]
         if (self.lu is None and m >= ITERATIVE_MIN_PANELS and self.faces is not None
                 and not _coincident_panels(self.panels)):
@@ -281,17 +292,20 @@ class PanelMatrixCache:
 
     def __init__(self) -> None:
         self._last: PanelSystem | None = None
+        self._lock = threading.Lock()
         self.counts: dict[str, int] = {"reused": 0, "incremental": 0, "built": 0}
 
     def system(self, boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, int]) -> PanelSystem:
         """The system for ``boxes``, kept as the new last one (an empty box set is
         not kept: the empty-map fallback must not evict the matrix of the boxes)."""
-        system, how = build_system(boxes, wingspan, subdivide, self._last)
-        self.counts[how] += 1
-        if system.keys:
-            self._last = system
-        return system
+        with self._lock:
+            system, how = build_system(boxes, wingspan, subdivide, self._last)
+            self.counts[how] += 1
+            if system.keys:
+                self._last = system
+            return system
 
     def clear(self) -> None:
         """Forget the last box set (frees its matrix)."""
-        self._last = None
+        with self._lock:
+            self._last = None
