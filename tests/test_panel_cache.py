@@ -206,3 +206,21 @@ def test_arithmetic_log1p_and_atan2_are_within_a_few_ulp_of_libm():
     assert np.all(np.abs(out_log - ref_log) <= 2 * np.spacing(ref_log) + 1e-320)
     assert np.all(np.abs(out_atan - ref_atan) <= 3 * np.spacing(np.abs(ref_atan)) + 1e-320)
     np.testing.assert_array_equal(np.signbit(out_atan[-5:]), np.signbit(ref_atan[-5:]))
+
+
+def test_the_planners_re_solves_at_other_alphas_and_without_a_box_reuse_its_panel_matrix():
+    """planner.mission's adaptation re-solves the same boxes at 2 α (and maybe a
+    third α), then without the farthest box: one P is built, the rest reused."""
+    from planner.mission import AvoidancePlanner
+    from tests.test_mission_field import GOAL, NEEDS_OTHER_ALPHA, NO_ALPHA, PARAMS, START
+
+    planner = AvoidancePlanner([GOAL], PARAMS)
+    planner._boxes, planner._leg_start = list(NEEDS_OTHER_ALPHA), START.copy()
+    planner._ensure_field(START)
+    counts = planner._panel_cache.counts
+    assert counts["built"] == 1 and counts["reused"] >= 1
+    fresh = PotentialField.solve(NEEDS_OTHER_ALPHA, START, GOAL, planner.field.params)
+    np.testing.assert_allclose(planner.field.strengths, fresh.strengths, rtol=1e-13, atol=0)
+    planner._boxes = list(NO_ALPHA)
+    planner._ensure_field(START)
+    assert counts["built"] == 2 and counts["incremental"] >= 1  # the farthest box left out: no new rows
