@@ -760,38 +760,44 @@ def _make_cell_velocity(parallel: bool):
     loop = nb.prange if parallel else range
 
     @nb.njit(cache=True, nogil=True, parallel=parallel, error_model="numpy")
-    def cell_velocity(pts, w, cells, uniform, goal, lambda_g):
-        """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x) over panel columns."""
+    def cell_velocity(pts, w, cells, uniform, goal, lambda_g, chunks):
+        """u = uniform - λ_g (x - x_g)/|x - x_g|³ - Σ_j w_j grad phi'_j(x) over panel
+        columns; the points in ``chunks`` blocks, each with its own scratch rows
+        (allocated once per block: for a small map the allocations cost more
+        than the arithmetic)."""
         m = cells.shape[1]
-        out = np.empty((pts.shape[0], 3))
-        for p in loop(pts.shape[0]):
+        n = pts.shape[0]
+        out = np.empty((n, 3))
+        size = (n + chunks - 1) // chunks
+        for ch in loop(chunks):
             gl_out = np.empty(m)
             gm_out = np.empty(m)
             gn_out = np.empty(m)
             direct = np.empty(m, dtype=np.bool_)
-            x0 = pts[p, 0]
-            x1 = pts[p, 1]
-            x2 = pts[p, 2]
-            _cell_pass(x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            for j in range(m):
-                gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
-                gl *= w[j]
-                gm *= w[j]
-                gn *= w[j]
-                s0 += gl * cells[3, j] + gm * cells[6, j] + gn * cells[9, j]
-                s1 += gl * cells[4, j] + gm * cells[7, j] + gn * cells[10, j]
-                s2 += gl * cells[5, j] + gm * cells[8, j] + gn * cells[11, j]
-            g0 = x0 - goal[0]
-            g1 = x1 - goal[1]
-            g2 = x2 - goal[2]
-            rg = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            kk = -lambda_g / (rg * rg * rg) if rg > 0.0 else -math.inf
-            out[p, 0] = uniform[0] + kk * g0 - s0
-            out[p, 1] = uniform[1] + kk * g1 - s1
-            out[p, 2] = uniform[2] + kk * g2 - s2
+            for p in range(ch * size, min(n, (ch + 1) * size)):
+                x0 = pts[p, 0]
+                x1 = pts[p, 1]
+                x2 = pts[p, 2]
+                _cell_pass(x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                for j in range(m):
+                    gl, gm, gn = _cell_finish(j, x0, x1, x2, cells, gl_out, gm_out, gn_out, direct)
+                    gl *= w[j]
+                    gm *= w[j]
+                    gn *= w[j]
+                    s0 += gl * cells[3, j] + gm * cells[6, j] + gn * cells[9, j]
+                    s1 += gl * cells[4, j] + gm * cells[7, j] + gn * cells[10, j]
+                    s2 += gl * cells[5, j] + gm * cells[8, j] + gn * cells[11, j]
+                g0 = x0 - goal[0]
+                g1 = x1 - goal[1]
+                g2 = x2 - goal[2]
+                rg = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+                kk = -lambda_g / (rg * rg * rg) if rg > 0.0 else -math.inf
+                out[p, 0] = uniform[0] + kk * g0 - s0
+                out[p, 1] = uniform[1] + kk * g1 - s1
+                out[p, 2] = uniform[2] + kk * g2 - s2
         return out
 
     return cell_velocity
@@ -813,5 +819,6 @@ def cell_normal_matrix(out: FloatArray, rows: NDArray[np.int64], centres: FloatA
 def cell_flow_velocity(pts: FloatArray, w: FloatArray, cells: FloatArray, uniform: FloatArray, goal: FloatArray,
                        lambda_g: float) -> FloatArray:
     """The fused flow of `flow_velocity` over panel columns."""
-    kernel = _cell_velocity_parallel if pts.shape[0] >= _PARALLEL_MIN_POINTS else _cell_velocity_serial
-    return kernel(pts, w, cells, uniform, goal, lambda_g)
+    if pts.shape[0] >= _PARALLEL_MIN_POINTS:
+        return _cell_velocity_parallel(pts, w, cells, uniform, goal, lambda_g, min(pts.shape[0], 64))
+    return _cell_velocity_serial(pts, w, cells, uniform, goal, lambda_g, 1)
