@@ -273,7 +273,12 @@ def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, in
         how = "incremental"
         new_idx = _panel_index(np.asarray(kept_new, dtype=np.int64), size)
         old_idx = _panel_index(np.asarray(kept_old, dtype=np.int64), size)
-        P[np.ix_(new_idx, new_idx)] = previous.P[np.ix_(old_idx, old_idx)]
+        if previous.P.shape == P.shape and np.array_equal(new_idx, old_idx):
+            # a box changed in place (the map's usual update): one memcpy, the
+            # changed rows and columns are overwritten below
+            np.copyto(P, previous.P)
+        else:
+            P[np.ix_(new_idx, new_idx)] = previous.P[np.ix_(old_idx, old_idx)]
         if fresh.size:
             fresh_cols = _panel_index(fresh, size)
             kn.cell_normal_matrix(P, new_idx, centres, normals, np.ascontiguousarray(grid.cells[:, fresh_cols]),
