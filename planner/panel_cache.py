@@ -52,7 +52,7 @@ ITERATIVE_MIN_PANELS = 1200  # measured: LU of 540 unknowns ~10 ms, of 2,700 ~23
 ITERATIVE_RTOL = 1e-13  # relative residual the iteration runs to; accepted if the true one is <= 1e-12
 _ACCEPT_RTOL = 1e-12
 _MAX_ITERATIONS = 150
-_SINGLE_THREAD_MIN, _SINGLE_THREAD_MAX = 32, 1200  # LAPACK on one thread for this many unknowns
+_SINGLE_THREAD_MIN, _SINGLE_THREAD_MAX = 1, 1200  # LAPACK on one thread for this many unknowns
 
 
 _blas: object | None = None
@@ -63,10 +63,11 @@ def _one_blas_thread(m: int, force: bool = False) -> Iterator[None]:
     """BLAS/LAPACK on one thread for small systems (or always, ``force``). Why:
     on this 2-core machine shared with other work, OpenBLAS's two threads
     waited on each other: a 300 x 300 LU took 150 ms instead of 0.9 ms on one
-    thread, and the 19 GMRES products of 2,700 unknowns 1.8 s instead of 0.28 s
-    (measured). Without threadpoolctl nothing is limited."""
+    thread, the 19 GMRES products of 2,700 unknowns 1.8 s instead of 0.28 s, and
+    even a 6 x 6 lu_solve 4.8 ms (measured). Without threadpoolctl nothing is
+    limited."""
     global _blas
-    if not (force or _SINGLE_THREAD_MIN <= m < _SINGLE_THREAD_MAX):  # tiny systems: OpenBLAS uses one itself
+    if not (force or _SINGLE_THREAD_MIN <= m < _SINGLE_THREAD_MAX):
         yield
         return
     if _blas is None:

@@ -127,14 +127,14 @@ class FaceGrid:
         origin = f[:, 0]
         side1 = f[:, 1] - origin
         side2 = f[:, 3] - origin
-        len1 = np.linalg.norm(side1, axis=1)
-        len2 = np.linalg.norm(side2, axis=1)
+        len1 = _row_norm(side1)
+        len2 = _row_norm(side2)
         e1 = side1 / len1[:, None]
         normal = _cross(side1, side2)
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        normal /= _row_norm(normal)[:, None]
         e2 = _cross(normal, e1)
         skew = np.abs(np.einsum("ij,ij->i", e1, side2)) / len2
-        closure = np.linalg.norm(f[:, 2] - (f[:, 1] + side2), axis=1) / np.maximum(len1, len2)
+        closure = _row_norm(f[:, 2] - (f[:, 1] + side2)) / np.maximum(len1, len2)
         if f.shape[0] and (skew.max() > 1e-9 or closure.max() > 1e-9):
             raise ValueError("faces are not rectangles")
         du = len1 / k
@@ -145,6 +145,12 @@ class FaceGrid:
         table = np.ascontiguousarray(np.column_stack((origin, e1, e2, normal, du, dv, k * ones, l * ones, first,
                                                       far2)), dtype=np.float64)
         return cls(table, int(k), int(l), face_cells(table, int(k), int(l)))
+
+
+def _row_norm(a: FloatArray) -> FloatArray:
+    """Euclidean norm of each row (np.linalg.norm's argument handling costs more
+    than the arithmetic for a few faces)."""
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
