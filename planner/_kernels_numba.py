@@ -5,6 +5,14 @@ the packed geometry table, so no (N, m, K) temporaries exist: each
 point-panel pair is evaluated in registers and, for the weighted sums,
 accumulated at once. Large batches run the point loop in parallel; a single
 point stays serial (thread start-up would cost more than the work).
+
+Box faces are rectangles (`planner.panel_geometry.FaceGrid`), and for them the
+default path uses the cell kernels at the end of this module (`cell_normal_matrix`,
+`cell_flow_velocity`): the same closed forms specialised to a rectangle and
+split into a vectorised pass over the panels; the per-panel kernels above serve
+any other polygon and are the "before" baseline of `panelnav bench planner`.
+Every kernel is ``nogil=True`` (the planner service re-solves on a background
+thread while another answers) and ``cache=True``.
 """
 
 from __future__ import annotations

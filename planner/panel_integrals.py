@@ -53,7 +53,9 @@ Two interchangeable kernels evaluate these formulas: a compiled one (numba,
 the tests compare against it and that runs wherever numba is missing. Both
 read the panels' frames and edges from `planner.panel_geometry` (computed once
 per panel set); this module chooses between them and is the one the rest of
-the planner calls.
+the planner calls. For box faces (rectangles) `planner.field` uses the
+compiled cell kernels directly (`planner._kernels_numba`, tested against these
+and against cubature in tests/test_panel_cache.py).
 """
 
 from __future__ import annotations
