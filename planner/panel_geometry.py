@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FAR_FACTOR", "FloatArray", "PanelGeometry"]
+__all__ = ["CELL_FIELDS", "FACE_COLUMNS", "FAR_FACTOR", "FaceGrid", "FloatArray", "PanelGeometry", "face_cells"]
 
 FloatArray = NDArray[np.float64]
 
@@ -85,3 +85,101 @@ class PanelGeometry:
         k_col = np.full((len(origin), 1), float(verts.shape[1]))
         table = np.hstack((*arrays[:4], centroid, far2[:, None], k_col, per_edge, tri2))
         return cls(*arrays, np.ascontiguousarray(table))
+
+
+FACE_COLUMNS = 18  # origin, e1, e2, normal, du, dv, k, l, first panel, far2
+CELL_FIELDS = 15  # origin (3), e1 (3), e2 (3), normal (3), du, dv, far2
+
+
+@dataclass(frozen=True)
+class FaceGrid:
+    """Rectangular faces, each split into a k x l grid of rectangular panels.
+
+    Why: the panels of a subdivided face share their vertices and edges, and a
+    rectangle's edge integrals come in opposite pairs, so the compiled grid
+    kernel (`planner._kernels_numba`) evaluates each vertex distance and each
+    edge once per target point and subtracts opposite edges' logarithms in one
+    log1p: the same closed forms as `PanelGeometry`, exact, with fewer
+    transcendental calls. ``table`` has one row per face: origin (the face's
+    vertex 0), unit e1 (towards vertex 1), e2, the outward normal, the cell
+    sizes du, dv, the counts k, l, the index of the face's first panel, and
+    the cells' squared far distance (`FAR_FACTOR` diameters). Cell (i, j) is
+    panel ``first + i * l + j``, the order of `planner.obstacles.subdivide_quad`.
+    """
+
+    table: FloatArray  # (faces, FACE_COLUMNS)
+    k: int
+    l: int
+    cells: FloatArray  # (CELL_FIELDS, panels), see `face_cells`
+
+    @property
+    def size(self) -> int:
+        """Number of panels."""
+        return int(self.table.shape[0]) * self.k * self.l
+
+    @classmethod
+    def from_faces(cls, faces: FloatArray, k: int, l: int) -> FaceGrid:
+        """Faces (nf, 4, 3), counter-clockwise seen from outside, rectangles.
+
+        Raises ValueError when a face is not a rectangle to 1e-9 (the kernel
+        assumes e1 ⟂ e2); callers then use the per-panel kernel."""
+        f = np.asarray(faces, dtype=float).reshape(-1, 4, 3)
+        origin = f[:, 0]
+        side1 = f[:, 1] - origin
+        side2 = f[:, 3] - origin
+        len1 = _row_norm(side1)
+        len2 = _row_norm(side2)
+        e1 = side1 / len1[:, None]
+        normal = _cross(side1, side2)
+        normal /= _row_norm(normal)[:, None]
+        e2 = _cross(normal, e1)
+        skew = np.abs(np.einsum("ij,ij->i", e1, side2)) / len2
+        closure = _row_norm(f[:, 2] - (f[:, 1] + side2)) / np.maximum(len1, len2)
+        if f.shape[0] and (skew.max() > 1e-9 or closure.max() > 1e-9):
+            raise ValueError("faces are not rectangles")
+        du = len1 / k
+        dv = len2 / l
+        far2 = (FAR_FACTOR * np.hypot(du, dv)) ** 2
+        first = np.arange(f.shape[0], dtype=float) * (k * l)
+        ones = np.ones(f.shape[0])
+        table = np.ascontiguousarray(np.column_stack((origin, e1, e2, normal, du, dv, k * ones, l * ones, first,
+                                                      far2)), dtype=np.float64)
+        return cls(table, int(k), int(l), face_cells(table, int(k), int(l)))
+
+
+def _row_norm(a: FloatArray) -> FloatArray:
+    """Euclidean norm of each row (np.linalg.norm's argument handling costs more
+    than the arithmetic for a few faces)."""
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise cross product of (n, 3) arrays; np.cross costs ~40 µs of axis
+    handling per call, more than a small map's whole panel matrix."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+
+def face_cells(t: FloatArray, k: int, l: int) -> FloatArray:
+    """The panels of a face table (`FaceGrid.table`) as columns, (CELL_FIELDS,
+    m): each panel's corner (origin + i du e1 + j dv e2), its face's e1, e2,
+    normal, the sizes du, dv and far2; one contiguous row per field, so the
+    compiled pass over the panels of one target point streams every field and
+    runs several panels per vector instruction (`planner._kernels_numba`)."""
+    i, j = np.meshgrid(np.arange(k), np.arange(l), indexing="ij")
+    i = i.reshape(-1).astype(float)
+    j = j.reshape(-1).astype(float)
+    du, dv = t[:, 12:13], t[:, 13:14]
+    cells = np.empty((CELL_FIELDS, t.shape[0], k * l))
+    for c in range(3):
+        cells[c] = t[:, c:c + 1] + (i[None, :] * du) * t[:, 3 + c:4 + c] + (j[None, :] * dv) * t[:, 6 + c:7 + c]
+    for c in range(3, 12):
+        cells[c] = t[:, c:c + 1]
+    cells[12] = du
+    cells[13] = dv
+    cells[14] = t[:, 17:18]
+    return np.ascontiguousarray(cells.reshape(CELL_FIELDS, -1))
