@@ -74,6 +74,8 @@ class PlannerService(Service):
         self._summary_wall = time.monotonic()
         self._summary_counts = (0, 0, 0, 0)  # solves, failures, adaptations, guidance sent at the last line
         self._event_lock = threading.Lock()  # events come from the guidance and the map threads
+        self._state_wall = 0.0
+        self._answer_s: list[float] = []  # state received -> guidance published, since the last summary line
         self._worker: threading.Thread | None = None
 
     def describe(self) -> str:
@@ -87,8 +89,11 @@ class PlannerService(Service):
         p = self.planner
         counts = (p.solves, p.solve_failures, p.field_adaptations, self.pub_guidance.sent)
         d = [a - b for a, b in zip(counts, self._summary_counts, strict=True)]
-        self.log.info("field: %d re-solves (%d failed, %d adapted), %d guidance sent in %.0f s; %d known boxes",
-                      d[0], d[1], d[2], d[3], now - self._summary_wall, len(p.known_boxes))
+        answers = np.array(self._answer_s) * 1e3 if self._answer_s else np.zeros(1)
+        self._answer_s = []
+        self.log.info("field: %d re-solves (%d failed, %d adapted), %d guidance sent in %.0f s; %d known boxes; "
+                      "answer p50 %.2f ms, p99 %.2f ms, max %.2f ms", d[0], d[1], d[2], d[3], now - self._summary_wall,
+                      len(p.known_boxes), np.percentile(answers, 50), np.percentile(answers, 99), answers.max())
         self._summary_wall, self._summary_counts = now, counts
 
     def teardown(self) -> None:
@@ -115,6 +120,7 @@ class PlannerService(Service):
     def _on_state(self, m: State) -> None:
         with self._lock:
             self._state = m
+            self._state_wall = time.monotonic()
         self._wake.set()
 
     def _on_detections(self, m: Detections) -> None:
@@ -134,6 +140,7 @@ class PlannerService(Service):
         with self._lock:
             state, self._state = self._state, None
             goal, self._goal = self._goal, None
+            received = self._state_wall
             if self.lockstep and state is not None:
                 self._await_scan(state)
                 early = [m for m in self._scans if m.t <= state.t + 1e-9]
@@ -154,11 +161,12 @@ class PlannerService(Service):
         if waiting:
             self._publish_guidance(state)
         elif state is not None and state.t + 1e-9 >= self._next_t:
-            # guidance on the freshest state; without lockstep the field is the one
-            # already solved, and the new scans are folded in (and re-solved) right after
+            # guidance on the freshest state; without lockstep from the field last
+            # solved (the map worker folds the scans in and re-solves)
             while self._next_t <= state.t + 1e-9:
                 self._next_t += self.period
             self._publish_guidance(state)
+            self._answer_s.append(time.monotonic() - received)
         return not self.stopping.is_set()
 
     def _map_worker(self) -> None:
