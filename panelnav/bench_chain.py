@@ -53,16 +53,16 @@ def latency_stats(samples: list[float]) -> dict[str, float]:
 
 
 def run_chain_bench(duration_s: float | None = None, scenario: str | None = None, samples: int = 3000,
-                    speedup: float = 10.0) -> dict[str, Any]:
+                    speedup: float = 2.0) -> dict[str, Any]:
     """Fly the scenario through the three processes (free running, at ``speedup``)
     until ``samples`` state → command latencies are taken, or ``duration_s`` of
     wall time (default: as long as the samples take, at most 30 min) has passed.
 
     Only samples taken while the mission is in progress count (the map is still
     changing); when a flight completes the chain is stopped and the scenario
-    flown again on a new port. At ×10 guidance comes at 100 per wall second and
-    scans at 100 per wall second, each folded into the map and re-solved: the
-    planner's load is ten times that of real time, so the tail is a harsh one."""
+    flown again on a new port. At ×2 (the default) paper-2 gives about 2,400
+    samples per flight, in 2 minutes; the planner's load (scans folded in,
+    re-solves) is twice that of real time, so the tail is not a kind one."""
     budget = duration_s if duration_s is not None else MAX_BENCH_S
     keys = Keys("uav1")
     lock = threading.Lock()

@@ -555,8 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "`bench mavlink`: seconds (default 20)")
     p.add_argument("--samples", type=int,
                    help="`bench chain`: state -> command samples to take (default 3000, 300 with --quick)")
-    p.add_argument("--speedup", type=float, default=10.0,
-                   help="`bench chain`: vehicle time per wall second, free running (default 10)")
+    p.add_argument("--speedup", type=float, default=2.0,
+                   help="`bench chain`: vehicle time per wall second, free running (default 2)")
     p.set_defaults(func=_cmd_bench)
     return parser
 
