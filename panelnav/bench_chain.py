@@ -53,7 +53,7 @@ def latency_stats(samples: list[float]) -> dict[str, float]:
 
 
 def run_chain_bench(duration_s: float | None = None, scenario: str | None = None, samples: int = 3000,
-                    speedup: float = 2.0) -> dict[str, Any]:
+                    speedup: float = 2.0, saturation_s: float = 5.0) -> dict[str, Any]:
     """Fly the scenario through the three processes (free running, at ``speedup``)
     until ``samples`` state → command latencies are taken, or ``duration_s`` of
     wall time (default: as long as the samples take, at most 30 min) has passed.
@@ -137,7 +137,7 @@ def run_chain_bench(duration_s: float | None = None, scenario: str | None = None
             "state_to_guidance": latency_stats(to_guidance), "state_to_command": latency_stats(to_command),
             "bus_one_hop": baseline, "map_changes": counts["map_changes"],
             "rates_hz": {k: counts[k] / max(wall_sampling, 1e-9) for k in ("state", "guidance", "command")},
-            "saturation": saturation(5.0, scenario)}
+            "saturation": saturation(saturation_s, scenario)}
 
 
 def saturation(duration_s: float = 5.0, scenario: str | None = None) -> dict[str, dict[str, float]]:

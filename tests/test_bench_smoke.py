@@ -29,6 +29,15 @@ def test_saturation_bench_floods_each_process_alone_and_counts_its_answers():
     assert r["vehicle"]["states_out_per_s"] > 0 and r["vehicle"]["vehicle_time_per_wall_s"] > 0
 
 
+def test_chain_bench_takes_the_samples_it_is_asked_for_while_the_mission_flies():
+    from panelnav.bench_chain import format_chain_results, run_chain_bench
+
+    r = run_chain_bench(duration_s=240.0, samples=100, speedup=5.0, saturation_s=0.5)
+    assert r["state_to_command"]["n"] >= 100 and r["flights"] >= 1
+    assert r["state_to_command"]["p50_ms"] <= r["state_to_command"]["p99_ms"] <= r["state_to_command"]["max_ms"]
+    assert "n=" in format_chain_results(r)
+
+
 def test_mavlink_bench_times_both_directions_through_a_real_bridge_process():
     from panelnav.bench_mavlink import run_mavlink_bench
 
