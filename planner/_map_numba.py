@@ -76,3 +76,21 @@ def close_and_label(h, k):
                                 stack[top], stack[top + 1] = a, b
                                 top += 2
     return out, labels, count
+
+
+@nb.njit(cache=True, nogil=True)
+def cell_corners(cells, ai, aj, c):
+    """The four corners of every cell in world coordinates, as an (4n, 2) array in
+    `LocalMap._corners`'s order (all cells' (0, 0) corners, then (0, c), (c, 0), (c, c)): the
+    same values, in one call instead of four column stacks and a concatenation per fitted
+    rectangle."""
+    n = cells.shape[0]
+    out = np.empty((4 * n, 2))
+    t = 0
+    for dx in (0.0, c):
+        for dy in (0.0, c):
+            for k in range(n):
+                out[t, 0] = (ai + cells[k, 0]) * c + dx
+                out[t, 1] = (aj + cells[k, 1]) * c + dy
+                t += 1
+    return out

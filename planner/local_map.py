@@ -45,7 +45,7 @@ from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner._map_numba import close_and_label
+from planner._map_numba import cell_corners, close_and_label
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -232,10 +232,8 @@ class LocalMap:
         return out
 
     def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
-        c = self.params.cell_m
-        x0 = (self.anchor[0] + cells[:, 0]) * c
-        y0 = (self.anchor[1] + cells[:, 1]) * c
-        return np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
+        """Every cell's four corners (world coordinates): the points its rectangle is fitted to."""
+        return cell_corners(cells, self.anchor[0], self.anchor[1], float(self.params.cell_m))
 
     def _pieces(self, cells: NDArray[np.int64], depth: int, ties: list[bool] | None = None
                 ) -> list[tuple[NDArray[np.int64], Polygon]]:

@@ -300,3 +300,16 @@ def test_an_update_that_changes_no_height_and_a_scroll_well_inside_the_window_co
     assert m.boxes() == first == [b for b, _ in _reference_boxes(m)] and not calls
     m.recentre(np.array([-235.0, 5.0, 100.0]))  # the wall now 2 cells from the east edge
     assert m.boxes() == [b for b, _ in _reference_boxes(m)] and calls
+
+
+def test_compiled_cell_corners_equal_the_numpy_construction_bit_for_bit(rng):
+    """The rectangles are fitted to these points: any difference would move a box."""
+    from planner._map_numba import cell_corners
+
+    for _ in range(200):
+        cells = rng.integers(0, 30, (int(rng.integers(1, 40)), 2))
+        ai, aj = (int(v) for v in rng.integers(-400, 400, 2))
+        c = float(rng.choice([10.0, 20.0, 7.5, 3.3]))
+        x0, y0 = (ai + cells[:, 0]) * c, (aj + cells[:, 1]) * c
+        expected = np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
+        np.testing.assert_array_equal(cell_corners(cells, ai, aj, c), expected)
