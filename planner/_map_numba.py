@@ -78,6 +78,319 @@ def close_and_label(h, k):
     return out, labels, count
 
 
+# -- minimum-area rectangle, as GEOS computes it ---------------------------------------------------------------
+# `LocalMap._pieces` fits one rectangle per cluster and per cut piece; through shapely each costs ~100 us of
+# object construction for a few microseconds of geometry. The functions below are GEOS 3.12+'s
+# MinimumAreaRectangle (rotating calipers over the convex hull, JTS's algorithm) operation by operation, so the
+# rectangle comes out with the same corners in the same order, bit for bit: the boxes and the flights stay as
+# they were. The hull's vertices are cell corners (integer multiples of the cell size), so the hull itself is
+# exact; the line intersections are GEOS's double-double ones; only the orientation tests on projected points
+# can be undecided in double precision (GEOS then goes to double-double), and there the caller falls back to
+# shapely (``ok`` False). Tested against shapely on random clusters and on clusters recorded in flights.
+
+_DP_SAFE_EPSILON = 1e-15
+
+
+@nb.njit(cache=True, nogil=True)
+def _orientation(ax, ay, bx, by, cx, cy):
+    """GEOS's orientation filter: 1 left, -1 right, 0 collinear, 2 undecided in double precision."""
+    detleft = (ax - cx) * (by - cy)
+    detright = (ay - cy) * (bx - cx)
+    det = detleft - detright
+    if detleft > 0.0:
+        if detright <= 0.0:
+            return (det > 0.0) - (det < 0.0)
+        detsum = detleft + detright
+    elif detleft < 0.0:
+        if detright >= 0.0:
+            return (det > 0.0) - (det < 0.0)
+        detsum = -detleft - detright
+    else:
+        return (det > 0.0) - (det < 0.0)
+    errbound = _DP_SAFE_EPSILON * detsum
+    if det >= errbound or -det >= errbound:
+        return (det > 0.0) - (det < 0.0)
+    return 2
+
+
+@nb.njit(cache=True, nogil=True)
+def _hull_cw(px, py):
+    """Convex hull without collinear vertices, clockwise from the lowest (then leftmost) point, as GEOS's
+    ConvexHull returns it; exact for the integer-valued corners (monotone chain on exact determinants)."""
+    n = px.shape[0]
+    xs = px.copy()
+    ys = py.copy()
+    order = np.argsort(ys, kind="mergesort")  # lexicographic (x, y): stable sorts by y, then by x
+    order = order[np.argsort(xs[order], kind="mergesort")]
+    hx = np.empty(2 * n + 1)
+    hy = np.empty(2 * n + 1)
+    k = 0
+    last_x, last_y = np.nan, np.nan
+    for t in range(n):  # lower chain (counter-clockwise)
+        i = order[t]
+        x, y = xs[i], ys[i]
+        if x == last_x and y == last_y:
+            continue
+        last_x, last_y = x, y
+        while k >= 2 and (hx[k - 1] - hx[k - 2]) * (y - hy[k - 2]) - (hy[k - 1] - hy[k - 2]) * (x - hx[k - 2]) <= 0.0:
+            k -= 1
+        hx[k], hy[k] = x, y
+        k += 1
+    lower = k + 1
+    last_x, last_y = np.nan, np.nan
+    for t in range(n - 2, -1, -1):  # upper chain
+        i = order[t]
+        x, y = xs[i], ys[i]
+        if x == last_x and y == last_y:
+            continue
+        last_x, last_y = x, y
+        while k >= lower and ((hx[k - 1] - hx[k - 2]) * (y - hy[k - 2])
+                              - (hy[k - 1] - hy[k - 2]) * (x - hx[k - 2])) <= 0.0:
+            k -= 1
+        hx[k], hy[k] = x, y
+        k += 1
+    m = k - 1  # counter-clockwise, first == last
+    start = 0
+    for t in range(1, m):
+        if hy[t] < hy[start] or (hy[t] == hy[start] and hx[t] < hx[start]):
+            start = t
+    rx = np.empty(m + 1)
+    ry = np.empty(m + 1)
+    for t in range(m):  # reversed: clockwise, from the start vertex
+        s = (start - t) % m
+        rx[t], ry[t] = hx[s], hy[s]
+    rx[m], ry[m] = rx[0], ry[0]
+    return rx, ry
+
+
+@nb.njit(cache=True, nogil=True)
+def _perp(px, py, ax, ay, bx, by):
+    """GEOS Distance::pointToLinePerpendicular."""
+    s = ((ay - py) * (bx - ax) - (ax - px) * (by - ay)) / ((bx - ax) * (bx - ax) + (by - ay) * (by - ay))
+    return abs(s) * np.sqrt((bx - ax) * (bx - ax) + (by - ay) * (by - ay))
+
+
+@nb.njit(cache=True, nogil=True)
+def _oriented(rx, ry, i, ax, ay, bx, by, orient, flag):
+    """GEOS MinimumAreaRectangle::orientedDistance of vertex i from segment a-b (flag[0] set if undecided)."""
+    d = _perp(rx[i], ry[i], ax, ay, bx, by)
+    if orient == 0:
+        return abs(d)
+    o = _orientation(ax, ay, bx, by, rx[i], ry[i])
+    if o == 2:
+        flag[0] = True
+    if o < 0:
+        return -d
+    return d
+
+
+@nb.njit(cache=True, nogil=True)
+def _furthest(rx, ry, ax, ay, bx, by, start, orient, flag):
+    """GEOS MinimumAreaRectangle::findFurthestVertex."""
+    m = rx.shape[0] - 1
+    max_d = _oriented(rx, ry, start, ax, ay, bx, by, orient, flag)
+    next_d = max_d
+    max_i = start
+    next_i = max_i
+    while True:
+        if orient == 0:
+            further = abs(next_d) >= abs(max_d)
+        elif orient == 1:
+            further = next_d >= max_d
+        else:
+            further = next_d <= max_d
+        if not further:
+            break
+        max_d = next_d
+        max_i = next_i
+        next_i = max_i + 1
+        if next_i >= m:
+            next_i = 0
+        if next_i == start:
+            break
+        next_d = _oriented(rx, ry, next_i, ax, ay, bx, by, orient, flag)
+    return max_i
+
+
+@nb.njit(cache=True, nogil=True)
+def _standard_line(a, b, c):
+    """GEOS Rectangle::createLineForStandardEquation: two points of a·x + b·y = c."""
+    if abs(b) > abs(a):
+        return 0.0, c / b, 1.0, c / b - a / b
+    return c / a, 0.0, c / a - b / a, 1.0
+
+
+_SPLIT = 134217729.0  # 2^27 + 1, Dekker's split (GEOS math::DD)
+
+
+@nb.njit(cache=True, nogil=True)
+def _dd_add(hi, lo, yhi, ylo):
+    """GEOS DD::selfAdd(yhi, ylo)."""
+    S = hi + yhi
+    T = lo + ylo
+    e = S - hi
+    f = T - lo
+    s = S - e
+    t = T - f
+    s = (yhi - e) + (hi - s)
+    t = (ylo - f) + (lo - t)
+    e = s + T
+    H = S + e
+    h = e + (S - H)
+    e = t + h
+    zhi = H + e
+    zlo = e + (H - zhi)
+    return zhi, zlo
+
+
+@nb.njit(cache=True, nogil=True)
+def _dd_sub(hi, lo, yhi, ylo):
+    """GEOS DD::selfSubtract (an add of the negation)."""
+    return _dd_add(hi, lo, -1.0 * yhi, -1.0 * ylo)
+
+
+@nb.njit(cache=True, nogil=True)
+def _dd_mul(hi, lo, yhi, ylo):
+    """GEOS DD::selfMultiply."""
+    C = _SPLIT * hi
+    hx = C - hi
+    c = _SPLIT * yhi
+    hx = C - hx
+    tx = hi - hx
+    hy = c - yhi
+    C = hi * yhi
+    hy = c - hy
+    ty = yhi - hy
+    c = ((((hx * hy - C) + hx * ty) + tx * hy) + tx * ty) + (hi * ylo + lo * yhi)
+    zhi = C + c
+    hx = C - zhi
+    zlo = c + hx
+    return zhi, zlo
+
+
+@nb.njit(cache=True, nogil=True)
+def _dd_div(hi, lo, yhi, ylo):
+    """GEOS DD::selfDivide."""
+    C = hi / yhi
+    c = _SPLIT * C
+    hc = c - C
+    u = _SPLIT * yhi
+    hc = c - hc
+    tc = C - hc
+    hy = u - yhi
+    U = C * yhi
+    hy = u - hy
+    ty = yhi - hy
+    u = (((hc * hy - U) + hc * ty) + tc * hy) + tc * ty
+    c = ((((hi - U) - u) + lo) - C * ylo) / yhi
+    u = C + c
+    return u, (C - u) + c
+
+
+@nb.njit(cache=True, nogil=True)
+def _intersection_dd(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y):
+    """GEOS CGAlgorithmsDD::intersection of two lines, in double-double."""
+    pxh, pxl = _dd_sub(p1y, 0.0, p2y, 0.0)
+    pyh, pyl = _dd_sub(p2x, 0.0, p1x, 0.0)
+    ah, al = _dd_mul(p1x, 0.0, p2y, 0.0)
+    bh, bl = _dd_mul(p2x, 0.0, p1y, 0.0)
+    pwh, pwl = _dd_sub(ah, al, bh, bl)
+    qxh, qxl = _dd_sub(q1y, 0.0, q2y, 0.0)
+    qyh, qyl = _dd_sub(q2x, 0.0, q1x, 0.0)
+    ah, al = _dd_mul(q1x, 0.0, q2y, 0.0)
+    bh, bl = _dd_mul(q2x, 0.0, q1y, 0.0)
+    qwh, qwl = _dd_sub(ah, al, bh, bl)
+    ah, al = _dd_mul(pyh, pyl, qwh, qwl)
+    bh, bl = _dd_mul(qyh, qyl, pwh, pwl)
+    xh, xl = _dd_sub(ah, al, bh, bl)
+    ah, al = _dd_mul(qxh, qxl, pwh, pwl)
+    bh, bl = _dd_mul(pxh, pxl, qwh, qwl)
+    yh, yl = _dd_sub(ah, al, bh, bl)
+    ah, al = _dd_mul(pxh, pxl, qyh, qyl)
+    bh, bl = _dd_mul(qxh, qxl, pyh, pyl)
+    wh, wl = _dd_sub(ah, al, bh, bl)
+    rh, rl = _dd_div(xh, xl, wh, wl)
+    sh, sl = _dd_div(yh, yl, wh, wl)
+    return rh + rl, sh + sl
+
+
+@nb.njit(cache=True, nogil=True)
+def min_area_rectangle(points):
+    """(corners, ok): the 5 x 2 closed ring GEOS's minimum_rotated_rectangle gives for the points (at least
+    three not on one line, integer-valued), and False where GEOS's answer needs its double-double
+    orientation test (the caller then asks shapely)."""
+    rx, ry = _hull_cw(points[:, 0].copy(), points[:, 1].copy())
+    m = rx.shape[0] - 1
+    flag = np.zeros(1, dtype=np.bool_)
+    best = np.inf
+    b_base, b_diam, b_left, b_right = -1, -1, -1, -1
+    diam, left, right = 1, 1, -1
+    for i in range(m):
+        ax, ay, bx, by = rx[i], ry[i], rx[i + 1], ry[i + 1]
+        diam = _furthest(rx, ry, ax, ay, bx, by, diam, 0, flag)
+        qx, qy = rx[diam], ry[diam]
+        if (qx == ax and qy == ay) or (qx == bx and qy == by):
+            sx, sy = qx, qy
+        else:
+            dx, dy = bx - ax, by - ay
+            r = ((qx - ax) * dx + (qy - ay) * dy) / (dx * dx + dy * dy)
+            sx, sy = ax + r * (bx - ax), ay + r * (by - ay)
+        left = _furthest(rx, ry, sx, sy, qx, qy, left, 1, flag)
+        if i == 0:
+            right = diam
+        right = _furthest(rx, ry, sx, sy, qx, qy, right, -1, flag)
+        width = _perp(rx[left], ry[left], sx, sy, qx, qy) + _perp(rx[right], ry[right], sx, sy, qx, qy)
+        area = np.sqrt((qx - sx) * (qx - sx) + (qy - sy) * (qy - sy)) * width
+        if area < best:
+            best = area
+            b_base, b_diam, b_left, b_right = i, diam, left, right
+    # Rectangle::createFromSidePts
+    brx, bry = rx[b_base], ry[b_base]
+    blx, bly = rx[b_base + 1], ry[b_base + 1]
+    opx, opy = rx[b_diam], ry[b_diam]
+    lsx, lsy = rx[b_left], ry[b_left]
+    rsx, rsy = rx[b_right], ry[b_right]
+    dx, dy = blx - brx, bly - bry
+    base_c = dx * bry - dy * brx
+    opp_c = dx * opy - dy * opx
+    left_c = -dy * lsy - dx * lsx
+    right_c = -dy * rsy - dx * rsx
+    b0x, b0y, b1x, b1y = _standard_line(-dy, dx, base_c)
+    o0x, o0y, o1x, o1y = _standard_line(-dy, dx, opp_c)
+    l0x, l0y, l1x, l1y = _standard_line(-dx, -dy, left_c)
+    r0x, r0y, r1x, r1y = _standard_line(-dx, -dy, right_c)
+    out = np.empty((5, 2))
+    if rsx == brx and rsy == bry:
+        out[0, 0], out[0, 1] = brx, bry
+    else:
+        out[0, 0], out[0, 1] = _intersection_dd(b0x, b0y, b1x, b1y, r0x, r0y, r1x, r1y)
+    if lsx == blx and lsy == bly:
+        out[1, 0], out[1, 1] = blx, bly
+    else:
+        out[1, 0], out[1, 1] = _intersection_dd(b0x, b0y, b1x, b1y, l0x, l0y, l1x, l1y)
+    if lsx == opx and lsy == opy:
+        out[2, 0], out[2, 1] = opx, opy
+    else:
+        out[2, 0], out[2, 1] = _intersection_dd(o0x, o0y, o1x, o1y, l0x, l0y, l1x, l1y)
+    if rsx == opx and rsy == opy:
+        out[3, 0], out[3, 1] = opx, opy
+    else:
+        out[3, 0], out[3, 1] = _intersection_dd(o0x, o0y, o1x, o1y, r0x, r0y, r1x, r1y)
+    out[4] = out[0]
+    return out, not flag[0]
+
+
+@nb.njit(cache=True, nogil=True)
+def ring_area(ring):
+    """GEOS Area::ofRing (absolute) of a closed ring, as shapely's ``area`` computes it."""
+    n = ring.shape[0]
+    x0 = ring[0, 0]
+    s = 0.0
+    for i in range(1, n - 1):
+        s += (ring[i, 0] - x0) * (ring[i - 1, 1] - ring[i + 1, 1])
+    return abs(s / 2.0)
+
+
 @nb.njit(cache=True, nogil=True)
 def cell_corners(cells, ai, aj, c):
     """The four corners of every cell in world coordinates, as an (4n, 2) array in

@@ -45,7 +45,7 @@ from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner._map_numba import cell_corners, close_and_label
+from planner._map_numba import cell_corners, close_and_label, min_area_rectangle, ring_area
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +80,8 @@ class LocalMap:
 
     def __init__(self, params: MapParams | None = None) -> None:
         self.params = params or MapParams()
+        # integral cell size: cell corners are integers, their hull exact, the compiled rectangle GEOS's
+        self._exact_corners = float(self.params.cell_m).is_integer() and self.params.cell_m < 2.0**20
         self.n = round(self.params.size_m / self.params.cell_m)
         self.hit_max = np.zeros((self.n, self.n))  # highest hit per cell
         self.seen_top = np.zeros((self.n, self.n))  # upper bound from a seen top (0: none)
@@ -222,7 +224,7 @@ class LocalMap:
                 pieces = self._piece_cache.get(key)
             if pieces is None:  # a cluster not seen as it is now: cut it, fit its rectangles
                 ties: list[bool] = []
-                pieces = [(piece + anchor, rectangle_box(rect, 1.0)) for piece, rect in self._pieces(cells, 0, ties)]
+                pieces = [(piece + anchor, _ring_box(ring, 1.0)) for piece, ring in self._pieces(cells, 0, ties)]
                 key = (self.anchor, world) if any(ties) else world
             cache[key] = pieces
             for piece, b in pieces:
@@ -235,8 +237,22 @@ class LocalMap:
         """Every cell's four corners (world coordinates): the points its rectangle is fitted to."""
         return cell_corners(cells, self.anchor[0], self.anchor[1], float(self.params.cell_m))
 
+    def _rectangle(self, cells: NDArray[np.int64]) -> tuple[FloatArray, float]:
+        """The cells' minimum-area rectangle as GEOS (shapely) fits it: its closed 5-corner ring and its area.
+
+        Compiled (`planner._map_numba.min_area_rectangle`, the same corners bit for bit) where the corners are
+        integers, so the hull is exact; shapely where they are not, and where GEOS would settle an
+        orientation test in double-double (about 1 % of clusters)."""
+        corners = self._corners(cells)
+        if self._exact_corners:
+            ring, ok = min_area_rectangle(corners)
+            if ok:
+                return ring, float(ring_area(ring))
+        rect = MultiPoint(corners).minimum_rotated_rectangle
+        return np.asarray(rect.exterior.coords), float(rect.area)
+
     def _pieces(self, cells: NDArray[np.int64], depth: int, ties: list[bool] | None = None
-                ) -> list[tuple[NDArray[np.int64], Polygon]]:
+                ) -> list[tuple[NDArray[np.int64], FloatArray]]:
         """The cluster, or its connected pieces after cuts where it fills its
         rectangle poorly; each with its minimum-area rectangle.
 
@@ -246,11 +262,11 @@ class LocalMap:
         True is appended to ``ties`` (the result may then be reused only at
         this window position)."""
         p = self.params
-        rect = MultiPoint(self._corners(cells)).minimum_rotated_rectangle
+        ring, area = self._rectangle(cells)
         if (len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0
-                or len(cells) * p.cell_m**2 >= p.min_fill * rect.area):
-            return [(cells, rect)]
-        xy = np.asarray(rect.exterior.coords)[:3]
+                or len(cells) * p.cell_m**2 >= p.min_fill * area):
+            return [(cells, ring)]
+        xy = ring[:3]
         edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
         axis = edge_a if np.hypot(*edge_a) >= np.hypot(*edge_b) else edge_b
         axis = axis / np.hypot(*axis)
@@ -258,7 +274,7 @@ class LocalMap:
         cut = 0.5 * (along.min() + along.max())
         if ties is not None:
             ties.append(bool(np.any(np.abs(along - cut) < _TIE)))
-        out: list[tuple[NDArray[np.int64], Polygon]] = []
+        out: list[tuple[NDArray[np.int64], FloatArray]] = []
         for side in (along < cut, along >= cut):
             part = cells[side]
             if len(part) == 0:
@@ -286,7 +302,12 @@ def rectangle_box(points: FloatArray | Polygon, height: float) -> Box:
     """The minimum-area rectangle around 2D points (or that rectangle itself),
     as a `Box` of that height."""
     rect = points if isinstance(points, Polygon) else MultiPoint(points).minimum_rotated_rectangle
-    xy = np.asarray(rect.exterior.coords)[:4]
+    return _ring_box(np.asarray(rect.exterior.coords), height)
+
+
+def _ring_box(ring: FloatArray, height: float) -> Box:
+    """`rectangle_box` of a rectangle given as its closed ring of corners (first corner repeated)."""
+    xy = ring[:4]
     edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
     la, lb = float(np.hypot(*edge_a)), float(np.hypot(*edge_b))
     length_edge = edge_a if la >= lb else edge_b

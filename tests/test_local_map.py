@@ -10,7 +10,7 @@ import pytest
 from scipy import ndimage
 
 from planner import Box
-from planner.local_map import LocalMap, MapParams, rectangle_box
+from planner.local_map import LocalMap, MapParams, _ring_box, rectangle_box
 from sim_vehicle.range_finder import RangeFinder, SensorParams
 
 
@@ -313,3 +313,52 @@ def test_compiled_cell_corners_equal_the_numpy_construction_bit_for_bit(rng):
         x0, y0 = (ai + cells[:, 0]) * c, (aj + cells[:, 1]) * c
         expected = np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
         np.testing.assert_array_equal(cell_corners(cells, ai, aj, c), expected)
+
+
+def _random_cluster(rng) -> np.ndarray:
+    """Single cells, lines at any slope, diagonals, blocks, L and U shapes and scattered cells."""
+    kind = rng.integers(0, 6)
+    if kind == 0:
+        cells = [(0, 0)]
+    elif kind == 1:
+        n, d = rng.integers(1, 15), rng.integers(0, 4)
+        cells = [(a, (a * d) // 3) for a in range(n)]
+    elif kind == 2:
+        n, sign = rng.integers(1, 15), rng.choice([-1, 1])
+        cells = [(a, sign * a) for a in range(n)]
+    elif kind == 3:
+        length, width = rng.integers(1, 12, 2)
+        cells = [(a, b) for a in range(length) for b in range(width)]
+    elif kind == 4:
+        length, left, right = rng.integers(1, 10, 3)
+        cells = [(a, 0) for a in range(length)] + [(0, b) for b in range(left)]
+        cells += [(length - 1, b) for b in range(right)]
+    else:
+        cells = [tuple(c) for c in rng.integers(0, rng.integers(2, 15), (rng.integers(1, 30), 2))]
+    return np.unique(np.array(cells, dtype=np.int64), axis=0)
+
+
+def test_compiled_rectangle_has_shapelys_corners_bit_for_bit_or_defers_to_it(rng):
+    """The boxes (and the flights) depend on the rectangle's exact corners and
+    their order: the compiled rectangle must be GEOS's, or say it cannot be."""
+    from shapely import MultiPoint
+
+    from planner._map_numba import min_area_rectangle, ring_area
+
+    clusters = [(_random_cluster(rng), (int(rng.integers(-300, 300)), int(rng.integers(-300, 300))),
+                 float(rng.choice([10.0, 20.0]))) for _ in range(3000)]
+    clusters.append((np.array([(i, j) for i, j, _, _ in _RECORDED]), (-30, -45), 10.0))
+    deferred = 0
+    for cells, anchor, c in clusters:
+        m = LocalMap(MapParams(cell_m=c))
+        m.anchor = anchor
+        corners = m._corners(cells)
+        ring, ok = min_area_rectangle(corners)
+        if not ok:
+            deferred += 1
+            continue
+        rect = MultiPoint(corners).minimum_rotated_rectangle
+        np.testing.assert_array_equal(ring, np.asarray(rect.exterior.coords))
+        assert ring_area(ring) == rect.area
+        assert _ring_box(ring, 1.0) == rectangle_box(rect, 1.0)
+    assert deferred < 0.05 * len(clusters)
