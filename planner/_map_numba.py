@@ -407,3 +407,43 @@ def cell_corners(cells, ai, aj, c):
                 out[t, 1] = (aj + cells[k, 1]) * c + dy
                 t += 1
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _np_max(a, b):
+    """``np.maximum(a, b)`` for two floats (NaN wins)."""
+    if a != a or b != b:
+        return a + b
+    return a if a >= b else b
+
+
+@nb.njit(cache=True, nogil=True)
+def add_hits(hit_max, seen_top, sensor_top, ie, jn, a0, a1, z_hit, top_seen, z_upper, z_fan):
+    """One scan's hits into the three grids (`LocalMap.update`), as its ``np.maximum.at`` calls did it, in one
+    pass and without the masks' temporaries; returns whether any cell's value changed (then the boxes must be
+    re-read). Hits outside the window (world cell - anchor (a0, a1) off the grid) are dropped."""
+    n0, n1 = hit_max.shape
+    changed = False
+    for k in range(ie.shape[0]):
+        i = ie[k] - a0
+        j = jn[k] - a1
+        if i < 0 or i >= n0 or j < 0 or j >= n1:
+            continue
+        old = hit_max[i, j]
+        new = _np_max(old, z_hit[k])
+        if new != old or old != old:
+            changed = True
+        hit_max[i, j] = new
+        if top_seen[k]:
+            old = seen_top[i, j]
+            new = _np_max(old, _np_max(z_upper[k], z_hit[k]))
+            if new != old or old != old:
+                changed = True
+            seen_top[i, j] = new
+        else:
+            old = sensor_top[i, j]
+            new = _np_max(old, z_fan[k])
+            if new != old or old != old:
+                changed = True
+            sensor_top[i, j] = new
+    return changed

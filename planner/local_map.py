@@ -45,7 +45,7 @@ from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner._map_numba import cell_corners, close_and_label, min_area_rectangle, ring_area
+from planner._map_numba import add_hits, cell_corners, close_and_label, min_area_rectangle, ring_area
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -157,19 +157,9 @@ class LocalMap:
         z_fan = scan.origin[2] + horizontal * math.tan(scan.elevation_max_rad)
 
         ie, jn = self.world_cell(scan.points[:, 0], scan.points[:, 1])
-        i, j = ie - self.anchor[0], jn - self.anchor[1]
-        inside = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
-        if not inside.any():
-            return
-        i, j = i[inside], j[inside]
-        before = (self.hit_max[i, j], self.seen_top[i, j], self.sensor_top[i, j])  # only these cells can change
-        np.maximum.at(self.hit_max, (i, j), z_hit[inside])
-        seen = top_seen[inside]
-        np.maximum.at(self.seen_top, (i[seen], j[seen]), np.maximum(z_upper[inside][seen], z_hit[inside][seen]))
-        unseen = ~seen
-        np.maximum.at(self.sensor_top, (i[unseen], j[unseen]), z_fan[inside][unseen])
-        if not all(np.array_equal(a, g[i, j]) for a, g in zip(before, (self.hit_max, self.seen_top, self.sensor_top),
-                                                               strict=True)):
+        # compiled: the ``np.maximum.at`` of each grid over the hits inside the window, and whether any changed
+        if add_hits(self.hit_max, self.seen_top, self.sensor_top, ie, jn, self.anchor[0], self.anchor[1],
+                    z_hit, top_seen, z_upper, z_fan):
             self._boxes = None
 
     # -- read -----------------------------------------------------------------

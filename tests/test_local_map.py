@@ -362,3 +362,31 @@ def test_compiled_rectangle_has_shapelys_corners_bit_for_bit_or_defers_to_it(rng
         assert ring_area(ring) == rect.area
         assert _ring_box(ring, 1.0) == rectangle_box(rect, 1.0)
     assert deferred < 0.05 * len(clusters)
+
+
+def test_compiled_hit_accumulation_equals_numpys_maximum_at_and_reports_changes(rng):
+    """`LocalMap.update`'s grids and its 'the boxes must be re-read' decision, as
+    the ``np.maximum.at`` calls on the masked hits gave them."""
+    from planner._map_numba import add_hits
+
+    for _ in range(200):
+        grids = [np.where(rng.uniform(size=(12, 12)) < 0.3, rng.uniform(0, 300, (12, 12)), 0.0) for _ in range(3)]
+        k = int(rng.integers(1, 60))
+        ie, jn = rng.integers(-5, 25, k), rng.integers(-5, 25, k)  # some outside the window
+        z_hit, z_upper, z_fan = rng.uniform(0, 300, k), rng.uniform(0, 400, k), rng.uniform(0, 500, k)
+        if rng.uniform() < 0.3:  # hits below what the cells hold: nothing changes
+            z_hit, z_upper, z_fan = z_hit * 0.0, z_upper * 0.0, z_fan * 0.0
+        seen = rng.uniform(size=k) < 0.5
+        a0, a1 = int(rng.integers(-3, 4)), int(rng.integers(-3, 4))
+        expected = [g.copy() for g in grids]
+        i, j = ie - a0, jn - a1
+        inside = (i >= 0) & (i < 12) & (j >= 0) & (j < 12)
+        i, j, s = i[inside], j[inside], seen[inside]
+        np.maximum.at(expected[0], (i, j), z_hit[inside])
+        np.maximum.at(expected[1], (i[s], j[s]), np.maximum(z_upper[inside][s], z_hit[inside][s]))
+        np.maximum.at(expected[2], (i[~s], j[~s]), z_fan[inside][~s])
+        originals = [g.copy() for g in grids]
+        changed = add_hits(*grids, ie, jn, a0, a1, z_hit, seen, z_upper, z_fan)
+        for ours, theirs in zip(grids, expected, strict=True):
+            np.testing.assert_array_equal(ours, theirs)
+        assert changed == any(not np.array_equal(g, e) for g, e in zip(originals, expected, strict=True))
