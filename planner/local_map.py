@@ -45,7 +45,7 @@ from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner._map_numba import close_and_label
+from planner._map_numba import add_hits, cell_corners, close_and_label, min_area_rectangle, ring_area
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +80,8 @@ class LocalMap:
 
     def __init__(self, params: MapParams | None = None) -> None:
         self.params = params or MapParams()
+        # integral cell size: cell corners are integers, their hull exact, the compiled rectangle GEOS's
+        self._exact_corners = float(self.params.cell_m).is_integer() and self.params.cell_m < 2.0**20
         self.n = round(self.params.size_m / self.params.cell_m)
         self.hit_max = np.zeros((self.n, self.n))  # highest hit per cell
         self.seen_top = np.zeros((self.n, self.n))  # upper bound from a seen top (0: none)
@@ -155,19 +157,9 @@ class LocalMap:
         z_fan = scan.origin[2] + horizontal * math.tan(scan.elevation_max_rad)
 
         ie, jn = self.world_cell(scan.points[:, 0], scan.points[:, 1])
-        i, j = ie - self.anchor[0], jn - self.anchor[1]
-        inside = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
-        if not inside.any():
-            return
-        i, j = i[inside], j[inside]
-        before = (self.hit_max[i, j], self.seen_top[i, j], self.sensor_top[i, j])  # only these cells can change
-        np.maximum.at(self.hit_max, (i, j), z_hit[inside])
-        seen = top_seen[inside]
-        np.maximum.at(self.seen_top, (i[seen], j[seen]), np.maximum(z_upper[inside][seen], z_hit[inside][seen]))
-        unseen = ~seen
-        np.maximum.at(self.sensor_top, (i[unseen], j[unseen]), z_fan[inside][unseen])
-        if not all(np.array_equal(a, g[i, j]) for a, g in zip(before, (self.hit_max, self.seen_top, self.sensor_top),
-                                                               strict=True)):
+        # compiled: the ``np.maximum.at`` of each grid over the hits inside the window, and whether any changed
+        if add_hits(self.hit_max, self.seen_top, self.sensor_top, ie, jn, self.anchor[0], self.anchor[1],
+                    z_hit, top_seen, z_upper, z_fan):
             self._boxes = None
 
     # -- read -----------------------------------------------------------------
@@ -222,7 +214,7 @@ class LocalMap:
                 pieces = self._piece_cache.get(key)
             if pieces is None:  # a cluster not seen as it is now: cut it, fit its rectangles
                 ties: list[bool] = []
-                pieces = [(piece + anchor, rectangle_box(rect, 1.0)) for piece, rect in self._pieces(cells, 0, ties)]
+                pieces = [(piece + anchor, _ring_box(ring, 1.0)) for piece, ring in self._pieces(cells, 0, ties)]
                 key = (self.anchor, world) if any(ties) else world
             cache[key] = pieces
             for piece, b in pieces:
@@ -232,13 +224,25 @@ class LocalMap:
         return out
 
     def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
-        c = self.params.cell_m
-        x0 = (self.anchor[0] + cells[:, 0]) * c
-        y0 = (self.anchor[1] + cells[:, 1]) * c
-        return np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
+        """Every cell's four corners (world coordinates): the points its rectangle is fitted to."""
+        return cell_corners(cells, self.anchor[0], self.anchor[1], float(self.params.cell_m))
+
+    def _rectangle(self, cells: NDArray[np.int64]) -> tuple[FloatArray, float]:
+        """The cells' minimum-area rectangle as GEOS (shapely) fits it: its closed 5-corner ring and its area.
+
+        Compiled (`planner._map_numba.min_area_rectangle`, the same corners bit for bit) where the corners are
+        integers, so the hull is exact; shapely where they are not, and where GEOS would settle an
+        orientation test in double-double (about 1 % of clusters)."""
+        corners = self._corners(cells)
+        if self._exact_corners:
+            ring, ok = min_area_rectangle(corners)
+            if ok:
+                return ring, float(ring_area(ring))
+        rect = MultiPoint(corners).minimum_rotated_rectangle
+        return np.asarray(rect.exterior.coords), float(rect.area)
 
     def _pieces(self, cells: NDArray[np.int64], depth: int, ties: list[bool] | None = None
-                ) -> list[tuple[NDArray[np.int64], Polygon]]:
+                ) -> list[tuple[NDArray[np.int64], FloatArray]]:
         """The cluster, or its connected pieces after cuts where it fills its
         rectangle poorly; each with its minimum-area rectangle.
 
@@ -248,11 +252,11 @@ class LocalMap:
         True is appended to ``ties`` (the result may then be reused only at
         this window position)."""
         p = self.params
-        rect = MultiPoint(self._corners(cells)).minimum_rotated_rectangle
+        ring, area = self._rectangle(cells)
         if (len(cells) <= 2 or depth >= p.max_split_depth or p.min_fill <= 0.0
-                or len(cells) * p.cell_m**2 >= p.min_fill * rect.area):
-            return [(cells, rect)]
-        xy = np.asarray(rect.exterior.coords)[:3]
+                or len(cells) * p.cell_m**2 >= p.min_fill * area):
+            return [(cells, ring)]
+        xy = ring[:3]
         edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
         axis = edge_a if np.hypot(*edge_a) >= np.hypot(*edge_b) else edge_b
         axis = axis / np.hypot(*axis)
@@ -260,7 +264,7 @@ class LocalMap:
         cut = 0.5 * (along.min() + along.max())
         if ties is not None:
             ties.append(bool(np.any(np.abs(along - cut) < _TIE)))
-        out: list[tuple[NDArray[np.int64], Polygon]] = []
+        out: list[tuple[NDArray[np.int64], FloatArray]] = []
         for side in (along < cut, along >= cut):
             part = cells[side]
             if len(part) == 0:
@@ -288,7 +292,12 @@ def rectangle_box(points: FloatArray | Polygon, height: float) -> Box:
     """The minimum-area rectangle around 2D points (or that rectangle itself),
     as a `Box` of that height."""
     rect = points if isinstance(points, Polygon) else MultiPoint(points).minimum_rotated_rectangle
-    xy = np.asarray(rect.exterior.coords)[:4]
+    return _ring_box(np.asarray(rect.exterior.coords), height)
+
+
+def _ring_box(ring: FloatArray, height: float) -> Box:
+    """`rectangle_box` of a rectangle given as its closed ring of corners (first corner repeated)."""
+    xy = ring[:4]
     edge_a, edge_b = xy[1] - xy[0], xy[2] - xy[1]
     la, lb = float(np.hypot(*edge_a)), float(np.hypot(*edge_b))
     length_edge = edge_a if la >= lb else edge_b

@@ -10,7 +10,7 @@ import pytest
 from scipy import ndimage
 
 from planner import Box
-from planner.local_map import LocalMap, MapParams, rectangle_box
+from planner.local_map import LocalMap, MapParams, _ring_box, rectangle_box
 from sim_vehicle.range_finder import RangeFinder, SensorParams
 
 
@@ -300,3 +300,93 @@ def test_an_update_that_changes_no_height_and_a_scroll_well_inside_the_window_co
     assert m.boxes() == first == [b for b, _ in _reference_boxes(m)] and not calls
     m.recentre(np.array([-235.0, 5.0, 100.0]))  # the wall now 2 cells from the east edge
     assert m.boxes() == [b for b, _ in _reference_boxes(m)] and calls
+
+
+def test_compiled_cell_corners_equal_the_numpy_construction_bit_for_bit(rng):
+    """The rectangles are fitted to these points: any difference would move a box."""
+    from planner._map_numba import cell_corners
+
+    for _ in range(200):
+        cells = rng.integers(0, 30, (int(rng.integers(1, 40)), 2))
+        ai, aj = (int(v) for v in rng.integers(-400, 400, 2))
+        c = float(rng.choice([10.0, 20.0, 7.5, 3.3]))
+        x0, y0 = (ai + cells[:, 0]) * c, (aj + cells[:, 1]) * c
+        expected = np.concatenate([np.column_stack((x0 + dx, y0 + dy)) for dx in (0, c) for dy in (0, c)])
+        np.testing.assert_array_equal(cell_corners(cells, ai, aj, c), expected)
+
+
+def _random_cluster(rng) -> np.ndarray:
+    """Single cells, lines at any slope, diagonals, blocks, L and U shapes and scattered cells."""
+    kind = rng.integers(0, 6)
+    if kind == 0:
+        cells = [(0, 0)]
+    elif kind == 1:
+        n, d = rng.integers(1, 15), rng.integers(0, 4)
+        cells = [(a, (a * d) // 3) for a in range(n)]
+    elif kind == 2:
+        n, sign = rng.integers(1, 15), rng.choice([-1, 1])
+        cells = [(a, sign * a) for a in range(n)]
+    elif kind == 3:
+        length, width = rng.integers(1, 12, 2)
+        cells = [(a, b) for a in range(length) for b in range(width)]
+    elif kind == 4:
+        length, left, right = rng.integers(1, 10, 3)
+        cells = [(a, 0) for a in range(length)] + [(0, b) for b in range(left)]
+        cells += [(length - 1, b) for b in range(right)]
+    else:
+        cells = [tuple(c) for c in rng.integers(0, rng.integers(2, 15), (rng.integers(1, 30), 2))]
+    return np.unique(np.array(cells, dtype=np.int64), axis=0)
+
+
+def test_compiled_rectangle_has_shapelys_corners_bit_for_bit_or_defers_to_it(rng):
+    """The boxes (and the flights) depend on the rectangle's exact corners and
+    their order: the compiled rectangle must be GEOS's, or say it cannot be."""
+    from shapely import MultiPoint
+
+    from planner._map_numba import min_area_rectangle, ring_area
+
+    clusters = [(_random_cluster(rng), (int(rng.integers(-300, 300)), int(rng.integers(-300, 300))),
+                 float(rng.choice([10.0, 20.0]))) for _ in range(3000)]
+    clusters.append((np.array([(i, j) for i, j, _, _ in _RECORDED]), (-30, -45), 10.0))
+    deferred = 0
+    for cells, anchor, c in clusters:
+        m = LocalMap(MapParams(cell_m=c))
+        m.anchor = anchor
+        corners = m._corners(cells)
+        ring, ok = min_area_rectangle(corners)
+        if not ok:
+            deferred += 1
+            continue
+        rect = MultiPoint(corners).minimum_rotated_rectangle
+        np.testing.assert_array_equal(ring, np.asarray(rect.exterior.coords))
+        assert ring_area(ring) == rect.area
+        assert _ring_box(ring, 1.0) == rectangle_box(rect, 1.0)
+    assert deferred < 0.05 * len(clusters)
+
+
+def test_compiled_hit_accumulation_equals_numpys_maximum_at_and_reports_changes(rng):
+    """`LocalMap.update`'s grids and its 'the boxes must be re-read' decision, as
+    the ``np.maximum.at`` calls on the masked hits gave them."""
+    from planner._map_numba import add_hits
+
+    for _ in range(200):
+        grids = [np.where(rng.uniform(size=(12, 12)) < 0.3, rng.uniform(0, 300, (12, 12)), 0.0) for _ in range(3)]
+        k = int(rng.integers(1, 60))
+        ie, jn = rng.integers(-5, 25, k), rng.integers(-5, 25, k)  # some outside the window
+        z_hit, z_upper, z_fan = rng.uniform(0, 300, k), rng.uniform(0, 400, k), rng.uniform(0, 500, k)
+        if rng.uniform() < 0.3:  # hits below what the cells hold: nothing changes
+            z_hit, z_upper, z_fan = z_hit * 0.0, z_upper * 0.0, z_fan * 0.0
+        seen = rng.uniform(size=k) < 0.5
+        a0, a1 = int(rng.integers(-3, 4)), int(rng.integers(-3, 4))
+        expected = [g.copy() for g in grids]
+        i, j = ie - a0, jn - a1
+        inside = (i >= 0) & (i < 12) & (j >= 0) & (j < 12)
+        i, j, s = i[inside], j[inside], seen[inside]
+        np.maximum.at(expected[0], (i, j), z_hit[inside])
+        np.maximum.at(expected[1], (i[s], j[s]), np.maximum(z_upper[inside][s], z_hit[inside][s]))
+        np.maximum.at(expected[2], (i[~s], j[~s]), z_fan[inside][~s])
+        originals = [g.copy() for g in grids]
+        changed = add_hits(*grids, ie, jn, a0, a1, z_hit, seen, z_upper, z_fan)
+        for ours, theirs in zip(grids, expected, strict=True):
+            np.testing.assert_array_equal(ours, theirs)
+        assert changed == any(not np.array_equal(g, e) for g, e in zip(originals, expected, strict=True))
