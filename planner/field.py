@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
 from typing import Annotated
 
 import msgspec
@@ -104,6 +104,11 @@ def _inside_expanded(box: Box, point: FloatArray, wingspan: float) -> bool:
     )
 
 
+@cache
+def _empty_geometry() -> PanelGeometry:
+    return PanelGeometry.from_panels(np.zeros((0, 4, 3)), np.zeros((0, 3)))
+
+
 @dataclass(frozen=True)
 class PotentialField:
     """A solved field: geometry, strengths and the means to evaluate u and phi.
@@ -130,7 +135,11 @@ class PotentialField:
     @cached_property
     def geometry(self) -> PanelGeometry:
         """The per-panel frames and edges (`planner.panel_geometry`), built on first
-        use: the default path evaluates the face grid (``faces``) and never needs them."""
+        use: the default path evaluates the face grid (``faces``) and never needs them.
+        The field with no boxes (re-pointed at every step while no box is known)
+        shares one empty geometry instead of building its own."""
+        if len(self.panels) == 0:
+            return _empty_geometry()
         return PanelGeometry.from_panels(self.panels.vertices, self.panels.normals)
 
     @cached_property
