@@ -52,6 +52,32 @@ class TwoHosts:
         self.procs.append(proc)
         return proc
 
+    def status(self, ns: str, bus: str) -> dict | None:
+        """The ground station's `gs status --json`, asked from inside ``ns`` (None if it did not answer)."""
+        try:
+            out = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-m", "panelnav.cli", "gs", "status",
+                                  "--json", "--connect", bus], capture_output=True, text=True, timeout=30,
+                                 stdin=subprocess.DEVNULL, env=os.environ)
+        except subprocess.TimeoutExpired:
+            return None
+        try:
+            return json.loads(out.stdout) if out.returncode == 0 else None
+        except json.JSONDecodeError:
+            return None
+
+    def wait_for_planner_commands(self, ns: str, bus: str, after_t: float, timeout_s: float) -> dict:
+        """Bounded wait until the ground station relays the planner's commands
+        for vehicle time later than ``after_t``; the status that showed it."""
+        deadline = time.monotonic() + timeout_s
+        status = None
+        while time.monotonic() < deadline:
+            status = self.status(ns, bus)
+            cmd = (status or {}).get("last_command") or {}
+            if cmd.get("source") == "planner" and cmd.get("t_s", -1.0) > after_t:
+                return status
+            time.sleep(0.5)
+        raise AssertionError(f"no planner command after vehicle t {after_t} s within {timeout_s} s: {status}")
+
     def cable(self, up: bool) -> None:
         ip("-n", self.veh, "link", "set", self.veth_veh, "up" if up else "down")
 
@@ -79,20 +105,27 @@ def test_cable_cut_between_vehicle_and_ground_station_loiters_reconnects_and_los
     veh_bus, gs_bus = f"tcp/{VEH_IP}:{port}", f"tcp/{VEH_IP}:{port}"
     try:
         hosts.run(hosts.veh, "vehicle", PAPER_1, "--speedup", "2", "--listen", veh_bus)
-        time.sleep(2.0)
-        hosts.run(hosts.veh, "record", "--out", str(tmp_path / "vehicle-side.mcap"), "--duration", "45",
-                  "--connect", veh_bus)
+        veh_rec = hosts.run(hosts.veh, "record", "--out", str(tmp_path / "vehicle-side.mcap"), "--duration", "600",
+                            "--connect", veh_bus)
         hosts.run(hosts.gs, "planner", PAPER_1, "--connect", gs_bus)
         hosts.run(hosts.gs, "gs", "--scenario", PAPER_1, "--connect", gs_bus)
-        gs_rec = hosts.run(hosts.gs, "record", "--out", str(tmp_path / "gs-side.mcap"), "--duration", "45",
+        gs_rec = hosts.run(hosts.gs, "record", "--out", str(tmp_path / "gs-side.mcap"), "--duration", "600",
                            "--connect", gs_bus)
-        time.sleep(15.0)  # flying under planner guidance
+        # flying under planner guidance (bounded: start-up under load can take a while), for 10 s of vehicle time
+        before = hosts.wait_for_planner_commands(hosts.gs, gs_bus, 10.0, timeout_s=180.0)
         hosts.cable(False)
         t_down = time.time_ns()
-        time.sleep(6.0)  # 12 s of vehicle time: lost link after 3
+        time.sleep(6.0)  # the stimulus: 12 s of vehicle time at x2 without the ground (lost link after 3)
         hosts.cable(True)
         t_up = time.time_ns()
-        gs_rec.wait(60)
+        # the ground station resumes per its policy: a planner command later than any before the cut
+        resumed = hosts.wait_for_planner_commands(hosts.gs, gs_bus, before["last_command"]["t_s"] + 12.0,
+                                                  timeout_s=120.0)
+        # and one more after that: the first one has then passed the vehicle's router to its recorder
+        hosts.wait_for_planner_commands(hosts.gs, gs_bus, resumed["last_command"]["t_s"], timeout_s=60.0)
+        for rec in (veh_rec, gs_rec):  # `record` finishes its MCAP on SIGTERM
+            rec.terminate()
+            rec.wait(60)
     finally:
         hosts.close()
 
