@@ -148,6 +148,13 @@ def test_cable_cut_between_vehicle_and_ground_station_loiters_reconnects_and_los
     veh_seqs = [d["seq"] for k, w, d in veh if k in ("state", "detections")]
     assert not _gaps(veh_seqs), [(k, d["seq"], (w - t_down) / 1e9) for k, w, d in veh
                                  if k in ("state", "detections", "events") and abs(d["seq"] - _gaps(veh_seqs)[0]) < 3]
-    assert not _gaps([d["seq"] for k, w, d in gs if k in ("guidance", "map")])
+    # the planner's guidance reaches the gs-side recorder through the vehicle's router: what it sent
+    # while the cable was out (an answer to the last state before the cut) is gone with the link; any
+    # gap must span the cut (its last message received before the cable went, the next after it came back)
+    planner_msgs = sorted((d["seq"], w) for k, w, d in gs if k in ("guidance", "map"))
+    seen_at = dict(planner_msgs)
+    for after in _gaps([seq for seq, _ in planner_msgs]):
+        before = max(seq for seq, _ in planner_msgs if seq < after)
+        assert seen_at[before] <= t_up and seen_at[after] >= t_down, (before, after, seen_at[before], seen_at[after])
     print(f"netns cut: loiter {min(loiter) - last_cmd_t:.2f} s of vehicle time after the last command; "
           f"bus back {(min(back) - t_up) / 1e9:.2f} s after the cable; recorded {len(veh)} / {len(gs)} messages")
