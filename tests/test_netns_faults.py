@@ -78,6 +78,24 @@ class TwoHosts:
             time.sleep(0.5)
         raise AssertionError(f"no planner command after vehicle t {after_t} s within {timeout_s} s: {status}")
 
+    def wait_for_mode(self, ns: str, bus: str, mode: str, timeout_s: float) -> None:
+        """Bounded wait, from inside ``ns``, until the vehicle's state says ``mode``."""
+        code = (
+            "import sys, threading\n"
+            "from bridge.bus import BusConfig, Subscriber, open_session\n"
+            "from bridge.keys import Keys\n"
+            "from bridge.messages import State\n"
+            "seen = threading.Event()\n"
+            "with open_session(BusConfig(connect=(sys.argv[1],))) as s:\n"
+            "    on = lambda m: m.mode == sys.argv[2] and seen.set()\n"
+            "    sub = Subscriber(s, Keys('uav1').state, State, on, 'uav1')\n"
+            "    ok = seen.wait(float(sys.argv[3]))\n"
+            "    sub.undeclare()\n"
+            "sys.exit(0 if ok else 1)\n")
+        done = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c", code, bus, mode, str(timeout_s)],
+                              stdin=subprocess.DEVNULL, env=os.environ, timeout=timeout_s + 60)
+        assert done.returncode == 0, f"the vehicle did not report {mode} within {timeout_s} s"
+
     def cable(self, up: bool) -> None:
         ip("-n", self.veh, "link", "set", self.veth_veh, "up" if up else "down")
 
@@ -115,7 +133,8 @@ def test_cable_cut_between_vehicle_and_ground_station_loiters_reconnects_and_los
         before = hosts.wait_for_planner_commands(hosts.gs, gs_bus, 10.0, timeout_s=180.0)
         hosts.cable(False)
         t_down = time.time_ns()
-        time.sleep(6.0)  # the stimulus: 12 s of vehicle time at x2 without the ground (lost link after 3)
+        # the cable stays out until the vehicle has lost the link and loiters (3 s of vehicle time; bounded)
+        hosts.wait_for_mode(hosts.veh, veh_bus, "LOITER", timeout_s=60.0)
         hosts.cable(True)
         t_up = time.time_ns()
         # the ground station resumes per its policy: a planner command later than any before the cut
