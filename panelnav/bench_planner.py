@@ -257,6 +257,11 @@ def _fmt(seconds: float) -> str:
     return f"{seconds:.2f} s"
 
 
+def _ratio(case: dict[str, Any], key: str, ref: str) -> str:
+    """A time of ``case`` and its ratio to the reference time ``ref``."""
+    return f"{_fmt(case[key])} (x{case[key] / case[ref]:.1f})"
+
+
 def format_results(results: dict[str, Any]) -> str:
     lines = ["boxes  sub  panels      solve  (P matrix)   velocity(1 pt)   velocity(N pts)"]
     for c in results["cases"]:
@@ -270,13 +275,10 @@ def format_results(results: dict[str, Any]) -> str:
         if "before_solve_s" not in c:
             continue
 
-        def vb(key: str, ref: str, c: dict[str, Any] = c) -> str:
-            return f"{_fmt(c[key])} (x{c[key] / c[ref]:.1f})"
-
         lines.append(f"  {c['boxes']:>3} boxes {c['subdivide']} ({c['panels']} panels): solve "
-                     f"{vb('before_solve_s', 'solve_s')}, P {vb('before_matrix_s', 'matrix_s')}, "
-                     f"1 pt {vb('before_velocity_1pt_s', 'velocity_1pt_s')}, "
-                     f"N pts {vb('before_velocity_many_s', 'velocity_many_s')}; cached: same boxes "
+                     f"{_ratio(c, 'before_solve_s', 'solve_s')}, P {_ratio(c, 'before_matrix_s', 'matrix_s')}, "
+                     f"1 pt {_ratio(c, 'before_velocity_1pt_s', 'velocity_1pt_s')}, "
+                     f"N pts {_ratio(c, 'before_velocity_many_s', 'velocity_many_s')}; cached: same boxes "
                      f"{_fmt(c['resolve_same_boxes_s'])}, one box changed {_fmt(c['resolve_one_box_changed_s'])}")
     lines.append("")
     lines.append("baselines, same run (xR = baseline time / compiled time):")
@@ -284,17 +286,14 @@ def format_results(results: dict[str, Any]) -> str:
         if "numpy_matrix_s" not in c:
             continue
 
-        def vs(key: str, ref: str, c: dict[str, Any] = c) -> str:
-            return f"{_fmt(c[key])} (x{c[key] / c[ref]:.1f})"
-
         lines.append(f"  {c['boxes']} boxes ({c['panels']} panels):")
-        lines.append(f"    numpy:      P matrix {vs('numpy_matrix_s', 'matrix_s')}, velocity N pts "
-                     f"{vs('numpy_velocity_many_s', 'velocity_many_s')}, "
-                     f"1 pt {vs('numpy_velocity_1pt_s', 'velocity_1pt_s')}")
-        lines.append(f"    python:     P matrix {vs('python_matrix_s', 'matrix_s')}, "
-                     f"velocity 1 pt {vs('python_velocity_1pt_s', 'velocity_1pt_s')}")
+        lines.append(f"    numpy:      P matrix {_ratio(c, 'numpy_matrix_s', 'matrix_s')}, velocity N pts "
+                     f"{_ratio(c, 'numpy_velocity_many_s', 'velocity_many_s')}, "
+                     f"1 pt {_ratio(c, 'numpy_velocity_1pt_s', 'velocity_1pt_s')}")
+        lines.append(f"    python:     P matrix {_ratio(c, 'python_matrix_s', 'matrix_s')}, "
+                     f"velocity 1 pt {_ratio(c, 'python_velocity_1pt_s', 'velocity_1pt_s')}")
         lines.append(f"    quadrature: {_fmt(c['quadrature_entry_s'])} per entry, P matrix "
-                     f"~{vs('quadrature_matrix_s_estimated', 'matrix_s')} (scaled from a sample)")
+                     f"~{_ratio(c, 'quadrature_matrix_s_estimated', 'matrix_s')} (scaled from a sample)")
     if results.get("safety"):
         lines.append("")
         lines.append("safety monitor, per guidance step (budget 2 ms at 50 boxes; x = monitor / field 1-pt velocity):")
