@@ -26,9 +26,12 @@ only that the column is at least that tall; the top is *seen* when the next
 beam up passes over the column (hits something farther away, or misses while
 the column is within its range).
 Then the column's height is taken as the upper beam's height above the hit
-(an upper bound: the top lies between the two beams). If the top is not seen
-(the upper beam hits the same column, or the hit is in the top row of the
-fan), the column is taken to reach the top of the sensor's view at that
+(an upper bound: the top lies between the two beams). A beam looking down on
+a roof sees the top too: its upper neighbour lands on the same column no
+higher than it (on a side face it would land higher), and the roof's height
+is the column's. If the top is not seen
+(the upper beam hits the same column higher up, or the hit is in the top row
+of the fan), the column is taken to reach the top of the sensor's view at that
 distance, origin height + distance · tan(max elevation) — unless
 ``unseen_top = "hit"``, which keeps the highest hit as the paper's sensor did.
 """
@@ -152,8 +155,14 @@ class LocalMap:
         # A miss by the upper beam proves the top only if that beam could
         # still reach the column within the sensor's range.
         reaches = horizontal / np.maximum(np.cos(upper_el), 1e-9) <= scan.max_range_m
-        top_seen = ~in_top_row & ~same_column & (np.isfinite(upper_range) | reaches)
-        z_upper = scan.origin[2] + horizontal * np.tan(np.minimum(upper_el, 0.5 * math.pi - 1e-6))
+        # A roof seen from above: the upper beam lands on the same column no higher than this hit (on a
+        # side face it lands higher, by at least horizontal · resolution). The roof is the column's top.
+        with np.errstate(invalid="ignore"):
+            z_upper_hit = scan.origin[2] + upper_range * np.sin(upper_el)
+            roof = same_column & (z_upper_hit <= z_hit + 0.5 * horizontal * scan.resolution_rad)
+        top_seen = ~in_top_row & ((~same_column & (np.isfinite(upper_range) | reaches)) | roof)
+        z_upper = np.where(roof, z_upper_hit,
+                           scan.origin[2] + horizontal * np.tan(np.minimum(upper_el, 0.5 * math.pi - 1e-6)))
         z_fan = scan.origin[2] + horizontal * math.tan(scan.elevation_max_rad)
 
         ie, jn = self.world_cell(scan.points[:, 0], scan.points[:, 1])

@@ -119,6 +119,17 @@ def test_seen_top_gives_a_height_just_above_the_real_one():
     assert 120.0 <= box.height <= 120.0 + 300.0 * math.tan(math.radians(2.0)) + 1e-6
 
 
+def test_a_roof_looked_down_on_from_close_keeps_its_height_not_the_top_of_the_view():
+    """Eval seed 979: beams looking down on a roof 60-90 m below land close to their upper neighbours
+    on the same roof; that is a seen top, not a face whose top is hidden (the map once raised a 161 m
+    box to 404 m there and trapped the aircraft between it and a wall)."""
+    roof = Box((0.0, -300.0), (300.0, 300.0), 120.0)  # wide and 60 m below the aircraft
+    m = approach([roof], "sensor_top", 320.0)  # over its near half
+    assert m.hit_max.max() > 0.0  # the roof was scanned
+    (box,) = m.boxes()
+    assert 120.0 <= box.height <= 120.0 + 300.0 * math.tan(math.radians(2.0)) + 1e-6
+
+
 def test_the_beam_above_each_hit_is_found_as_a_beam_by_beam_lookup_finds_it(rng):
     """`_upper_beam_range` against the plain route: a dict from (azimuth, elevation)
     beam to range, the last hit of a beam winning, on random fans with repeated beams."""
