@@ -23,17 +23,18 @@ updated from range-finder hits, and the boxes it implies.
 
 Heights are estimated conservatively. A beam that hits a side face proves
 only that the column is at least that tall; the top is *seen* when the next
-beam up passes over the column (hits something farther away, or misses while
-the column is within its range).
-Then the column's height is taken as the upper beam's height above the hit
-(an upper bound: the top lies between the two beams). A beam looking down on
-a roof sees the top too: its upper neighbour lands on the same column no
-higher than it (on a side face it would land higher), and the roof's height
-is the column's. If the top is not seen
-(the upper beam hits the same column higher up, or the hit is in the top row
-of the fan), the column is taken to reach the top of the sensor's view at that
-distance, origin height + distance · tan(max elevation) — unless
-``unseen_top = "hit"``, which keeps the highest hit as the paper's sensor did.
+beam up passes over the hit: it lands farther away (by more than the range
+noise), or on a roof no higher than the hit (a roof looked down on), or it
+misses while the column is within its range. Then the column's height is
+taken as the upper beam's height above the hit (an upper bound: the top lies
+between the two beams). If the top is not seen (the upper beam lands on the
+same face higher up, or nearer, or the hit is in the top row of the fan), the
+column is taken to reach the top of the sensor's view at that distance,
+origin height + distance · tan(max elevation) — unless ``unseen_top = "hit"``,
+which keeps the highest hit as the paper's sensor did. (Until December 2026 an
+upper beam landing within a cell diagonal counted as the same column: a roof
+looked down on from close, or the face below a roof's edge, was raised to the
+top of the view, and eval seeds 979 and 167 were trapped by such a box.)
 """
 
 from __future__ import annotations
@@ -63,11 +64,14 @@ class MapParams(Params, frozen=True):
     min_fill: float = 0.5  # split clusters that fill less of their rectangle (0 = never split)
     max_split_depth: int = 4
     close_cells: int = 1  # gaps of up to 2·close_cells cells between occupied cells are closed (1 = one-cell gaps)
+    face_tolerance_m: float = 2.0  # an upper beam landing this much farther passed over the hit (> 3 x range noise)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if not (self.cell_m > 0 and self.size_m >= 2 * self.cell_m):
             raise ValueError("map: need cell_m > 0 and size_m >= 2 * cell_m")
+        if not self.face_tolerance_m >= 0.0:
+            raise ValueError("map: face_tolerance_m must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -144,25 +148,27 @@ class LocalMap:
             return
         if not self._centred:
             self.recentre(scan.origin)
-        cell = self.params.cell_m
         z_hit = scan.points[:, 2]
         horizontal = scan.range_m * np.cos(scan.elevation_rad)
         upper_range = _upper_beam_range(scan)
         upper_el = scan.elevation_rad + scan.resolution_rad
         in_top_row = upper_el > scan.elevation_max_rad + 1e-9
         upper_horizontal = upper_range * np.cos(upper_el)
-        same_column = np.isfinite(upper_range) & (np.abs(upper_horizontal - horizontal) < cell * math.sqrt(2.0))
+        # The top is seen where the upper beam passed over the hit: it landed farther away (by more than the
+        # range noise, `face_tolerance_m`), or on a roof no higher than this hit; or it missed while the column
+        # was within its range. It is hidden where the upper beam lands on the same face higher up (or
+        # nearer: something blocked it), and in the fan's top row.
+        with np.errstate(invalid="ignore"):
+            farther = upper_horizontal - horizontal
+            z_upper_hit = scan.origin[2] + upper_range * np.sin(upper_el)
+            tol = self.params.face_tolerance_m
+            passed_over = np.isfinite(upper_range) & (
+                (farther >= tol) | ((farther > -tol) & (z_upper_hit <= z_hit + 0.5 * horizontal * scan.resolution_rad)))
         # A miss by the upper beam proves the top only if that beam could
         # still reach the column within the sensor's range.
         reaches = horizontal / np.maximum(np.cos(upper_el), 1e-9) <= scan.max_range_m
-        # A roof seen from above: the upper beam lands on the same column no higher than this hit (on a
-        # side face it lands higher, by at least horizontal · resolution). The roof is the column's top.
-        with np.errstate(invalid="ignore"):
-            z_upper_hit = scan.origin[2] + upper_range * np.sin(upper_el)
-            roof = same_column & (z_upper_hit <= z_hit + 0.5 * horizontal * scan.resolution_rad)
-        top_seen = ~in_top_row & ((~same_column & (np.isfinite(upper_range) | reaches)) | roof)
-        z_upper = np.where(roof, z_upper_hit,
-                           scan.origin[2] + horizontal * np.tan(np.minimum(upper_el, 0.5 * math.pi - 1e-6)))
+        top_seen = ~in_top_row & (passed_over | (~np.isfinite(upper_range) & reaches))
+        z_upper = scan.origin[2] + horizontal * np.tan(np.minimum(upper_el, 0.5 * math.pi - 1e-6))
         z_fan = scan.origin[2] + horizontal * math.tan(scan.elevation_max_rad)
 
         ie, jn = self.world_cell(scan.points[:, 0], scan.points[:, 1])
