@@ -250,14 +250,14 @@ def _summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "collisions_avoidable": sum(r["avoidable"] == "yes" for r in rows),
             "collisions_unavoidable_at_detection": sum(r["avoidable"] == "no" for r in rows),
             "coverage_at_contact_p50": pct(np.array([float(r["coverage_at_contact"]) for r in rows
-                                                     if r["coverage_at_contact"] != ""]), 50),
+                                                     if r["coverage_at_contact"] != ""]), 50, digits=3),
             "emergencies": int(sum(int(r.get("emergencies", 0)) for r in rows)),
             "runs_with_emergency": int(sum(int(r.get("emergencies", 0)) > 0 for r in rows)),
             "escape_s": round(float(sum(float(r.get("escape_s", 0.0)) for r in rows)), 1)}
 
 
-def pct(a: np.ndarray, q: float) -> float | None:
-    return round(float(np.percentile(a, q)), 1) if a.size else None
+def pct(a: np.ndarray, q: float, digits: int = 1) -> float | None:
+    return round(float(np.percentile(a, q)), digits) if a.size else None
 
 
 def _histograms(rows: list[dict[str, Any]], out: Path) -> None:
@@ -294,7 +294,7 @@ def format_summary(s: dict[str, Any]) -> str:
               "true obstacles) / unavoidable at detection; footprint coverage at contact p50; escapes:"]
     for name, v in s["variants"].items():
         lines.append(f"  {name:<20} {v['collisions_avoidable']} / {v['collisions_unavoidable_at_detection']};"
-                     f" coverage {_f(v['coverage_at_contact_p50'])}; {v['emergencies']} emergencies in"
+                     f" coverage {_pct(v['coverage_at_contact_p50'])}; {v['emergencies']} emergencies in"
                      f" {v['runs_with_emergency']} runs, {v['escape_s']:g} s escaping")
     base = s["variants"].get("base", {})
     if base.get("collision_causes"):
@@ -309,3 +309,8 @@ def format_summary(s: dict[str, Any]) -> str:
 
 def _f(v: Any) -> str:
     return "-" if v is None else f"{v:g}"
+
+
+def _pct(v: float | None) -> str:
+    """A fraction as a percentage (coverage 0.049 is "4.9 %", not "0")."""
+    return "-" if v is None else f"{100.0 * v:.1f} %"
