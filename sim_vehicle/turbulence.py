@@ -54,7 +54,7 @@ def _shaping_filter(kind: str, T: float) -> tuple[NDArray[np.float64], NDArray[n
     return A, B, C
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=8192)  # every altitude bin x airspeed bin x kind of a worker's flights: an eval reuses them
 def _discrete(kind: str, T: float, dt: float) -> tuple[NDArray[np.float64], ...]:
     A, B, C = _shaping_filter(kind, T)
     n = A.shape[0]
