@@ -94,3 +94,47 @@ def test_px4_holds_when_the_ground_station_and_planner_die(px4):
     span = max(math.dist(a, b) for a in held for b in held[::10])
     print(f"PX4 SITL: after command_lost, 20 s within {span:.0f} m")
     assert span < 250.0
+
+
+def test_mavsdk_and_the_bridge_both_see_a_pilot_s_mode_change_from_px4_s_heartbeat(px4):
+    """The issue's question: would MAVSDK (4.x, the native binding) see a pilot's mode change sooner than
+    the bridge's pymavlink link? MAVSDK listens on PX4's onboard payload link (udp 14030), the bridge is on
+    its offboard link (14540), a GCS on the GCS link switches RTL / Hold five times each; the latencies
+    from the GCS's command to each one's notice are printed (the README's "MAVSDK or pymavlink" table).
+    Both learn the mode from PX4's 1 Hz HEARTBEAT, so both must notice every change within 1.5 s."""
+    mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK not installed: pip install -e '.[mavsdk]'")
+    from mavsdk.plugins.telemetry import Telemetry
+
+    chain, gcs = px4
+    tap = chain.tap
+    assert tap is not None
+    assert wait_for(lambda: sum(c.source == "planner" for c in tap.commands) > 20, 240.0), "never commanded"
+    sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.COMPANION_COMPUTER))
+    try:
+        assert sdk.add_any_connection("udpin://0.0.0.0:14030") == mavsdk.ConnectionResult.SUCCESS
+        system = sdk.first_autopilot(15.0)
+        assert system is not None, "MAVSDK found no autopilot on PX4's onboard payload link"
+        modes: list[tuple[float, str]] = []
+        telemetry = Telemetry(system)  # kept: the plugin unsubscribes when it is collected
+        telemetry.subscribe_flight_mode(lambda mode, _: modes.append((time.monotonic(), mode.name)))
+        assert wait_for(lambda: bool(modes), 10.0), "no flight mode from MAVSDK"
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10.0)
+        assert hb is not None
+        sdk_s, bridge_s = [], []
+        for k, (sub_mode, name) in enumerate([(PX4_RTL, "RETURN_TO_LAUNCH"), (3, "HOLD")] * 5):  # AUTO.RTL, .LOITER
+            n_events, n_modes = len(tap.events), len(modes)
+            sent = time.monotonic()
+            gcs.mav.command_long_send(hb.get_srcSystem(), hb.get_srcComponent(), mav.MAV_CMD_DO_SET_MODE, 0,
+                                      mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_AUTO, sub_mode, 0, 0, 0, 0)
+            assert wait_for(lambda name=name, n=n_modes: any(m == name for _, m in modes[n:]), 1.5), \
+                f"MAVSDK missed {name}"
+            sdk_s.append(next(t for t, m in modes[n_modes:] if m == name) - sent)
+            if name == "RETURN_TO_LAUNCH":  # the bridge's event for a change away from its own mode
+                assert wait_for(lambda n=n_events: any(e.kind in ("mode", "pilot_mode_change")
+                                                       for e in tap.events[n:]), 1.5), "the bridge missed RTL"
+                bridge_s.append(time.monotonic() - sent)
+            time.sleep(1.7 + 0.13 * k)  # spaces the commands (no wait on a condition): a new heartbeat phase each
+        print(f"PX4 SITL, pilot's mode change noticed after (s): MAVSDK {[round(s, 3) for s in sdk_s]}, "
+              f"bridge (RTL) {[round(s, 3) for s in bridge_s]}")
+    finally:
+        sdk.destroy()
