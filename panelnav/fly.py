@@ -203,7 +203,8 @@ def simulated_vehicle(scenario: Scenario, seed: int) -> SimulatedVehicle:
 def avoidance_planner(scenario: Scenario) -> AvoidancePlanner:
     """The scenario's planner (`fly`'s, and `panelnav planner`'s)."""
     return AvoidancePlanner(scenario.goals, scenario.planner.field_params(), scenario.map, scenario.mission,
-                            airspeed_mps=scenario.start.airspeed_mps, vrate_limit_mps=scenario.vrate_limit_mps())
+                            airspeed_mps=scenario.start.airspeed_mps, vrate_limit_mps=scenario.vrate_limit_mps(),
+                            start=(scenario.start.position_m, math.radians(scenario.start.heading_deg)))
 
 
 def station_limits(scenario: Scenario) -> Limits:

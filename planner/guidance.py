@@ -2,6 +2,10 @@
 
 The direction of u is the velocity-vector reference; the autopilot holds the
 indicated airspeed, so only heading and vertical rate are commanded.
+
+Before the flight's start line (a real autopilot's take-off ends behind the
+scenario's start) the reference is the start-track follower's instead
+(`approach_reference`), so the field takes over where the scenario begins.
 """
 
 from __future__ import annotations
@@ -39,4 +43,31 @@ def reference(
         raise ValueError(f"vrate_limit_mps must be >= 0, got {vrate_limit_mps!r}")
     heading = math.atan2(vec[0], vec[1]) % (2.0 * math.pi)
     vrate = airspeed_mps * vec[2] / norm
+    return heading, max(-vrate_limit_mps, min(vrate_limit_mps, vrate))
+
+
+APPROACH_LOOKAHEAD_M = 200.0
+"""The start-track follower's lookahead: a 200 m offset is met at 45°, a small one flown out gently."""
+APPROACH_ALTITUDE_TAU_S = 10.0
+"""The start-track follower's altitude time constant (10 m low asks 1 m/s, within the limit)."""
+
+
+def start_line_distance(position: Sequence[float] | NDArray[np.float64], start: Sequence[float],
+                        start_heading_rad: float) -> tuple[float, float]:
+    """(along, across) of ``position`` in the start's frame: metres past the start
+    line along the start heading (negative: before it) and to the right of its track."""
+    de, dn = float(position[0]) - float(start[0]), float(position[1]) - float(start[1])
+    s, c = math.sin(start_heading_rad), math.cos(start_heading_rad)
+    return de * s + dn * c, de * c - dn * s
+
+
+def approach_reference(position: Sequence[float] | NDArray[np.float64], start: Sequence[float],
+                       start_heading_rad: float, vrate_limit_mps: float = 3.3) -> tuple[float, float]:
+    """Heading and vertical rate that bring an aircraft onto the start's track at
+    the start's altitude, before its start line (an autopilot's take-off ends
+    behind it): heading = start heading − atan(across / lookahead), vertical
+    rate = (start altitude − altitude) / τ within ±limit."""
+    _, across = start_line_distance(position, start, start_heading_rad)
+    heading = (start_heading_rad - math.atan2(across, APPROACH_LOOKAHEAD_M)) % (2.0 * math.pi)
+    vrate = (float(start[2]) - float(position[2])) / APPROACH_ALTITUDE_TAU_S
     return heading, max(-vrate_limit_mps, min(vrate_limit_mps, vrate))

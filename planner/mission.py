@@ -38,7 +38,7 @@ from bridge.params import Params
 from bridge.scan import Scan
 from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
-from planner.guidance import reference
+from planner.guidance import approach_reference, reference, start_line_distance
 from planner.local_map import LocalMap, MapParams
 from planner.obstacles import Box
 from planner.panel_cache import PanelMatrixCache
@@ -134,7 +134,15 @@ class AvoidancePlanner:
         mission: MissionParams | None = None,
         airspeed_mps: float = 22.0,
         vrate_limit_mps: float = 3.3,
+        start: tuple[Sequence[float], float] | None = None,
     ) -> None:
+        """``start``: the scenario's start (ENU position, heading in rad). An aircraft
+        that is still before its start line (an autopilot's take-off ends behind
+        it) is first flown onto the start's track at the start's altitude
+        (`planner.guidance.approach_reference`, with the safety monitor on);
+        the map fills meanwhile, and the field and its first leg begin at the
+        line. None: the field from the first guidance (an aircraft that starts
+        on the line, as the simulator's does, never notices the difference)."""
         if not goals:
             raise ValueError("a mission needs at least one goal")
         self.goals = [np.asarray(g, dtype=float) for g in goals]
@@ -157,6 +165,7 @@ class AvoidancePlanner:
         self._blend_new: PotentialField | None = None
         self._blend_t = 0.0
         self.safety = SafetyMonitor(self.mission.safety)
+        self._approach = None if start is None else (np.asarray(start[0], dtype=float), float(start[1]))
         self.field_valid = True
         self.field_adaptations = 0
         self.events: collections.deque[SafetyEvent] = collections.deque()  # appended by refresh, popped by guidance
@@ -201,6 +210,8 @@ class AvoidancePlanner:
         autopilot's lag; a point inside a known (expanded) box falls back to
         the current position."""
         x = np.asarray(position, dtype=float)
+        if self.approaching(x):
+            return self._approach_guidance(t, x, aircraft)
         boxes = self.refresh(x) if refresh or self.field is None or self._reaches_goal(x) else self._boxes
         assert self.field is not None
         probe = x
@@ -219,6 +230,32 @@ class AvoidancePlanner:
         d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes,
                              nominal_valid=self.field_valid or not boxes)
         return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
+                        d.manoeuvre, d.event)
+
+    def approaching(self, position: Sequence[float] | FloatArray) -> bool:
+        """Whether ``position`` is still before the start line (see ``start``); once
+        past it, never again."""
+        with self.refresh_lock:
+            if self._approach is None:
+                return False
+            along, _ = start_line_distance(position, self._approach[0], self._approach[1])
+            if along >= 0.0:
+                self._approach = None
+                return False
+            return True
+
+    def _approach_guidance(self, t: float, x: FloatArray, aircraft: Snapshot | None) -> Guidance:
+        assert self._approach is not None
+        start, heading0 = self._approach
+        with self.refresh_lock:
+            self.map.recentre(x)
+            self._boxes = boxes = self.map.boxes()
+        heading, vrate = approach_reference(x, start, heading0, self.vrate_limit_mps)
+        u = np.array([math.sin(heading), math.cos(heading), vrate / self.airspeed_mps])
+        if aircraft is None:
+            return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), False)
+        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes, nominal_valid=True)
+        return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), False,
                         d.manoeuvre, d.event)
 
     def _blended(self, t: float, probe: FloatArray, u: FloatArray) -> FloatArray:
@@ -255,6 +292,10 @@ class AvoidancePlanner:
             return self._refresh(np.asarray(position, dtype=float))
 
     def _refresh(self, x: FloatArray) -> list[Box]:
+        if self.approaching(x):  # no field, no leg before the start line: the map only
+            self.map.recentre(x)
+            self._boxes = self.map.boxes()
+            return list(self._boxes)
         self._advance_goal(x)
         self.map.recentre(x)
         boxes = self.map.boxes()

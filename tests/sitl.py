@@ -225,13 +225,22 @@ def from_start_line(sc: Scenario, positions: np.ndarray) -> int:
     return int(past[0]) if len(past) else len(positions)
 
 
+OVER_INSIDE_M = 25.0
+"""A box is *overflown* when the track passes at least this far inside its footprint's edges: passing
+its end while high and clipping a corner is going round it, not over it (`fly`'s paper-1 track passes
+box 1's east end 3-10 m inside the edge, 70 m above its top; ArduPlane's the same end 70-90 m outside)."""
+
+
 def choices(sc: Scenario, positions: np.ndarray) -> frozenset[int]:
-    """The true boxes the flight passed over (inside their footprint): the over/around choices."""
+    """The true boxes the flight passed over (at least `OVER_INSIDE_M` inside their footprint): the
+    over/around choices."""
     over = set()
     for index, box in enumerate(sc.boxes()):
         if len(positions) == 0:
             break
         local = box.to_local(positions)
-        if np.any((np.abs(local[:, 0]) < box.size[0] / 2) & (np.abs(local[:, 1]) < box.size[1] / 2)):
+        inside = ((np.abs(local[:, 0]) < box.size[0] / 2 - OVER_INSIDE_M)
+                  & (np.abs(local[:, 1]) < box.size[1] / 2 - OVER_INSIDE_M))
+        if np.any(inside):
             over.add(index)
     return frozenset(over)
