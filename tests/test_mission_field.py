@@ -163,3 +163,32 @@ def test_with_no_box_known_the_field_follows_the_leg_start_as_a_solve_would():
         np.testing.assert_array_equal(planner.field.velocity(points), reference.velocity(points))
         assert planner.field.lambda_g == reference.lambda_g
     assert planner.solves == solves
+
+
+def test_an_aircraft_behind_the_start_line_is_flown_onto_the_start_track_and_the_field_begins_at_the_line():
+    """A real autopilot's take-off ends behind the scenario's start: the planner flies it onto the start's
+    track at the start's altitude first (a kinematic aircraft here: 22 m/s, turn rate within 12°/s,
+    vertical rate lagging), solves no field before the line, and flies the field from the line on."""
+    import math
+
+
+    start, heading0 = np.array([0.0, 0.0, 180.0]), math.pi  # south, as paper-1
+    planner = AvoidancePlanner([[0.0, -2000.0, 150.0]], start=(start, heading0))
+    x = np.array([150.0, 1200.0, 150.0])  # 1.2 km behind the line, 150 m to its east, 30 m low
+    psi, vz, dt = math.radians(200.0), 0.0, 0.1
+    crossed = None
+    for k in range(2000):
+        g = planner.guidance(k * dt, x)
+        if crossed is None and x[1] <= 0.0:
+            crossed = x.copy()
+            assert planner.field is not None  # the first leg starts at the line
+            break
+        assert planner.field is None  # no field before the line
+        err = (g.heading_rad - psi + math.pi) % (2 * math.pi) - math.pi
+        psi += max(-math.radians(12.0) * dt, min(math.radians(12.0) * dt, err))
+        vz += (g.vrate_mps - vz) * dt / 1.5
+        x = x + dt * np.array([22.0 * math.sin(psi), 22.0 * math.cos(psi), vz])
+    assert crossed is not None
+    print("crossed the start line at", crossed.round(1))
+    assert abs(crossed[0]) < 15.0 and abs(crossed[2] - 180.0) < 5.0, crossed
+    assert not planner.approaching(x + np.array([0.0, 500.0, 0.0]))  # once past, never again
