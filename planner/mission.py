@@ -211,7 +211,7 @@ class AvoidancePlanner:
         the current position."""
         x = np.asarray(position, dtype=float)
         if self.approaching(x):
-            return self._approach_guidance(t, x, aircraft)
+            return self._approach_guidance(t, x, aircraft, refresh)
         boxes = self.refresh(x) if refresh or self.field is None or self._reaches_goal(x) else self._boxes
         assert self.field is not None
         probe = x
@@ -234,22 +234,23 @@ class AvoidancePlanner:
 
     def approaching(self, position: Sequence[float] | FloatArray) -> bool:
         """Whether ``position`` is still before the start line (see ``start``); once
-        past it, never again."""
-        with self.refresh_lock:
-            if self._approach is None:
-                return False
-            along, _ = start_line_distance(position, self._approach[0], self._approach[1])
-            if along >= 0.0:
-                self._approach = None
-                return False
-            return True
+        past it, never again. Lock-free (guidance must not wait for a refresh in
+        progress): the latch only ever goes to None, from either thread."""
+        approach = self._approach
+        if approach is None:
+            return False
+        along, _ = start_line_distance(position, approach[0], approach[1])
+        if along >= 0.0:
+            self._approach = None
+            return False
+        return True
 
-    def _approach_guidance(self, t: float, x: FloatArray, aircraft: Snapshot | None) -> Guidance:
-        assert self._approach is not None
-        start, heading0 = self._approach
-        with self.refresh_lock:
-            self.map.recentre(x)
-            self._boxes = boxes = self.map.boxes()
+    def _approach_guidance(self, t: float, x: FloatArray, aircraft: Snapshot | None, refresh: bool) -> Guidance:
+        approach = self._approach
+        if approach is None:  # the other thread crossed the line just now
+            return self.guidance(t, x, aircraft=aircraft)
+        start, heading0 = approach
+        boxes = self.refresh(x) if refresh else list(self._boxes)  # refresh: the map only, before the line
         heading, vrate = approach_reference(x, start, heading0, self.vrate_limit_mps)
         u = np.array([math.sin(heading), math.cos(heading), vrate / self.airspeed_mps])
         if aircraft is None:
