@@ -99,6 +99,8 @@ def test_sigterm_to_up_mid_flight_stops_the_chain_and_writes_the_flight(tmp_path
         assert wait_for(lambda: len(_children(proc.pid)) == 3, 60.0), _text(err)
         children = _children(proc.pid)
         assert wait_for(lambda: _flying(err), 120.0), _text(err)
+        # mid-flight: seconds flown, not just the first command (a loaded CI machine once sent SIGTERM at t = 0.1 s)
+        assert wait_for(lambda: _vehicle_t(port) >= 3.0, 120.0), _text(err)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 128 + signal.SIGTERM, _text(err)
         assert "interrupted (SIGTERM)" in _text(tmp_path / "up.out")
