@@ -225,10 +225,14 @@ class AvoidancePlanner:
             u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
         u = self._blended(t, probe, u)
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
+        return self._monitored(t, heading, vrate, u, boxes, aircraft, self.field_valid or not boxes)
+
+    def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],
+                   aircraft: Snapshot | None, nominal_valid: bool) -> Guidance:
+        """The nominal reference through the safety monitor (when the aircraft's state is known)."""
         if aircraft is None or self.complete:
             return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
-        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes,
-                             nominal_valid=self.field_valid or not boxes)
+        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes, nominal_valid=nominal_valid)
         return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
                         d.manoeuvre, d.event)
 
@@ -253,11 +257,7 @@ class AvoidancePlanner:
         boxes = self.refresh(x) if refresh else list(self._boxes)  # refresh: the map only, before the line
         heading, vrate = approach_reference(x, start, heading0, self.vrate_limit_mps)
         u = np.array([math.sin(heading), math.cos(heading), vrate / self.airspeed_mps])
-        if aircraft is None:
-            return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), False)
-        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes, nominal_valid=True)
-        return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), False,
-                        d.manoeuvre, d.event)
+        return self._monitored(t, heading, vrate, u, boxes, aircraft, True)
 
     def _blended(self, t: float, probe: FloatArray, u: FloatArray) -> FloatArray:
         """``mission.blend_s`` > 0: for that long after a re-solve the reference
