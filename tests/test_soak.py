@@ -23,12 +23,17 @@ SIM_MINUTES = float(os.environ.get("PANELNAV_SOAK_MIN", "5"))
 SPEEDUP = 20.0
 
 
-def rss_kib(pid: int) -> int:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    raise RuntimeError(f"no VmRSS for {pid}")
+def rss_kib(pid: int) -> int | None:
+    """Resident memory of a live process; None once it has exited (a zombie
+    has no VmRSS line, and a process may exit between poll() and this read)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except FileNotFoundError:
+        return None
+    return None
 
 
 class Corrupter:
@@ -90,12 +95,16 @@ def test_soak_with_corrupted_messages_no_process_dies_and_memory_stays_flat(tmp_
         corrupter = Corrupter(port)
         time.sleep(10.0)
         rss_start = {role: rss_kib(p.pid) for role, p in procs.items()}
+        assert None not in rss_start.values(), f"a process exited during start-up: {rss_start}"
         rss_end = dict(rss_start)
         deadline = time.monotonic() + limit_s / SPEEDUP + 120.0
         # the vehicle ends by itself at the time limit; the others must still be up then
         while procs["vehicle"].poll() is None and time.monotonic() < deadline:
             assert procs["planner"].poll() is None and procs["gs"].poll() is None
-            rss_end = {role: rss_kib(p.pid) for role, p in procs.items() if p.poll() is None}
+            for role, p in procs.items():
+                rss = rss_kib(p.pid)
+                if rss is not None:
+                    rss_end[role] = rss
             time.sleep(1.0)
         assert procs["vehicle"].returncode == 0, "the vehicle did not finish its time limit cleanly"
         assert procs["planner"].poll() is None and procs["gs"].poll() is None
