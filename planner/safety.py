@@ -26,7 +26,10 @@ a fixed-wing aircraft; Gurriet et al.: backup control barrier functions):
    ``margin_m`` from every known box expanded by the wingspan, all the way
    round its loiter circle (`SafetyMonitor.step`). Otherwise the escape that
    keeps the most clearance from where the aircraft is now is flown, and an
-   ``emergency`` event says why. The monitor goes back to the field once
+   ``emergency`` event says why; when every escape runs into a known box, the
+   one that runs into it latest (more time for the map to show a way out;
+   taking the first of several clearances of 0 instead left 16 collisions in
+   `panelnav eval` seeds 0-599, this rule 3). The monitor goes back to the field once
    the nominal check passes with ``release_margin_m`` more margin for
    ``release_s`` (hysteresis: it does not chatter), and it keeps the escape it
    chose unless that one loses its clearance and another is clearer by
@@ -62,6 +65,7 @@ G = 9.80665
 TWO_PI = 2.0 * math.pi
 
 ESCAPES = ("hard_left", "hard_right", "climb", "climb_left", "climb_right")
+ENTRY_SCORE_S = 1000.0  # an escape entering a known box after t s scores t - this (see `escape_clearances`)
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
 
@@ -461,6 +465,15 @@ class Predictor:
         return Prediction(names, points, prefix)
 
 
+def _keeps(score: float) -> str:
+    """An escape's score (`SafetyMonitor.escape_clearances`) in words."""
+    if score >= 0.0:
+        return f"keeps {score:.1f} m"
+    if score <= -ENTRY_SCORE_S:
+        return "enters a known box now"
+    return f"enters a known box in {score + ENTRY_SCORE_S:.1f} s"
+
+
 # -- the monitor ------------------------------------------------------------------------------------
 
 
@@ -521,7 +534,12 @@ class SafetyMonitor:
                           climb_left_s: float | None = None, only: str | None = None) -> tuple[float, dict[str, float]]:
         """Clearance (beyond the expanded known boxes) of the nominal prefix and
         of each escape after it (the best of ``climb``'s two circles); with
-        ``only``, of that escape (and perhaps a few more)."""
+        ``only``, of that escape (and perhaps a few more).
+
+        An escape that enters a known box scores ``entry_s - ENTRY_SCORE_S`` (negative)
+        instead of its clearance 0, where ``entry_s`` is when it would enter: when
+        every escape fails, the one that stays out longest is flown (it leaves the
+        most time for the map to show a way out), not the first of equals."""
         if self.predictor.compiled:
             prefix, points, sizes, codes = self.predictor.predict_arrays(snap, self._wind, nominal, climb_left_s, only)
             names = [CODES[c] for c in codes]
@@ -536,10 +554,23 @@ class SafetyMonitor:
             d0, d = both[:n0], both[n0:]
         prefix_clear = float(d0.min()) if n0 else float(self._arrays.clearance(
             np.asarray(snap.position_m, dtype=float)[None])[0])
-        mins = np.minimum.reduceat(d, np.concatenate(([0], np.cumsum(sizes)[:-1])))
+        starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
+        mins = np.minimum.reduceat(d, starts) if len(d) else np.zeros(0)
+        sample_s = self.params.sample_s
+        prefix_s = self.params.nominal_horizon_s if n0 else 0.0
+        if prefix_clear <= 0.0:  # the prefix itself enters a box: every escape after it does, as early
+            first = int(np.argmax(d0 <= 0.0)) if n0 else -1
+            prefix_score = (first + 1) * min(sample_s, prefix_s or sample_s) - ENTRY_SCORE_S
         out: dict[str, float] = {}
-        for name, c in zip(names, mins.tolist(), strict=True):
-            out[name] = max(out.get(name, -math.inf), min(c, prefix_clear))
+        for name, c, start, size in zip(names, mins.tolist(), starts.tolist(), sizes, strict=True):
+            if prefix_clear <= 0.0:
+                score = prefix_score
+            elif c <= 0.0:
+                first = int(np.argmax(d[start:start + size] <= 0.0))
+                score = prefix_s + (first + 1) * sample_s - ENTRY_SCORE_S
+            else:
+                score = min(c, prefix_clear)
+            out[name] = max(out.get(name, -math.inf), score)
         return prefix_clear, out
 
     def _escape_command(self, name: str, snap: Snapshot, t: float, airspeed: float) -> tuple[float, float, float]:
@@ -598,20 +629,20 @@ class SafetyMonitor:
             self._start(best, t, snap)
             self.counters.emergencies += 1
             why = (f"nominal reference leaves no escape with {p.margin_m:g} m (best after "
-                   f"{p.nominal_horizon_s:g} s: {best_after:.1f} m)" if nominal_valid
+                   f"{p.nominal_horizon_s:g} s: {_keeps(best_after)})" if nominal_valid
                    else "no valid field for the known boxes")
-            event = SafetyEvent("emergency", best, f"{why}; escape keeps {now[best]:.1f} m", "alarm")
+            event = SafetyEvent("emergency", best, f"{why}; escape {_keeps(now[best])}", "alarm")
         elif now[self.manoeuvre] < p.margin_m and now[best] > now[self.manoeuvre] + p.switch_margin_m:
             old = self.manoeuvre
             self._start(best, t, snap)
             self.counters.switches += 1
-            event = SafetyEvent("emergency", best, f"{old} keeps only {now[old]:.1f} m: {best} keeps {now[best]:.1f} m",
+            event = SafetyEvent("emergency", best, f"{old} {_keeps(now[old])}: {best} {_keeps(now[best])}",
                                 "alarm")
         if now[self.manoeuvre] < p.margin_m:
             self.counters.no_clear_escape += 1
         self.counters.escape_steps[self.manoeuvre] = self.counters.escape_steps.get(self.manoeuvre, 0) + 1
         h, w, a = self._escape_command(self.manoeuvre, snap, t, airspeed)
-        return Decision(h, w, a, self.manoeuvre, event, now[self.manoeuvre])
+        return Decision(h, w, a, self.manoeuvre, event, max(now[self.manoeuvre], 0.0))
 
     def _start(self, name: str, t: float, snap: Snapshot) -> None:
         self.manoeuvre = name

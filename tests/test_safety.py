@@ -150,6 +150,40 @@ def test_monitor_returns_to_the_field_only_after_the_hysteresis_and_does_not_cha
     assert min(Clearance([wall])(p) for p in track) > AIRCRAFT.wingspan_m + 5.5
 
 
+def _entry_s(track: np.ndarray, boxes: list[Box]) -> float:
+    """When a 50 Hz track first comes within a wingspan of a box (inf: never)."""
+    clearance = Clearance(boxes)
+    inside = [k for k, p in enumerate(track) if clearance(p) <= AIRCRAFT.wingspan_m]
+    return (inside[0] + 1) * 0.02 if inside else math.inf
+
+
+def test_with_no_escape_left_the_one_the_simulated_aircraft_flies_longest_before_entering_a_box_is_chosen():
+    """Boxes too tall to overfly ahead, left and behind-right: every escape runs
+    into one. The monitor must fly the escape that stays out longest (more time
+    for the map to show a way out), as the simulator flying each escape's
+    commands measures it, not the first of several clearances of 0."""
+    boxes = [Box((0.0, 170.0), (600.0, 20.0), 1000.0),  # ahead: the straight climb meets it after ~7 s
+             Box((-170.0, 100.0), (60.0, 300.0), 1000.0),  # left: the left circles meet it early
+             Box((90.0, -75.0), (80.0, 20.0), 1000.0)]  # the right circles' bottom: met late
+    start = dict(position=(0.0, 0.0, 180.0), heading_deg=0.0)
+    entry = {}
+    for name, turn, climb in (("hard_left", -1, 0.0), ("hard_right", 1, 0.0), ("climb_left", -1, 3.3),
+                              ("climb_right", 1, 3.3)):
+        track = _fly(_aircraft(**start), lambda s, t=turn, c=climb: ((s.heading_rad + t * math.pi / 2) % (2 * math.pi),
+                                                                      c), 40.0)
+        entry[name] = _entry_s(track, boxes)
+    straight = _fly(_aircraft(**start), lambda s: (0.0, 3.3), 40.0)
+    entry["climb"] = _entry_s(straight, boxes)  # it meets the wall ahead before its straight part ends
+    assert all(math.isfinite(t) for t in entry.values()), entry
+    latest = max(entry, key=entry.get)
+    assert latest.endswith("right") and entry[latest] > max(entry["hard_left"], entry["climb"]) + 5.0, entry
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    d = monitor.step(0.0, _snapshot(_aircraft(**start)), (0.0, 0.0, 22.0), boxes)
+    assert d.event is not None and d.event.kind == "emergency"
+    assert entry[d.manoeuvre] >= entry[latest] - 1.0, (d.manoeuvre, entry)
+    assert "enters a known box in" in d.event.reason
+
+
 def test_monitor_off_passes_the_nominal_reference_into_the_wall():
     wall = _wall(-100.0)
     ac = _aircraft()
