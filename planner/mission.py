@@ -38,7 +38,7 @@ from bridge.params import Params
 from bridge.scan import Scan
 from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
-from planner.guidance import approach_reference, reference, start_line_distance
+from planner.guidance import approach_reference, glide_limited_vrate, reference, start_line_distance
 from planner.local_map import LocalMap, MapParams
 from planner.obstacles import Box
 from planner.panel_cache import PanelMatrixCache
@@ -100,6 +100,11 @@ class MissionParams(Params, frozen=True):
     climb_aware: bool = False  # boxes the aircraft cannot climb over in the distance left go to the field taller
     climb_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0  # over a box's top, for `climb_aware`
     blend_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.0  # old → new field's reference after a re-solve
+    glide_fraction: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.8
+    """above the cone that reaches the goal at this fraction of the steepest descent (vrate limit / airspeed),
+    descend (`planner.guidance.glide_limited_vrate`), never lower than ``climb_margin_m`` over a known box
+    within ``glide_clear_radius_m``; 0 = the field's vertical rate alone"""
+    glide_clear_radius_m: Annotated[float, msgspec.Meta(ge=0.0)] = 200.0
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
@@ -225,6 +230,7 @@ class AvoidancePlanner:
             u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
         u = self._blended(t, probe, u)
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
+        vrate = self._glide(x, vrate, boxes)
         return self._monitored(t, heading, vrate, u, boxes, aircraft, self.field_valid or not boxes)
 
     def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],
@@ -235,6 +241,18 @@ class AvoidancePlanner:
         d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes, nominal_valid=nominal_valid)
         return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
                         d.manoeuvre, d.event)
+
+    def _glide(self, x: FloatArray, vrate: float, boxes: Sequence[Box]) -> float:
+        """``mission.glide_fraction``: descend onto the cone that reaches the goal,
+        not below the known boxes near the aircraft (see `glide_limited_vrate`)."""
+        fraction = self.mission.glide_fraction
+        if fraction <= 0.0:
+            return vrate
+        radius = self.mission.glide_clear_radius_m
+        tops = [b.height for b in boxes if _horizontal_distance(b, x) <= radius]
+        floor = max(tops) + self.field_params.wingspan + self.mission.climb_margin_m if tops else -math.inf
+        gradient = fraction * self.vrate_limit_mps / max(self.airspeed_mps, 1.0)
+        return glide_limited_vrate(x, self.goal, vrate, gradient, floor, self.vrate_limit_mps)
 
     def approaching(self, position: Sequence[float] | FloatArray) -> bool:
         """Whether ``position`` is still before the start line (see ``start``); once

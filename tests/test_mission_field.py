@@ -192,3 +192,67 @@ def test_an_aircraft_behind_the_start_line_is_flown_onto_the_start_track_and_the
     print("crossed the start line at", crossed.round(1))
     assert abs(crossed[0]) < 15.0 and abs(crossed[2] - 180.0) < 5.0, crossed
     assert not planner.approaching(x + np.array([0.0, 500.0, 0.0]))  # once past, never again
+
+
+def _fly_kinematic(planner: AvoidancePlanner, x, heading_rad: float, seconds: float):
+    """A kinematic aircraft (22 m/s, turn rate within 12°/s, vertical rate lagging 1.5 s, within 3.3 m/s)
+    flying the planner's guidance at 10 Hz until the mission completes; returns (time, track)."""
+    import math
+
+    x, psi, vz, dt = np.asarray(x, dtype=float), heading_rad, 0.0, 0.1
+    track = [x.copy()]
+    for k in range(round(seconds / dt)):
+        g = planner.guidance(k * dt, x)
+        if g.complete:
+            return k * dt, np.array(track)
+        err = (g.heading_rad - psi + math.pi) % (2 * math.pi) - math.pi
+        psi += max(-math.radians(12.0) * dt, min(math.radians(12.0) * dt, err))
+        vz += (max(-3.3, min(3.3, g.vrate_mps)) - vz) * dt / 1.5
+        x = x + dt * np.array([22.0 * math.sin(psi), 22.0 * math.cos(psi), vz])
+        track.append(x.copy())
+    return math.inf, np.array(track)
+
+
+def test_an_aircraft_far_above_its_goal_descends_on_the_glide_cone_and_reaches_it_in_one_pass():
+    """The leg began level at 180 m, with a box known far aside; an escape then climbed the aircraft to
+    550 m, 3.7 km from the goal at 150 m (the steepest descent, 3.3 m/s at 22 m/s, needs 2.7 km). With
+    the glide it arrives in about the
+    straight-line time; the field alone (its uniform flow still along the level leg) pulls down only near
+    the sink, so the aircraft passes over the goal high (here it has not reached it after 600 s). The
+    descent stays within the limit."""
+    goal = [0.0, -4000.0, 150.0]
+    x = np.array([0.0, -300.0, 550.0])
+    straight_s = np.linalg.norm(np.subtract(goal, x)) / 22.0
+    times = {}
+    for fraction in (0.8, 0.0):
+        planner = AvoidancePlanner([goal], mission=MissionParams(glide_fraction=fraction))
+        side_box = [Box((600.0, -2000.0), (60.0, 60.0), 100.0)]  # known all along, far aside: the leg stays
+        planner.map.boxes = lambda b=side_box: list(b)  # the map's output, as a range finder would have given it
+        planner.guidance(0.0, np.array([0.0, 0.0, 180.0]))  # the leg starts here
+        times[fraction], track = _fly_kinematic(planner, x, np.pi, 600.0)
+        if fraction:
+            gradient = -np.diff(track[:, 2]) / np.linalg.norm(np.diff(track[:, :2], axis=0), axis=1)
+            assert gradient.max() <= 3.3 / 22.0 + 1e-9
+    print(f"straight {straight_s:.0f} s, with glide {times[0.8]:.0f} s, field alone {times[0.0]:.0f} s")
+    assert times[0.8] < 1.1 * straight_s
+    assert times[0.0] > times[0.8] + 30.0
+
+
+def test_the_glide_never_descends_towards_a_known_box_below():
+    """Above the cone but over a known 500 m box: the glide keeps the field's vertical rate until the
+    aircraft is clear of the box's top by the climb margin, and descends no faster than that height allows."""
+    from planner.guidance import glide_limited_vrate
+
+    box = Box((0.0, -1000.0), (400.0, 400.0), 500.0)
+    planner = AvoidancePlanner([[0.0, -3000.0, 150.0]])
+    planner.refresh(np.array([0.0, -1000.0, 560.0]))
+    floor = 500.0 + planner.field_params.wingspan + planner.mission.climb_margin_m
+    assert planner._glide(np.array([0.0, -1000.0, floor - 1.0]), 0.0, [box]) == 0.0
+    just_above = planner._glide(np.array([0.0, -1000.0, floor + 5.0]), 0.0, [box])
+    assert just_above == pytest.approx(-5.0 / 10.0)
+    assert planner._glide(np.array([0.0, -1000.0, 900.0]), 0.0, [box]) == pytest.approx(-3.3)
+    far = planner._glide(np.array([0.0, -1000.0, floor - 1.0]), 0.0, [Box((0.0, 2000.0), (40.0, 40.0), 800.0)])
+    assert far < 0.0  # a box beyond glide_clear_radius_m does not hold it up
+    # below the cone, or climbing anyway: the field's rate as it is
+    assert glide_limited_vrate([0.0, 0.0, 200.0], [0.0, -3000.0, 150.0], 1.2, 0.12, -np.inf) == 1.2
+    assert glide_limited_vrate([0.0, 0.0, 900.0], [0.0, -100.0, 150.0], -3.3, 0.12, -np.inf) == -3.3
