@@ -244,12 +244,18 @@ class AvoidancePlanner:
 
     def _glide(self, x: FloatArray, vrate: float, boxes: Sequence[Box]) -> float:
         """``mission.glide_fraction``: descend onto the cone that reaches the goal,
-        not below the known boxes near the aircraft (see `glide_limited_vrate`)."""
+        not below the known boxes near the aircraft that it may be flying over
+        (see `glide_limited_vrate`). A box taller than the aircraft is a wall
+        beside it, for the field and the monitor, not a floor (counted, one 200 m
+        aside kept aircraft 200 m above the goal from descending at all) --
+        except while the field asks for a climb: then it may be the wall the
+        field is climbing over (paper set 2's cross wall, never climbed over
+        when the glide pulled down in the U before it)."""
         fraction = self.mission.glide_fraction
         if fraction <= 0.0:
             return vrate
         radius = self.mission.glide_clear_radius_m
-        tops = [b.height for b in boxes if _horizontal_distance(b, x) <= radius]
+        tops = [b.height for b in boxes if (vrate > 0.0 or b.height < x[2]) and _horizontal_distance(b, x) <= radius]
         floor = max(tops) + self.field_params.wingspan + self.mission.climb_margin_m if tops else -math.inf
         gradient = fraction * self.vrate_limit_mps / max(self.airspeed_mps, 1.0)
         return glide_limited_vrate(x, self.goal, vrate, gradient, floor, self.vrate_limit_mps)

@@ -558,9 +558,9 @@ class SafetyMonitor:
         mins = np.minimum.reduceat(d, starts) if len(d) else np.zeros(0)
         sample_s = self.params.sample_s
         prefix_s = self.params.nominal_horizon_s if n0 else 0.0
-        if prefix_clear <= 0.0:  # the prefix itself enters a box: every escape after it does, as early
-            first = int(np.argmax(d0 <= 0.0)) if n0 else -1
-            prefix_score = (first + 1) * min(sample_s, prefix_s or sample_s) - ENTRY_SCORE_S
+        if prefix_clear <= 0.0:  # the prefix (or the aircraft now) is in a box: every escape enters as early
+            entry_s = (int(np.argmax(d0 <= 0.0)) + 1) * min(sample_s, prefix_s) if n0 else 0.0
+            prefix_score = entry_s - ENTRY_SCORE_S
         out: dict[str, float] = {}
         for name, c, start, size in zip(names, mins.tolist(), starts.tolist(), sizes, strict=True):
             if prefix_clear <= 0.0:

@@ -240,7 +240,8 @@ def test_an_aircraft_far_above_its_goal_descends_on_the_glide_cone_and_reaches_i
 
 def test_the_glide_never_descends_towards_a_known_box_below():
     """Above the cone but over a known 500 m box: the glide keeps the field's vertical rate until the
-    aircraft is clear of the box's top by the climb margin, and descends no faster than that height allows."""
+    aircraft is clear of the box's top by the climb margin, and descends no faster than that height allows.
+    A box taller than the aircraft beside it is no floor, unless the field asks for a climb."""
     from planner.guidance import glide_limited_vrate
 
     box = Box((0.0, -1000.0), (400.0, 400.0), 500.0)
@@ -253,6 +254,9 @@ def test_the_glide_never_descends_towards_a_known_box_below():
     assert planner._glide(np.array([0.0, -1000.0, 900.0]), 0.0, [box]) == pytest.approx(-3.3)
     far = planner._glide(np.array([0.0, -1000.0, floor - 1.0]), 0.0, [Box((0.0, 2000.0), (40.0, 40.0), 800.0)])
     assert far < 0.0  # a box beyond glide_clear_radius_m does not hold it up
+    wall_aside = [Box((150.0, -1000.0), (40.0, 400.0), 800.0)]  # 130 m aside and taller than the aircraft
+    assert planner._glide(np.array([0.0, -1000.0, 600.0]), 0.0, wall_aside) < 0.0  # a wall, not a floor
+    assert planner._glide(np.array([0.0, -1000.0, 600.0]), 2.0, wall_aside) == 2.0  # unless the field climbs
     # below the cone, or climbing anyway: the field's rate as it is
     assert glide_limited_vrate([0.0, 0.0, 200.0], [0.0, -3000.0, 150.0], 1.2, 0.12, -np.inf) == 1.2
     assert glide_limited_vrate([0.0, 0.0, 900.0], [0.0, -100.0, 150.0], -3.3, 0.12, -np.inf) == -3.3
