@@ -105,6 +105,9 @@ class MissionParams(Params, frozen=True):
     descend (`planner.guidance.glide_limited_vrate`), never lower than ``climb_margin_m`` over a known box
     within ``glide_clear_radius_m``; 0 = the field's vertical rate alone"""
     glide_clear_radius_m: Annotated[float, msgspec.Meta(ge=0.0)] = 200.0
+    glide_until_m: Annotated[float, msgspec.Meta(ge=0.0)] = 300.0
+    """the glide stops this far (horizontally) from the goal: the sink's own pull brings the aircraft in
+    (gliding to the end, ArduPlane SITL passed beside paper-1's goal and circled it for 2,000 s)"""
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
@@ -252,7 +255,8 @@ class AvoidancePlanner:
         field is climbing over (paper set 2's cross wall, never climbed over
         when the glide pulled down in the U before it)."""
         fraction = self.mission.glide_fraction
-        if fraction <= 0.0:
+        goal = self.goal
+        if fraction <= 0.0 or math.hypot(x[0] - goal[0], x[1] - goal[1]) < self.mission.glide_until_m:
             return vrate
         radius = self.mission.glide_clear_radius_m
         tops = [b.height for b in boxes if (vrate > 0.0 or b.height < x[2]) and _horizontal_distance(b, x) <= radius]
