@@ -50,21 +50,31 @@ GLIDE_TAU_S = 10.0
 """How fast a height above the glide cone is flown off (33 m above asks the 3.3 m/s limit)."""
 
 
+def glide_excess_m(position: Sequence[float] | NDArray[np.float64], goal: Sequence[float], gradient: float,
+                   until_m: float = 0.0) -> float:
+    """Height of ``position`` above the glide cone that reaches ``goal`` (height
+    above the goal at most ``gradient`` times the horizontal distance to it);
+    0 below the cone and within ``until_m`` of the goal horizontally."""
+    distance = math.hypot(float(position[0]) - float(goal[0]), float(position[1]) - float(goal[1]))
+    if distance < until_m:
+        return 0.0
+    return max(float(position[2]) - float(goal[2]) - gradient * distance, 0.0)
+
+
 def glide_limited_vrate(position: Sequence[float] | NDArray[np.float64], goal: Sequence[float], vrate_mps: float,
-                        gradient: float, floor_m: float, vrate_limit_mps: float = 3.3) -> float:
+                        gradient: float, floor_m: float, vrate_limit_mps: float = 3.3, until_m: float = 0.0) -> float:
     """The field's vertical rate, made to descend where the aircraft is above the
-    glide cone that reaches the goal: height above the goal at most ``gradient``
-    times the horizontal distance to it. Above the cone the rate is at most
-    -(excess / τ) within the limit, and never takes the aircraft below
-    ``floor_m`` faster than (height above the floor) / τ.
+    glide cone that reaches the goal (`glide_excess_m`). Above the cone the rate
+    is at most -(excess / τ) within the limit, and never takes the aircraft below
+    ``floor_m`` faster than (height above the floor) / τ; within ``until_m`` of
+    the goal the field's rate stands (its sink brings the aircraft in).
 
     Why: the field's sink pulls down only near the goal, so an aircraft that
     climbed over tall obstacles (or in an escape) arrives high and spirals
     down at the vertical-rate limit; in `panelnav eval` most timeouts passed
     right over the goal 100-700 m above it."""
-    de, dn = float(position[0]) - float(goal[0]), float(position[1]) - float(goal[1])
+    excess = glide_excess_m(position, goal, gradient, until_m)
     z = float(position[2])
-    excess = z - float(goal[2]) - gradient * math.hypot(de, dn)
     if excess <= 0.0 or z <= floor_m:
         return vrate_mps
     descend = min(vrate_limit_mps, excess / GLIDE_TAU_S, (z - floor_m) / GLIDE_TAU_S)

@@ -38,7 +38,7 @@ from bridge.params import Params
 from bridge.scan import Scan
 from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
-from planner.guidance import approach_reference, glide_limited_vrate, reference, start_line_distance
+from planner.guidance import approach_reference, glide_excess_m, glide_limited_vrate, reference, start_line_distance
 from planner.local_map import LocalMap, MapParams
 from planner.obstacles import Box
 from planner.panel_cache import PanelMatrixCache
@@ -105,6 +105,8 @@ class MissionParams(Params, frozen=True):
     descend (`planner.guidance.glide_limited_vrate`), never lower than ``climb_margin_m`` over a known box
     within ``glide_clear_radius_m``; 0 = the field's vertical rate alone"""
     glide_clear_radius_m: Annotated[float, msgspec.Meta(ge=0.0)] = 200.0
+    """known boxes this near (horizontally) set the glide's floor: those lower than the aircraft, and all of
+    them while the field asks for a climb"""
     glide_until_m: Annotated[float, msgspec.Meta(ge=0.0)] = 300.0
     """the glide stops this far (horizontally) from the goal: the sink's own pull brings the aircraft in
     (gliding to the end, ArduPlane SITL passed beside paper-1's goal and circled it for 2,000 s)"""
@@ -254,15 +256,14 @@ class AvoidancePlanner:
         except while the field asks for a climb: then it may be the wall the
         field is climbing over (paper set 2's cross wall, never climbed over
         when the glide pulled down in the U before it)."""
-        fraction = self.mission.glide_fraction
-        goal = self.goal
-        if fraction <= 0.0 or math.hypot(x[0] - goal[0], x[1] - goal[1]) < self.mission.glide_until_m:
-            return vrate
+        fraction, until = self.mission.glide_fraction, self.mission.glide_until_m
+        gradient = fraction * self.vrate_limit_mps / max(self.airspeed_mps, 1.0)
+        if fraction <= 0.0 or glide_excess_m(x, self.goal, gradient, until) <= 0.0:
+            return vrate  # below the cone (most steps): no box distances on the guidance path
         radius = self.mission.glide_clear_radius_m
         tops = [b.height for b in boxes if (vrate > 0.0 or b.height < x[2]) and _horizontal_distance(b, x) <= radius]
         floor = max(tops) + self.field_params.wingspan + self.mission.climb_margin_m if tops else -math.inf
-        gradient = fraction * self.vrate_limit_mps / max(self.airspeed_mps, 1.0)
-        return glide_limited_vrate(x, self.goal, vrate, gradient, floor, self.vrate_limit_mps)
+        return glide_limited_vrate(x, self.goal, vrate, gradient, floor, self.vrate_limit_mps, until)
 
     def approaching(self, position: Sequence[float] | FloatArray) -> bool:
         """Whether ``position`` is still before the start line (see ``start``); once

@@ -554,18 +554,16 @@ class SafetyMonitor:
             d0, d = both[:n0], both[n0:]
         prefix_clear = float(d0.min()) if n0 else float(self._arrays.clearance(
             np.asarray(snap.position_m, dtype=float)[None])[0])
-        starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
-        mins = np.minimum.reduceat(d, starts) if len(d) else np.zeros(0)
         sample_s = self.params.sample_s
         prefix_s = self.params.nominal_horizon_s if n0 else 0.0
         if prefix_clear <= 0.0:  # the prefix (or the aircraft now) is in a box: every escape enters as early
             entry_s = (int(np.argmax(d0 <= 0.0)) + 1) * min(sample_s, prefix_s) if n0 else 0.0
-            prefix_score = entry_s - ENTRY_SCORE_S
+            return prefix_clear, dict.fromkeys(names, entry_s - ENTRY_SCORE_S)
+        starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
+        mins = np.minimum.reduceat(d, starts) if len(d) else np.zeros(0)
         out: dict[str, float] = {}
         for name, c, start, size in zip(names, mins.tolist(), starts.tolist(), sizes, strict=True):
-            if prefix_clear <= 0.0:
-                score = prefix_score
-            elif c <= 0.0:
+            if c <= 0.0:
                 first = int(np.argmax(d[start:start + size] <= 0.0))
                 score = prefix_s + (first + 1) * sample_s - ENTRY_SCORE_S
             else:
