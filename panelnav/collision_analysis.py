@@ -25,8 +25,9 @@ import shapely.affinity
 import shapely.geometry
 from shapely.ops import unary_union
 
+from panelnav.scenario import safety_model
 from planner import Box
-from planner.safety import BoxArrays
+from planner.safety import BoxArrays, escape_airspeed_mps
 from sim_vehicle.aircraft import Aircraft, AircraftParams, AircraftState
 from sim_vehicle.simulation import Clearance
 
@@ -41,9 +42,11 @@ def footprint(center: Any, size: Any, yaw_deg: float) -> shapely.geometry.Polygo
 
 
 def fly_escape(ap: AircraftParams, state: AircraftState, name: str, wind: np.ndarray, boxes: list[Box],
-               horizon_s: float = HORIZON_S, climb_side: float = -1.0) -> float:
+               horizon_s: float = HORIZON_S, climb_side: float = -1.0, airspeed_mps: float | None = None) -> float:
     """Fly one escape in the simulator's aircraft model (commands at 10 Hz, as the
-    monitor sends them); returns the minimum clearance to ``boxes`` (0 = hit)."""
+    monitor sends them, at ``airspeed_mps``: the monitor's escape airspeed; None:
+    cruise); returns the minimum clearance to ``boxes`` (0 = hit)."""
+    speed = ap.cruise_airspeed_mps if airspeed_mps is None else airspeed_mps
     s = AircraftState(state.t, state.position.copy(), state.heading_rad, state.airspeed_mps, state.vrate_mps,
                       state.bank_rad)
     aircraft = Aircraft(ap, s)
@@ -59,7 +62,7 @@ def fly_escape(ap: AircraftParams, state: AircraftState, name: str, wind: np.nda
                 turn = climb_side if name == "climb" else (-1.0 if name.endswith("left") else 1.0)
                 heading = (s.heading_rad + turn * 0.5 * math.pi) % (2 * math.pi)
                 vrate = ap.vrate_limit_mps if name.startswith("climb") else 0.0
-        aircraft.step(0.02, heading, vrate, ap.cruise_airspeed_mps, wind)
+        aircraft.step(0.02, heading, vrate, speed, wind)
         track.append(s.position)
     return float(BoxArrays(boxes).clearance(np.array(track)).min())
 
@@ -101,10 +104,12 @@ def analyse_collision(result: Any) -> dict[str, Any]:
     state = AircraftState(float(col["t_s"][j]), position, math.radians(col["heading_deg"][j]),
                           float(col["airspeed_mps"][j]), float(col["vrate_mps"][j]), math.radians(col["bank_deg"][j]))
     wind = np.array(sc.wind.mean_mps, dtype=float)
+    safety = sc.mission.safety
+    speed = escape_airspeed_mps(safety, safety.model or safety_model(ap))
     clear = []
     for name, side in (("hard_left", 0.0), ("hard_right", 0.0), ("climb_left", 0.0), ("climb_right", 0.0),
                        ("climb", -1.0), ("climb", 1.0)):
-        if fly_escape(ap, state, name, wind, true, climb_side=side) > 0.0:
+        if fly_escape(ap, state, name, wind, true, climb_side=side, airspeed_mps=speed) > 0.0:
             clear.append(name if name != "climb" else f"climb then {'left' if side < 0 else 'right'}")
     return out | {"avoidable": bool(clear), "detected_t_s": round(float(detected_t), 2),
                   "known_for_s": round(float(t_contact - detected_t), 2), "escapes_clear": clear}

@@ -185,4 +185,6 @@ def safety_model(ap: AircraftParams) -> FixedWingModel:
     return FixedWingModel(wingspan_m=ap.wingspan_m, max_bank_deg=ap.max_bank_deg,
                           max_roll_rate_dps=ap.max_roll_rate_dps, bank_time_constant_s=ap.bank_time_constant_s,
                           heading_gain_per_s=ap.heading_gain_per_s, vrate_limit_mps=ap.vrate_limit_mps,
-                          vrate_time_constant_s=ap.vrate_time_constant_s)
+                          vrate_time_constant_s=ap.vrate_time_constant_s, stall_speed_mps=ap.stall_speed_mps,
+                          min_airspeed_mps=ap.min_airspeed_mps,
+                          airspeed_time_constant_s=ap.airspeed_time_constant_s)

@@ -1,10 +1,11 @@
 """Compiled escape prediction for the safety monitor (`planner.safety.Predictor`).
 
-The monitor predicts the nominal prefix and five escapes at every guidance
-step; in Python that was a per-sample loop (the lateral autopilot at 10 Hz)
-plus a dozen small numpy calls per trajectory, the largest share of a flight's
-wall time. This kernel is the same arithmetic in the same order, so it gives
-the same trajectories to round-off (the Python path, `Predictor(...,
+The monitor predicts the nominal prefix (at the airspeed flown now) and five
+escapes (slowing to the escape airspeed) at every guidance step; in Python
+that was a per-sample loop (the lateral autopilot at 10 Hz) plus a dozen
+small numpy calls per trajectory, the largest share of a flight's wall time.
+This kernel is the same arithmetic in the same order, so it gives the same
+trajectories to round-off (the Python path, `Predictor(...,
 compiled=False)`, stays the reference the tests compare with).
 
 Output layout: ``prefix`` (M, 3); ``points`` (N, 3), the trajectories one
@@ -25,21 +26,23 @@ CODES = ("hard_left", "climb_left", "hard_right", "climb_right", "climb")
 
 
 @nb.njit(cache=True, nogil=True)
-def _track(bmax, rmax, tau, gain, tol, v, vh, has_target, target, turn, n, every, dt, t0, settle,
-           x, y, heading, bank, out_t, out_x, out_y, m):
+def _track(bmax, rmax, tau, heading_gain, tol, v, v_target, speed_keep, tol_v, wv, has_target, target, turn, n,
+           every, dt, t0, settle, x, y, heading, bank, out_t, out_x, out_y, m):
     """`planner.safety.track_heading`'s loop, writing samples from index ``m``;
-    returns (t, x, y, heading, bank, samples written so far)."""
+    returns (t, x, y, heading, bank, airspeed, samples written so far)."""
     t = t0
     for k in range(1, n + 1):
+        v += (v_target - v) * (1.0 - speed_keep)
         if has_target:
             err = (target - heading + math.pi) % TWO_PI - math.pi
-            cmd = max(-bmax, min(bmax, math.atan(gain * err)))
+            cmd = max(-bmax, min(bmax, math.atan(heading_gain * v / G * err)))
         else:
             cmd = turn * bmax
             err = 0.0
         rate = max(-rmax, min(rmax, (cmd - bank) / tau))
         bank += rate * dt
         heading = (heading + G * math.tan(bank) / v * dt) % TWO_PI
+        vh = math.sqrt(max(v * v - wv * wv, 0.0))
         x += vh * math.sin(heading) * dt
         y += vh * math.cos(heading) * dt
         t += dt
@@ -48,9 +51,9 @@ def _track(bmax, rmax, tau, gain, tol, v, vh, has_target, target, turn, n, every
             out_x[m] = x
             out_y[m] = y
             m += 1
-            if settle and abs(cmd - bank) < tol and abs(err) < tol:
+            if settle and abs(cmd - bank) < tol and abs(err) < tol and abs(v - v_target) < tol_v:
                 break
-    return t, x, y, heading, bank, m
+    return t, x, y, heading, bank, v, m
 
 
 @nb.njit(cache=True, nogil=True)
@@ -75,10 +78,10 @@ def _settled(tan_bmax, v, vh, turn, x, y, heading, t0, sample_s, out_t, out_x, o
 def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h, dt,
                    v, heading0, bank0, z_start, w_start, origin_e, origin_n, wind_e, wind_n,
                    has_nominal, nom_heading, nom_vrate, n_prefix, every_prefix,
-                   sample_s, n_roll, every, with_hard_left, with_hard_right, with_climb, straight, n_straight):
+                   sample_s, n_roll, every, with_hard_left, with_hard_right, with_climb, straight, n_straight,
+                   v_escape, speed_keep, tol_v):
     """The whole `Predictor.predict`; see the module docstring for the output."""
-    gain = heading_gain * v / G
-    # -- nominal prefix
+    # -- nominal prefix (at the airspeed flown now)
     pmax = n_prefix // every_prefix + 1 if has_nominal else 0
     pt = np.empty(pmax)
     px = np.empty(pmax)
@@ -89,9 +92,9 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
     vrate = 0.0
     if has_nominal:
         vrate = max(-vl, min(vl, nom_vrate))
-        vh = math.sqrt(max(v * v - vrate * vrate, 0.0))
-        t0, lx, ly, lh, lb, mp = _track(bmax, rmax, tau_bank, gain, tol, v, vh, True, nom_heading, 0.0, n_prefix,
-                                        every_prefix, dt, 0.0, False, lx, ly, lh, lb, pt, px, py, 0)
+        t0, lx, ly, lh, lb, _v, mp = _track(bmax, rmax, tau_bank, heading_gain, tol, v, v, 1.0, tol_v, vrate, True,
+                                            nom_heading, 0.0, n_prefix, every_prefix, dt, 0.0, False, lx, ly, lh, lb,
+                                            pt, px, py, 0)
     prefix = np.empty((mp, 3))
     for i in range(mp):
         decay = math.exp(-pt[i] / tau_h)
@@ -106,7 +109,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
         z0, w0 = z_last, w_last
     # -- trajectories, buffered: at most 6
     roll_max = n_roll // every + 1
-    circle_max = math.ceil(TWO_PI / abs(G * tan_bmax / v) / sample_s) + 1
+    circle_max = math.ceil(TWO_PI / abs(G * tan_bmax / max(v, v_escape)) / sample_s) + 1
     straight_max = n_straight // every + math.ceil(straight / sample_s) + 2
     cap = 6 * (straight_max + roll_max + circle_max)
     tt = np.empty(cap)
@@ -117,46 +120,37 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
     codes = np.zeros(6, dtype=np.int64)
     k_traj = 0
     m = 0
-    vh_level = v
-    vh_climb = math.sqrt(max(v * v - vl * vl, 0.0))
-    scale = vh_climb / vh_level
     for side in range(2):
         turn = -1.0 if side == 0 else 1.0
         if (side == 0 and not with_hard_left) or (side == 1 and not with_hard_right):
             continue
-        start = m
-        t1, sx, sy, sh, sb, m = _track(bmax, rmax, tau_bank, gain, tol, v, vh_level, False, 0.0, turn, n_roll, every,
-                                       dt, t0, True, lx, ly, lh, lb, tt, xx, yy, m)
-        m = _settled(tan_bmax, v, vh_level, turn, sx, sy, sh, t1, sample_s, tt, xx, yy, m)
-        count = m - start
-        # the climbing turn: the same heading history, scaled
-        for i in range(count):
-            tt[m + i] = tt[start + i]
-            xx[m + i] = lx + scale * (xx[start + i] - lx)
-            yy[m + i] = ly + scale * (yy[start + i] - ly)
-        # the hard turn: lat + (x - lat), as the Python path writes it
-        for i in range(start, m):
-            xx[i] = lx + (xx[i] - lx)
-            yy[i] = ly + (yy[i] - ly)
-        codes[k_traj], sizes[k_traj], target[k_traj] = 2 * side, count, 0.0
-        codes[k_traj + 1], sizes[k_traj + 1], target[k_traj + 1] = 2 * side + 1, count, vl
-        k_traj += 2
-        m += count
+        for climbing in range(2):  # the hard turn, then the climbing turn
+            wv = vl if climbing else 0.0
+            start = m
+            t1, sx, sy, sh, sb, sv, m = _track(bmax, rmax, tau_bank, heading_gain, tol, v, v_escape, speed_keep, tol_v,
+                                               wv, False, 0.0, turn, n_roll, every, dt, t0, True, lx, ly, lh, lb,
+                                               tt, xx, yy, m)
+            m = _settled(tan_bmax, sv, math.sqrt(max(sv * sv - wv * wv, 0.0)), turn, sx, sy, sh, t1, sample_s,
+                         tt, xx, yy, m)
+            codes[k_traj], sizes[k_traj], target[k_traj] = 2 * side + climbing, m - start, wv
+            k_traj += 1
     if with_climb:
         st = np.empty(straight_max)
         sxs = np.empty(straight_max)
         sys_ = np.empty(straight_max)
         ms = 0
-        sx, sy, sh, sb = lx, ly, lh, lb
+        sx, sy, sh, sb, sv = lx, ly, lh, lb, v
         t1 = t0
         if straight > 0.0:
-            t1, sx, sy, sh, sb, ms = _track(bmax, rmax, tau_bank, gain, tol, v, vh_climb, True, lh, 0.0, n_straight,
-                                            every, dt, t0, True, sx, sy, sh, sb, st, sxs, sys_, 0)
+            t1, sx, sy, sh, sb, sv, ms = _track(bmax, rmax, tau_bank, heading_gain, tol, v, v_escape, speed_keep,
+                                                tol_v, vl, True, lh, 0.0, n_straight, every, dt, t0, True,
+                                                sx, sy, sh, sb, st, sxs, sys_, 0)
             rest = t0 + straight - t1
-            if rest > 1e-9:
+            if rest > 1e-9:  # settled: straight on at the escape's airspeed
                 nk = math.ceil(rest / sample_s - 1e-9)
-                ve = vh_climb * math.sin(sh)
-                vn = vh_climb * math.cos(sh)
+                vh = math.sqrt(max(sv * sv - vl * vl, 0.0))
+                ve = vh * math.sin(sh)
+                vn = vh * math.cos(sh)
                 for i in range(1, nk + 1):
                     k = float(i) * sample_s
                     st[ms] = t1 + k
@@ -171,9 +165,11 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
             for i in range(ms):
                 tt[m], xx[m], yy[m] = st[i], sxs[i], sys_[i]
                 m += 1
-            t2, x2, y2, h2, _b2, m = _track(bmax, rmax, tau_bank, gain, tol, v, vh_climb, False, 0.0, turn, n_roll,
-                                           every, dt, t1, True, sx, sy, sh, sb, tt, xx, yy, m)
-            m = _settled(tan_bmax, v, vh_climb, turn, x2, y2, h2, t2, sample_s, tt, xx, yy, m)
+            t2, x2, y2, h2, _b2, v2, m = _track(bmax, rmax, tau_bank, heading_gain, tol, sv, v_escape, speed_keep,
+                                                tol_v, vl, False, 0.0, turn, n_roll, every, dt, t1, True,
+                                                sx, sy, sh, sb, tt, xx, yy, m)
+            m = _settled(tan_bmax, v2, math.sqrt(max(v2 * v2 - vl * vl, 0.0)), turn, x2, y2, h2, t2, sample_s,
+                         tt, xx, yy, m)
             codes[k_traj], sizes[k_traj], target[k_traj] = 4, m - start, vl
             k_traj += 1
     points = np.empty((m, 3))

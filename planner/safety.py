@@ -10,17 +10,22 @@ a fixed-wing aircraft; Gurriet et al.: backup control barrier functions):
    the same laws as `sim_vehicle.aircraft`): bank tracks its command with a
    first-order lag (τ_φ) and a roll-rate limit, the heading hold commands
    φ = atan(k_ψ Δψ V / g) within ±φ_max, the turn rate is g tan φ / V at the
-   current airspeed, the vertical rate follows its command with a lag τ_h
-   and saturates at ±ḣ_max (3.3 m/s), and the estimated wind drifts
-   everything.
+   airspeed, which follows its command with the autopilot's lag τ_V, the
+   vertical rate follows its command with a lag τ_h and saturates at ±ḣ_max
+   (3.3 m/s), and the estimated wind drifts everything.
 2. The escape manoeuvres (`ESCAPES`): ``hard_left`` and ``hard_right`` (level,
    maximum bank), ``climb_left`` and ``climb_right`` (maximum bank, maximum
    climb), and ``climb`` (maximum climb on the current heading for
-   ``climb_straight_s``, then a climbing hard turn to the clearer side). Each
-   is predicted through one full circle at maximum bank after the roll-in: a
-   hard-turn circle is a loiter circle, and a clear one is the terminal set
-   (the boxes stand on the ground, so climbing never makes a circle less
-   clear).
+   ``climb_straight_s``, then a climbing hard turn to the clearer side). All
+   fly at the slowest safe airspeed (`escape_airspeed_mps`: 1.2 × the stall
+   speed at maximum bank), as a pilot slows for a canyon turn: the circle's
+   radius goes with V² (50 m at 16.8 m/s against 85 m at 22 m/s) and the
+   climb gradient with 1/V. Each is predicted through the roll-in and the
+   slow-down, then one full circle at maximum bank: a hard-turn circle is a
+   loiter circle, and a clear one is the terminal set (the boxes stand on
+   the ground, so climbing never makes a circle less clear). Escaping at
+   cruise speed left 5 collisions in `panelnav eval` seeds 0-999; re-flown
+   with the slow escapes, none of the 5 collides.
 3. At every guidance step the nominal reference is accepted only if, after
    following it for ``nominal_horizon_s``, at least one escape keeps at least
    ``margin_m`` from every known box expanded by the wingspan, all the way
@@ -81,6 +86,28 @@ class FixedWingModel(Params, frozen=True):
     heading_gain_per_s: Positive = 0.5
     vrate_limit_mps: Positive = 3.3
     vrate_time_constant_s: Positive = 1.5
+    stall_speed_mps: Positive = 13.0
+    min_airspeed_mps: Positive = 16.0
+    """the lowest airspeed the autopilot holds (stall + its margin)"""
+    airspeed_time_constant_s: Positive = 3.0
+
+    def slowest_safe_airspeed_mps(self) -> float:
+        """The escapes' airspeed by default: 1.2 × the stall speed in a turn at
+        maximum bank (the load factor raises it by 1/√cos φ), and never below
+        what the autopilot holds. Slower means a tighter circle (r = V²/(g tan φ):
+        49 m at 16.8 m/s against 85 m at 22) and a steeper climb for the same
+        vertical rate."""
+        banked_stall = self.stall_speed_mps / math.sqrt(math.cos(math.radians(self.max_bank_deg)))
+        return max(self.min_airspeed_mps, 1.2 * banked_stall)
+
+
+SPEED_TOLERANCE_MPS = 0.1  # a predicted airspeed this close to its target is settled
+
+
+def escape_airspeed_mps(params: SafetyParams, model: FixedWingModel) -> float:
+    """The airspeed the escapes fly: ``params.escape_airspeed_mps`` or the
+    slowest safe one, never below what the autopilot holds."""
+    return max(model.min_airspeed_mps, params.escape_airspeed_mps or model.slowest_safe_airspeed_mps())
 
 
 class SafetyParams(Params, frozen=True):
@@ -107,6 +134,10 @@ class SafetyParams(Params, frozen=True):
     bridge_m: NonNegative = 20.0
     """each known box is taken this much longer at both ends of its length: the map holds a face seen
     at a distance as pieces with gaps between them, and an escape must not plan through those gaps"""
+    escape_airspeed_mps: Positive | None = None
+    """the airspeed every escape flies; None: the slowest safe one
+    (`FixedWingModel.slowest_safe_airspeed_mps`, 16.8 m/s for the Antex); never
+    below the aircraft's lowest held airspeed"""
     model: FixedWingModel | None = None
     """the aircraft; None: filled from the scenario's aircraft file"""
 
@@ -242,61 +273,61 @@ def shadowed(box: Box, viewer: FloatArray, depth_m: float) -> Box:
 
 @dataclass
 class _Lateral:
-    """Horizontal air-relative state of a prediction."""
+    """Horizontal air-relative state of a prediction, with the airspeed."""
 
     x: float
     y: float
     heading: float
     bank: float
-
-
-def _bank_step(model: FixedWingModel, bank: float, bank_cmd: float, dt: float) -> float:
-    rate = (bank_cmd - bank) / model.bank_time_constant_s
-    rmax = math.radians(model.max_roll_rate_dps)
-    return bank + max(-rmax, min(rmax, rate)) * dt
+    v: float
 
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % TWO_PI - math.pi
 
 
-def track_heading(model: FixedWingModel, s: _Lateral, v: float, vh: float, target: float | None, turn: float,
-                  duration: float, dt: float, out_t: list[float], out_xy: list[tuple[float, float]],
+def track_heading(model: FixedWingModel, s: _Lateral, v_target: float, wv: float, target: float | None,
+                  turn: float, duration: float, dt: float, out_t: list[float], out_xy: list[tuple[float, float]],
                   t0: float, sample_s: float, settle: bool = False) -> float:
     """Integrate the lateral loop for ``duration``: heading hold on ``target`` or,
-    with ``target`` None, a hard turn (``turn`` = -1 left, +1 right). Appends
+    with ``target`` None, a hard turn (``turn`` = -1 left, +1 right), while the
+    airspeed follows ``v_target`` with the autopilot's lag and the vertical rate
+    is ``wv`` (the horizontal speed is what is left of the airspeed). Appends
     samples every ``sample_s`` to ``out_*``; returns the time reached. With
     ``settle`` it stops early, at a sample, once the bank is within 0.5° of its
-    command (and, holding a heading, the heading within 0.5°): the rest is a
-    circle or a straight line, which the callers write in closed form."""
+    command, the airspeed within `SPEED_TOLERANCE_MPS` of its target (and,
+    holding a heading, the heading within 0.5°): the rest is a circle or a
+    straight line, which the callers write in closed form."""
     bmax = math.radians(model.max_bank_deg)
     rmax = math.radians(model.max_roll_rate_dps)
     tau = model.bank_time_constant_s
-    gain = model.heading_gain_per_s * v / G
+    keep = math.exp(-dt / model.airspeed_time_constant_s)
     tol = math.radians(0.5)
     t = t0
     n = max(1, round(duration / dt))
     every = max(1, round(sample_s / dt))
-    x, y, heading, bank = s.x, s.y, s.heading, s.bank
+    x, y, heading, bank, v = s.x, s.y, s.heading, s.bank, s.v
     for k in range(1, n + 1):
+        v += (v_target - v) * (1.0 - keep)
         if target is None:
             cmd = turn * bmax
             err = 0.0
         else:
             err = (target - heading + math.pi) % TWO_PI - math.pi
-            cmd = max(-bmax, min(bmax, math.atan(gain * err)))
+            cmd = max(-bmax, min(bmax, math.atan(model.heading_gain_per_s * v / G * err)))
         rate = max(-rmax, min(rmax, (cmd - bank) / tau))
         bank += rate * dt
         heading = (heading + G * math.tan(bank) / v * dt) % TWO_PI
+        vh = math.sqrt(max(v * v - wv * wv, 0.0))
         x += vh * math.sin(heading) * dt
         y += vh * math.cos(heading) * dt
         t += dt
         if k % every == 0:
             out_t.append(t)
             out_xy.append((x, y))
-            if settle and abs(cmd - bank) < tol and abs(err) < tol:
+            if settle and abs(cmd - bank) < tol and abs(err) < tol and abs(v - v_target) < SPEED_TOLERANCE_MPS:
                 break
-    s.x, s.y, s.heading, s.bank = x, y, heading, bank
+    s.x, s.y, s.heading, s.bank, s.v = x, y, heading, bank, v
     return t
 
 
@@ -345,7 +376,10 @@ class Predictor:
         self._tan_bmax = math.tan(math.radians(model.max_bank_deg))
         self._tol = math.radians(0.5)
         self._every = max(1, round(params.sample_s / self.dt))
-        self._n_roll = max(1, round(3.0 / self.dt))
+        self.escape_airspeed_mps = escape_airspeed_mps(params, model)
+        self._speed_keep = math.exp(-self.dt / model.airspeed_time_constant_s)
+        # the roll-in ends once bank and airspeed have settled: 3 s for the bank, up to 5 τ_V for the airspeed
+        self._n_roll = max(1, round((3.0 + 5.0 * model.airspeed_time_constant_s) / self.dt))
         horizon = params.nominal_horizon_s
         self._n_prefix = max(1, round(horizon / self.dt)) if horizon > 0.0 else 0
         self._every_prefix = max(1, round(min(params.sample_s, horizon) / self.dt)) if horizon > 0.0 else 1
@@ -382,7 +416,7 @@ class Predictor:
             wind_e, wind_n, has_nominal, float(heading), float(vrate), self._n_prefix, self._every_prefix,
             p.sample_s, self._n_roll, self._every, only in (None, "hard_left", "climb_left"),
             only in (None, "hard_right", "climb_right"), only in (None, "climb"), straight,
-            max(1, round(straight / self.dt)))
+            max(1, round(straight / self.dt)), self.escape_airspeed_mps, self._speed_keep, SPEED_TOLERANCE_MPS)
         return prefix, points, sizes, codes
 
     def _predict_python(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
@@ -390,17 +424,17 @@ class Predictor:
         """`predict` in Python: the reference the compiled kernel is tested against."""
         m, p = self.model, self.params
         v = max(snap.airspeed_mps, 1.0)
+        ve = self.escape_airspeed_mps
         vl = m.vrate_limit_mps
         tau = m.vrate_time_constant_s
-        lat = _Lateral(0.0, 0.0, snap.heading_rad, snap.bank_rad)
+        lat = _Lateral(0.0, 0.0, snap.heading_rad, snap.bank_rad, v)
         t0, z0, w0 = 0.0, float(snap.position_m[2]), snap.vrate_mps
         prefix_t: list[float] = []
         prefix_xy: list[tuple[float, float]] = []
         if nominal is not None and p.nominal_horizon_s > 0.0:
             heading, vrate = nominal
             vrate = max(-vl, min(vl, vrate))
-            vh = math.sqrt(max(v * v - vrate * vrate, 0.0))
-            t0 = track_heading(m, lat, v, vh, heading, 0.0, p.nominal_horizon_s, self.dt, prefix_t, prefix_xy, 0.0,
+            t0 = track_heading(m, lat, v, vrate, heading, 0.0, p.nominal_horizon_s, self.dt, prefix_t, prefix_xy, 0.0,
                                min(p.sample_s, p.nominal_horizon_s))
             tp = np.array(prefix_t)
             zp, wp = _vertical(z0, w0, vrate, tau, tp)
@@ -410,48 +444,45 @@ class Predictor:
             prefix = np.zeros((0, 3))
         names: list[str] = []
         trajs: list[tuple[FloatArray, FloatArray, FloatArray, float, float]] = []  # t, x, y, vrate target, t_start
-        vh_level, vh_climb = v, math.sqrt(max(v * v - vl * vl, 0.0))
-        scale = vh_climb / vh_level  # the heading history does not depend on the horizontal speed
-        roll_in = 3.0  # s: at most; any bank reaches ±φ_max in this (60° at 45°/s plus the lag)
+        roll_in = self._n_roll * self.dt  # at most: the bank settles in 3 s, the airspeed in the rest
+
+        def hard_turn(start: _Lateral, wv: float, turn: float, t_start: float, tl: list[float],
+                      xy: list[tuple[float, float]]) -> tuple[FloatArray, FloatArray, FloatArray]:
+            s = _Lateral(start.x, start.y, start.heading, start.bank, start.v)
+            t1 = track_heading(m, s, ve, wv, None, turn, roll_in, self.dt, tl, xy, t_start, p.sample_s, True)
+            ts, xs, ys = _settled_turn(m, s, s.v, math.sqrt(max(s.v * s.v - wv * wv, 0.0)), turn, t1, p.sample_s)
+            return (np.concatenate((tl, ts)), np.concatenate((np.array(xy).reshape(-1, 2)[:, 0], xs)),
+                    np.concatenate((np.array(xy).reshape(-1, 2)[:, 1], ys)))
+
         for name, turn in (("hard_left", -1.0), ("hard_right", 1.0)):
             if only is not None and only not in (name, "climb" + name[4:]):
                 continue
-            s = _Lateral(lat.x, lat.y, lat.heading, lat.bank)
-            tl: list[float] = []
-            xy: list[tuple[float, float]] = []
-            t1 = track_heading(m, s, v, vh_level, None, turn, roll_in, self.dt, tl, xy, t0, p.sample_s, True)
-            ts, xs, ys = _settled_turn(m, s, v, vh_level, turn, t1, p.sample_s)
-            tt = np.concatenate((tl, ts))
-            xx = np.concatenate((np.array(xy)[:, 0], xs)) - lat.x
-            yy = np.concatenate((np.array(xy)[:, 1], ys)) - lat.y
-            names.append(name)
-            trajs.append((tt, lat.x + xx, lat.y + yy, 0.0, t0))
-            names.append("climb" + name[4:])
-            trajs.append((tt, lat.x + scale * xx, lat.y + scale * yy, vl, t0))
+            for escape, wv in ((name, 0.0), ("climb" + name[4:], vl)):
+                tt, xx, yy = hard_turn(lat, wv, turn, t0, [], [])
+                names.append(escape)
+                trajs.append((tt, xx, yy, wv, t0))
         straight = p.climb_straight_s if climb_left_s is None else max(climb_left_s, 0.0)
-        s = _Lateral(lat.x, lat.y, lat.heading, lat.bank)
-        tl, xy = [], []
+        s = _Lateral(lat.x, lat.y, lat.heading, lat.bank, lat.v)
+        tl: list[float] = []
+        xy: list[tuple[float, float]] = []
         t1 = t0
         with_climb = only in (None, "climb")
         if straight > 0.0 and with_climb:
             hold = lat.heading
-            t1 = track_heading(m, s, v, vh_climb, hold, 0.0, straight, self.dt, tl, xy, t0, p.sample_s, True)
+            n_straight = max(1, round(straight / self.dt))
+            t1 = track_heading(m, s, ve, vl, hold, 0.0, n_straight * self.dt, self.dt, tl, xy, t0, p.sample_s, True)
             rest = t0 + straight - t1
-            if rest > 1e-9:  # settled on the heading: straight on for the rest
+            if rest > 1e-9:  # settled: straight on at the escape's airspeed
+                vh = math.sqrt(max(s.v * s.v - vl * vl, 0.0))
                 k = np.arange(1, math.ceil(rest / p.sample_s - 1e-9) + 1) * p.sample_s
                 tl += list(t1 + k)
-                xy += list(zip(s.x + vh_climb * math.sin(s.heading) * k, s.y + vh_climb * math.cos(s.heading) * k,
-                               strict=True))
+                xy += list(zip(s.x + vh * math.sin(s.heading) * k, s.y + vh * math.cos(s.heading) * k, strict=True))
                 s.x, s.y = xy[-1]
                 t1 = tl[-1]
         for turn in (-1.0, 1.0) if with_climb else ():
-            s2 = _Lateral(s.x, s.y, s.heading, s.bank)
-            tl2, xy2 = list(tl), list(xy)
-            t2 = track_heading(m, s2, v, vh_climb, None, turn, roll_in, self.dt, tl2, xy2, t1, p.sample_s, True)
-            ts, xs, ys = _settled_turn(m, s2, v, vh_climb, turn, t2, p.sample_s)
+            tt, xx, yy = hard_turn(s, vl, turn, t1, list(tl), list(xy))
             names.append("climb")
-            trajs.append((np.concatenate((tl2, ts)), np.concatenate((np.array(xy2)[:, 0], xs)),
-                          np.concatenate((np.array(xy2)[:, 1], ys)), vl, t0))
+            trajs.append((tt, xx, yy, vl, t0))
         wind_xy = np.asarray(wind, dtype=float)[:2]
         origin = np.asarray(snap.position_m, dtype=float)
         points = []
@@ -571,15 +602,16 @@ class SafetyMonitor:
             out[name] = max(out.get(name, -math.inf), score)
         return prefix_clear, out
 
-    def _escape_command(self, name: str, snap: Snapshot, t: float, airspeed: float) -> tuple[float, float, float]:
+    def _escape_command(self, name: str, snap: Snapshot, t: float) -> tuple[float, float, float]:
         vl = self.model.vrate_limit_mps
+        slow = self.predictor.escape_airspeed_mps
         if name == "climb" and t - self._escape_start_t < self.params.climb_straight_s:
-            return self._escape_heading, vl, airspeed
+            return self._escape_heading, vl, slow
         if name == "climb":  # the straight part is over: turn to the clearer side, chosen at entry
             name = self._climb_turn
         turn = -1.0 if name.endswith("left") else 1.0
         vrate = vl if name.startswith("climb") else 0.0
-        return (snap.heading_rad + turn * 0.5 * math.pi) % TWO_PI, vrate, airspeed
+        return (snap.heading_rad + turn * 0.5 * math.pi) % TWO_PI, vrate, slow
 
     def _climb_side(self, snap: Snapshot, straight_s: float) -> str:
         """Which way the ``climb`` escape turns after its straight part: the clearer circle."""
@@ -639,7 +671,7 @@ class SafetyMonitor:
         if now[self.manoeuvre] < p.margin_m:
             self.counters.no_clear_escape += 1
         self.counters.escape_steps[self.manoeuvre] = self.counters.escape_steps.get(self.manoeuvre, 0) + 1
-        h, w, a = self._escape_command(self.manoeuvre, snap, t, airspeed)
+        h, w, a = self._escape_command(self.manoeuvre, snap, t)
         return Decision(h, w, a, self.manoeuvre, event, max(now[self.manoeuvre], 0.0))
 
     def _start(self, name: str, t: float, snap: Snapshot) -> None:

@@ -33,15 +33,19 @@ def _snapshot(ac: Aircraft, wind=(0.0, 0.0, 0.0)) -> Snapshot:
                     s.air_velocity() + np.asarray(wind))
 
 
+ESCAPE_SPEED = MODEL.slowest_safe_airspeed_mps()  # the airspeed the escapes fly by default
+
+
 def _fly(ac: Aircraft, command, seconds: float, wind=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Fly the simulator's aircraft under ``command(state) -> (heading, vrate)``
-    re-evaluated at 10 Hz, as the ground station relays; positions at 50 Hz."""
+    """Fly the simulator's aircraft under ``command(state) -> (heading, vrate[, airspeed])``
+    (airspeed 22 m/s when not given) re-evaluated at 10 Hz, as the ground
+    station relays; positions at 50 Hz."""
     track = []
-    heading, vrate = command(ac.state)
+    heading, vrate, airspeed = (*command(ac.state), 22.0)[:3]
     for k in range(round(seconds / 0.02)):
         if k % 5 == 0:
-            heading, vrate = command(ac.state)
-        ac.step(0.02, heading, vrate, 22.0, np.asarray(wind, dtype=float))
+            heading, vrate, airspeed = (*command(ac.state), 22.0)[:3]
+        ac.step(0.02, heading, vrate, airspeed, np.asarray(wind, dtype=float))
         track.append(ac.state.position.copy())
     return np.array(track)
 
@@ -61,26 +65,33 @@ def test_predicted_escape_follows_the_simulated_aircraft_flying_it(name, bank_de
     predicted = pred.points[pred.names.index(name)]
     turn = -1.0 if name.endswith("left") else 1.0
     climb = 3.3 if name.startswith("climb") else 0.0
-    track = _fly(ac, lambda s: ((s.heading_rad + turn * math.pi / 2) % (2 * math.pi), climb), 30.0, wind)
+    track = _fly(ac, lambda s: ((s.heading_rad + turn * math.pi / 2) % (2 * math.pi), climb, ESCAPE_SPEED), 45.0,
+                 wind)
     t_pred = np.arange(1, len(predicted) + 1) * 0.5
     sim = track[np.round(t_pred / 0.02).astype(int) - 1]
     err = np.linalg.norm(sim - predicted, axis=1)
     assert err.max() < 6.0, f"{name}: prediction off by {err.max():.1f} m"
 
 
-def test_hard_turn_circle_has_the_bank_limited_radius():
-    """R = V² / (g tan φ_max): 85 m at 22 m/s and 30°; the circle is closed (a loiter)."""
+@pytest.mark.parametrize("escape_speed", [None, 22.0])
+def test_hard_turn_ends_in_a_closed_circle_of_the_bank_limited_radius_at_the_escape_airspeed(escape_speed):
+    """R = V² / (g tan φ_max) at the airspeed the escape flies: 85 m at 22 m/s
+    and 30°, 50 m at the slowest safe airspeed (the default, 16.8 m/s) once the
+    autopilot has slowed down; the last circle is closed (a loiter)."""
     ac = _aircraft()
-    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    monitor = SafetyMonitor(SafetyParams(model=MODEL, escape_airspeed_mps=escape_speed))
+    speed = escape_speed or 1.2 * AIRCRAFT.stall_speed_mps / math.sqrt(math.cos(math.radians(30.0)))
+    assert monitor.predictor.escape_airspeed_mps == pytest.approx(speed)
     pred = monitor.predictor.predict(_snapshot(ac), np.zeros(3), None)
-    pts = pred.points[pred.names.index("hard_left")][8:, :2]  # after the roll-in
-    radius = 22.0 ** 2 / (G * math.tan(math.radians(30.0)))
+    radius = speed ** 2 / (G * math.tan(math.radians(30.0)))
+    period = 2 * math.pi * speed / (G * math.tan(math.radians(30.0)))
+    pts = pred.points[pred.names.index("hard_left")][-int(period / 0.5):, :2]  # the last circle
     # least-squares circle: x² + y² = 2ax + 2by + c
     a, b, _ = np.linalg.lstsq(np.column_stack((2 * pts, np.ones(len(pts)))), (pts ** 2).sum(axis=1), rcond=None)[0]
     r = np.linalg.norm(pts - (a, b), axis=1)
     swept = np.unwrap(np.arctan2(pts[:, 1] - b, pts[:, 0] - a))
     assert abs(swept[-1] - swept[0]) >= 2 * math.pi * 0.9
-    assert r.mean() == pytest.approx(radius, rel=0.03) and r.std() < 2.0
+    assert r.mean() == pytest.approx(radius, rel=0.03) and r.std() < 1.0
 
 
 def _wall(north: float) -> Box:
@@ -109,7 +120,7 @@ def test_nominal_into_a_wall_is_overridden_in_time_and_the_escape_keeps_clear():
                                        s.air_velocity()), (math.pi, 0.0, 22.0), [wall])
         if d.event is not None:
             events.append(d.event)
-        return d.heading_rad, d.vrate_mps
+        return d.heading_rad, d.vrate_mps, d.airspeed_mps
 
     track = _fly(ac, command, 120.0)
     clearance = Clearance([wall])
@@ -138,7 +149,7 @@ def test_monitor_returns_to_the_field_only_after_the_hysteresis_and_does_not_cha
         d = monitor.step(s.t, Snapshot(s.position.copy(), s.heading_rad, s.bank_rad, s.airspeed_mps, s.vrate_mps,
                                        s.air_velocity()), (nominal, 0.0, 22.0), [wall])
         log.append((s.t, d.manoeuvre, d.event))
-        return d.heading_rad, d.vrate_mps
+        return d.heading_rad, d.vrate_mps, d.airspeed_mps
 
     track = _fly(ac, command, 60.0)
     events = [(t, e.kind) for t, _, e in log if e is not None]
@@ -162,17 +173,17 @@ def test_with_no_escape_left_the_one_the_simulated_aircraft_flies_longest_before
     into one. The monitor must fly the escape that stays out longest (more time
     for the map to show a way out), as the simulator flying each escape's
     commands measures it, not the first of several clearances of 0."""
-    boxes = [Box((0.0, 170.0), (600.0, 20.0), 1000.0),  # ahead: the straight climb meets it after ~7 s
-             Box((-170.0, 100.0), (60.0, 300.0), 1000.0),  # left: the left circles meet it early
-             Box((90.0, -75.0), (80.0, 20.0), 1000.0)]  # the right circles' bottom: met late
+    boxes = [Box((0.0, 150.0), (600.0, 20.0), 1000.0),  # ahead: the straight climb meets it after ~7.5 s
+             Box((-80.0, 100.0), (60.0, 300.0), 1000.0),  # left: the left circles meet it after ~5 s
+             Box((60.0, -20.0), (30.0, 30.0), 1000.0)]  # the right circles' south side: met after ~14 s
     start = dict(position=(0.0, 0.0, 180.0), heading_deg=0.0)
     entry = {}
     for name, turn, climb in (("hard_left", -1, 0.0), ("hard_right", 1, 0.0), ("climb_left", -1, 3.3),
                               ("climb_right", 1, 3.3)):
         track = _fly(_aircraft(**start), lambda s, t=turn, c=climb: ((s.heading_rad + t * math.pi / 2) % (2 * math.pi),
-                                                                      c), 40.0)
+                                                                      c, ESCAPE_SPEED), 40.0)
         entry[name] = _entry_s(track, boxes)
-    straight = _fly(_aircraft(**start), lambda s: (0.0, 3.3), 40.0)
+    straight = _fly(_aircraft(**start), lambda s: (0.0, 3.3, ESCAPE_SPEED), 40.0)
     entry["climb"] = _entry_s(straight, boxes)  # it meets the wall ahead before its straight part ends
     assert all(math.isfinite(t) for t in entry.values()), entry
     latest = max(entry, key=entry.get)
@@ -182,6 +193,42 @@ def test_with_no_escape_left_the_one_the_simulated_aircraft_flies_longest_before
     assert d.event is not None and d.event.kind == "emergency"
     assert entry[d.manoeuvre] >= entry[latest] - 1.0, (d.manoeuvre, entry)
     assert "enters a known box in" in d.event.reason
+
+
+def _fly_monitor(walls: list[Box], escape_speed: float | None, seconds: float = 120.0):
+    """The simulator's aircraft flying what the monitor decides over a nominal
+    reference that insists on due south, level, at 22 m/s."""
+    ac = _aircraft(position=(0.0, 0.0, 180.0), heading_deg=180.0)
+    monitor = SafetyMonitor(SafetyParams(model=MODEL, escape_airspeed_mps=escape_speed))
+    speeds = []
+
+    def command(s: AircraftState):
+        d = monitor.step(s.t, Snapshot(s.position.copy(), s.heading_rad, s.bank_rad, s.airspeed_mps, s.vrate_mps,
+                                       s.air_velocity()), (math.pi, 0.0, 22.0), walls)
+        speeds.append((d.manoeuvre, d.airspeed_mps, s.airspeed_mps))
+        return d.heading_rad, d.vrate_mps, d.airspeed_mps
+
+    track = _fly(ac, command, seconds)
+    return min(Clearance(walls)(p) for p in track[::5]), speeds
+
+
+def test_escapes_slow_down_and_so_turn_round_in_a_canyon_the_cruise_circle_does_not_fit():
+    """A dead-end canyon 240 m wide, walls too tall to overfly: turning round
+    from its centreline needs a circle's diameter on one side, 170 m at
+    22 m/s, 100 m at the slowest safe airspeed. With the default escapes the
+    aircraft commands that airspeed while it escapes, never flies below the
+    autopilot's minimum, and keeps clear of the walls; with escapes at
+    cruise speed the same monitor finds no escape in time and hits a wall."""
+    half = 120.0
+    walls = [Box((-half - 50.0, -300.0), (100.0, 1400.0), 1000.0), Box((half + 50.0, -300.0), (100.0, 1400.0), 1000.0),
+             Box((0.0, -1050.0), (2 * half + 200.0, 100.0), 1000.0)]
+    slow, speeds = _fly_monitor(walls, None)
+    assert slow > AIRCRAFT.wingspan_m + 5.5
+    escaping = [cmd for manoeuvre, cmd, _ in speeds if manoeuvre]
+    assert escaping and all(cmd == pytest.approx(ESCAPE_SPEED) for cmd in escaping)
+    assert min(flown for _, _, flown in speeds) >= AIRCRAFT.min_airspeed_mps - 0.5
+    cruise, _ = _fly_monitor(walls, 22.0)
+    assert cruise == 0.0
 
 
 def test_monitor_off_passes_the_nominal_reference_into_the_wall():
