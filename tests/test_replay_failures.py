@@ -5,7 +5,14 @@ generator is deterministic, so `random_mission(seed)` is the very mission the
 eval wrote under `failures/`). All 52: seeds 25 and 167, which still collided
 with the monitor, no longer do since the map's height fix (a roof looked
 down on, and the face below a roof's edge, are seen tops: 167's 202 m box
-was raised to 598 m beside the aircraft)."""
+was raised to 598 m beside the aircraft).
+
+Then the floors' own evaluation, `panelnav eval --n 1000`: the 5 missions
+that collided with escapes flown at cruise speed (96.7 % reached) no longer
+collide with the slow escapes (97.2 %, 0 collisions); and the 9 missions
+that eval leaves unfinished in seeds 0-499 (the floor's `--n 500`
+`failures/`: time-outs, every one) are flown to their time limit without a
+collision."""
 
 from __future__ import annotations
 
@@ -19,6 +26,8 @@ from tests.conftest import SCENARIOS
 COLLIDED_BEFORE = (1, 11, 15, 25, 26, 27, 29, 33, 35, 37, 42, 44, 47, 54, 66, 70, 77, 80, 81, 88, 94, 99, 111, 118,
                    120, 128, 130, 131, 136, 142, 149, 152, 155, 156, 158, 160, 164, 165, 167, 175, 177, 178, 180, 181,
                    185, 186, 187, 188, 189, 192, 193, 199)
+COLLIDED_AT_CRUISE_ESCAPES = (339, 403, 421, 696, 867)
+UNFINISHED_IN_500 = (35, 160, 199, 213, 254, 408, 412, 469, 471)
 BASE = load_scenario(SCENARIOS / "paper-1.yaml")
 
 
@@ -27,3 +36,17 @@ BASE = load_scenario(SCENARIOS / "paper-1.yaml")
 def test_a_mission_that_collided_before_the_monitor_no_longer_collides(seed):
     summary = fly(random_mission(seed, BASE).scenario, seed=seed).summary
     assert summary["outcome"] != "collision" and summary["collisions"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", COLLIDED_AT_CRUISE_ESCAPES)
+def test_a_mission_that_collided_with_escapes_at_cruise_speed_no_longer_collides(seed):
+    summary = fly(random_mission(seed, BASE).scenario, seed=seed).summary
+    assert summary["outcome"] != "collision" and summary["collisions"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", UNFINISHED_IN_500)
+def test_a_mission_the_evaluation_leaves_unfinished_flies_its_time_without_a_collision(seed):
+    summary = fly(random_mission(seed, BASE).scenario, seed=seed).summary
+    assert summary["outcome"] in ("reached", "timeout") and summary["collisions"] == 0
