@@ -13,8 +13,11 @@
   moved, grew or rose by more than that; a new leg start or goal). With no
   box known the leg start follows the aircraft: the empty field is then
   re-pointed, not re-solved (it has nothing else to solve).
-- A goal is reached within ``goal_radius_m`` (3D); then the next goal, or, after
-  the last, the mission is complete.
+- A goal is reached within ``goal_radius_m`` (3D), or when the aircraft
+  passes it (its closest approach) within ``goal_pass_radius_m`` horizontally
+  at the goal's altitude ± ``goal_radius_m`` (a fixed-wing that turns wider
+  than its goal radius can orbit a point for ever: see `MissionParams`);
+  then the next goal, or, after the last, the mission is complete.
 - If a solve fails (goal inside a known box, infeasible or singular), the last
   good field is kept and the failure counted; with none, the empty field leads
   straight to the goal. Either way a reference is always produced.
@@ -92,6 +95,11 @@ def _redirected(field: PotentialField, start: FloatArray) -> PotentialField | No
 
 class MissionParams(Params, frozen=True):
     goal_radius_m: Annotated[float, msgspec.Meta(gt=0.0)] = 50.0
+    goal_pass_radius_m: Annotated[float, msgspec.Meta(ge=0.0)] = 90.0
+    """a goal passed (closest approach, then moving away) this near horizontally, within ``goal_radius_m`` of
+    its altitude, is reached too: the acceptance of ArduPlane's WP_RADIUS default. A sink pulls an aircraft
+    whose turn radius (85 m) exceeds the goal radius round the goal: ArduPlane SITL on paper-1 orbited it at
+    53-180 m for 1,900 s and never came within 50 m. 0 (or anything up to ``goal_radius_m``): off"""
     guidance_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
     flow_anchor: Literal["leg_start", "current"] = "leg_start"
     lookahead_s: Annotated[float, msgspec.Meta(ge=0.0, le=30.0)] = 0.0
@@ -162,6 +170,7 @@ class AvoidancePlanner:
         self.airspeed_mps = airspeed_mps
         self.vrate_limit_mps = vrate_limit_mps
         self.goal_index = 0
+        self._pass_closest_m: float | None = None  # closest approach inside the goal's pass disc (`_at_goal`)
         self.complete = False
         self.field: PotentialField | None = None
         self._panel_cache = PanelMatrixCache()  # P and its LU of the last box set (planner.panel_cache)
@@ -192,6 +201,7 @@ class AvoidancePlanner:
         self.goal_index = 0
         self.complete = False
         self._leg_start = None
+        self._pass_closest_m = None
 
     @property
     def goal(self) -> FloatArray:
@@ -306,10 +316,29 @@ class AvoidancePlanner:
         mixed = (1.0 - w) * old / np.linalg.norm(old) + w * u / np.linalg.norm(u)
         return mixed if np.any(mixed) else u
 
+    def _at_goal(self, x: FloatArray) -> bool:
+        """Within the goal radius, or passing the goal within its pass radius
+        (``MissionParams.goal_pass_radius_m``): the closest horizontal approach
+        inside that disc at the goal's altitude is remembered, and the goal is
+        passed once the aircraft is 1 m farther than that or has left the disc."""
+        d = x - self.goal
+        radius = self.mission.goal_radius_m
+        if np.linalg.norm(d) <= radius:
+            return True
+        if self.mission.goal_pass_radius_m <= radius:
+            return False
+        horizontal = math.hypot(d[0], d[1])
+        if horizontal <= self.mission.goal_pass_radius_m and abs(d[2]) <= radius:
+            if self._pass_closest_m is None or horizontal < self._pass_closest_m:
+                self._pass_closest_m = horizontal
+                return False
+            return horizontal > self._pass_closest_m + 1.0
+        return self._pass_closest_m is not None  # it was in the disc and has left it
+
     def _reaches_goal(self, x: FloatArray) -> bool:
-        """Advance the goal if ``x`` is within its radius (under `refresh_lock`, so a
+        """Advance the goal if ``x`` is at it (`_at_goal`; under `refresh_lock`, so a
         refresh running on another thread cannot advance the same goal twice)."""
-        if self.complete or np.linalg.norm(x - self.goal) > self.mission.goal_radius_m:
+        if self.complete or not self._at_goal(x):
             return False
         with self.refresh_lock:
             return self._advance_goal(x)
@@ -356,9 +385,10 @@ class AvoidancePlanner:
         return out
 
     def _advance_goal(self, x: FloatArray) -> bool:
-        """Next goal (a new leg from here) once within the goal radius; True if it advanced."""
-        if self.complete or np.linalg.norm(x - self.goal) > self.mission.goal_radius_m:
+        """Next goal (a new leg from here) once at the goal (`_at_goal`); True if it advanced."""
+        if self.complete or not self._at_goal(x):
             return False
+        self._pass_closest_m = None
         self.goal_index += 1
         self._leg_start = x.copy()
         if self.goal_index >= len(self.goals):

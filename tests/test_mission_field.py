@@ -260,3 +260,33 @@ def test_the_glide_never_descends_towards_a_known_box_below():
     # below the cone, or climbing anyway: the field's rate as it is
     assert glide_limited_vrate([0.0, 0.0, 200.0], [0.0, -3000.0, 150.0], 1.2, 0.12, -np.inf) == 1.2
     assert glide_limited_vrate([0.0, 0.0, 900.0], [0.0, -100.0, 150.0], -3.3, 0.12, -np.inf) == -3.3
+
+
+def _pass_by(planner: AvoidancePlanner, goal, offset_east: float, offset_up: float):
+    """Feed the planner a straight track due south at 22 m/s that passes ``goal``
+    ``offset_east`` m to its east and ``offset_up`` m above it, at 10 Hz; returns
+    the along-track distance past the goal where the mission completed (None: never)."""
+    for k in range(200):
+        north = goal[1] + 200.0 - 2.2 * k
+        g = planner.guidance(0.1 * k, np.array([goal[0] + offset_east, north, goal[2] + offset_up]))
+        if g.complete:
+            return goal[1] - north
+    return None
+
+
+def test_a_goal_passed_within_the_pass_radius_at_its_altitude_is_reached_just_after_the_closest_approach():
+    """A fixed-wing that turns wider than the goal radius can orbit a goal for
+    ever (ArduPlane SITL on paper-1: 53-180 m round it for 1,900 s): passing
+    the goal 70 m aside at its altitude reaches it less than a second after
+    the closest approach (once 1 m farther than it), as an autopilot's
+    waypoint radius would; with the
+    pass radius off only the 50 m sphere counts, so it is not reached; 120 m
+    aside, or 70 m aside but 80 m above, it is not reached either."""
+    goal = [0.0, -2000.0, 150.0]
+    past = _pass_by(AvoidancePlanner([goal]), goal, 70.0, 0.0)
+    assert past is not None and 0.0 <= past <= 20.0
+    assert _pass_by(AvoidancePlanner([goal], mission=MissionParams(goal_pass_radius_m=0.0)), goal, 70.0, 0.0) is None
+    assert _pass_by(AvoidancePlanner([goal]), goal, 120.0, 0.0) is None
+    assert _pass_by(AvoidancePlanner([goal]), goal, 70.0, 80.0) is None
+    inside = _pass_by(AvoidancePlanner([goal]), goal, 30.0, 0.0)  # inside the 50 m sphere: reached on entering it
+    assert inside is not None and inside < -30.0
