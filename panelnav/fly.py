@@ -187,6 +187,8 @@ def safety_summary(planner: AvoidancePlanner, step_s: float) -> dict[str, Any]:
         "escape_s": round(sum(c.escape_steps.values()) * step_s, 2),
         "escape_s_by_manoeuvre": {k: round(v * step_s, 2) for k, v in sorted(c.escape_steps.items())},
         "no_clear_escape_steps": c.no_clear_escape,
+        "turn_ratio_seen": round(c.turn_ratio, 3),
+        "turn_factor": planner.safety.predictor.turn_factor,
     }}
 
 

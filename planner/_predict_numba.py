@@ -27,7 +27,7 @@ CODES = ("hard_left", "climb_left", "hard_right", "climb_right", "climb")
 
 @nb.njit(cache=True, nogil=True)
 def _track(bmax, rmax, tau, heading_gain, tol, v, v_target, speed_keep, tol_v, wv, has_target, target, turn, n,
-           every, dt, t0, settle, x, y, heading, bank, out_t, out_x, out_y, m):
+           every, dt, t0, settle, x, y, heading, bank, out_t, out_x, out_y, m, turn_g):
     """`planner.safety.track_heading`'s loop, writing samples from index ``m``;
     returns (t, x, y, heading, bank, airspeed, samples written so far)."""
     t = t0
@@ -41,7 +41,7 @@ def _track(bmax, rmax, tau, heading_gain, tol, v, v_target, speed_keep, tol_v, w
             err = 0.0
         rate = max(-rmax, min(rmax, (cmd - bank) / tau))
         bank += rate * dt
-        heading = (heading + G * math.tan(bank) / v * dt) % TWO_PI
+        heading = (heading + turn_g * math.tan(bank) / v * dt) % TWO_PI
         vh = math.sqrt(max(v * v - wv * wv, 0.0))
         x += vh * math.sin(heading) * dt
         y += vh * math.cos(heading) * dt
@@ -57,9 +57,9 @@ def _track(bmax, rmax, tau, heading_gain, tol, v, v_target, speed_keep, tol_v, w
 
 
 @nb.njit(cache=True, nogil=True)
-def _settled(tan_bmax, v, vh, turn, x, y, heading, t0, sample_s, out_t, out_x, out_y, m):
+def _settled(tan_bmax, v, vh, turn, x, y, heading, t0, sample_s, out_t, out_x, out_y, m, turn_g):
     """`planner.safety._settled_turn` (one circle), written from index ``m``."""
-    omega = turn * G * tan_bmax / v
+    omega = turn * turn_g * tan_bmax / v
     period = TWO_PI / abs(omega) * 1.0
     count = math.ceil(period / sample_s)
     r = vh / omega
@@ -79,7 +79,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
                    v, heading0, bank0, z_start, w_start, origin_e, origin_n, wind_e, wind_n,
                    has_nominal, nom_heading, nom_vrate, n_prefix, every_prefix,
                    sample_s, n_roll, every, with_hard_left, with_hard_right, with_climb, straight, n_straight,
-                   v_escape, speed_keep, tol_v):
+                   v_escape, speed_keep, tol_v, turn_g):
     """The whole `Predictor.predict`; see the module docstring for the output."""
     # -- nominal prefix (at the airspeed flown now)
     pmax = n_prefix // every_prefix + 1 if has_nominal else 0
@@ -94,7 +94,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
         vrate = max(-vl, min(vl, nom_vrate))
         t0, lx, ly, lh, lb, _v, mp = _track(bmax, rmax, tau_bank, heading_gain, tol, v, v, 1.0, tol_v, vrate, True,
                                             nom_heading, 0.0, n_prefix, every_prefix, dt, 0.0, False, lx, ly, lh, lb,
-                                            pt, px, py, 0)
+                                            pt, px, py, 0, turn_g)
     prefix = np.empty((mp, 3))
     for i in range(mp):
         decay = math.exp(-pt[i] / tau_h)
@@ -109,7 +109,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
         z0, w0 = z_last, w_last
     # -- trajectories, buffered: at most 6
     roll_max = n_roll // every + 1
-    circle_max = math.ceil(TWO_PI / abs(G * tan_bmax / max(v, v_escape)) / sample_s) + 1
+    circle_max = math.ceil(TWO_PI / abs(turn_g * tan_bmax / max(v, v_escape)) / sample_s) + 1
     straight_max = n_straight // every + math.ceil(straight / sample_s) + 2
     cap = 6 * (straight_max + roll_max + circle_max)
     tt = np.empty(cap)
@@ -129,9 +129,9 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
             start = m
             t1, sx, sy, sh, sb, sv, m = _track(bmax, rmax, tau_bank, heading_gain, tol, v, v_escape, speed_keep, tol_v,
                                                wv, False, 0.0, turn, n_roll, every, dt, t0, True, lx, ly, lh, lb,
-                                               tt, xx, yy, m)
+                                               tt, xx, yy, m, turn_g)
             m = _settled(tan_bmax, sv, math.sqrt(max(sv * sv - wv * wv, 0.0)), turn, sx, sy, sh, t1, sample_s,
-                         tt, xx, yy, m)
+                         tt, xx, yy, m, turn_g)
             codes[k_traj], sizes[k_traj], target[k_traj] = 2 * side + climbing, m - start, wv
             k_traj += 1
     if with_climb:
@@ -144,7 +144,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
         if straight > 0.0:
             t1, sx, sy, sh, sb, sv, ms = _track(bmax, rmax, tau_bank, heading_gain, tol, v, v_escape, speed_keep,
                                                 tol_v, vl, True, lh, 0.0, n_straight, every, dt, t0, True,
-                                                sx, sy, sh, sb, st, sxs, sys_, 0)
+                                                sx, sy, sh, sb, st, sxs, sys_, 0, turn_g)
             rest = t0 + straight - t1
             if rest > 1e-9:  # settled: straight on at the escape's airspeed
                 nk = math.ceil(rest / sample_s - 1e-9)
@@ -167,9 +167,9 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
                 m += 1
             t2, x2, y2, h2, _b2, v2, m = _track(bmax, rmax, tau_bank, heading_gain, tol, sv, v_escape, speed_keep,
                                                 tol_v, vl, False, 0.0, turn, n_roll, every, dt, t1, True,
-                                                sx, sy, sh, sb, tt, xx, yy, m)
+                                                sx, sy, sh, sb, tt, xx, yy, m, turn_g)
             m = _settled(tan_bmax, v2, math.sqrt(max(v2 * v2 - vl * vl, 0.0)), turn, x2, y2, h2, t2, sample_s,
-                         tt, xx, yy, m)
+                         tt, xx, yy, m, turn_g)
             codes[k_traj], sizes[k_traj], target[k_traj] = 4, m - start, vl
             k_traj += 1
     points = np.empty((m, 3))

@@ -102,6 +102,10 @@ class FixedWingModel(Params, frozen=True):
 
 
 SPEED_TOLERANCE_MPS = 0.1  # a predicted airspeed this close to its target is settled
+TURN_TRUST = 0.95  # a seen turn-rate ratio at least this is the model's own (1): no change
+TURN_SMOOTHING_S = 10.0  # the seen ratio's time constant, seconds of banked flight
+TURN_MIN_BANK_RAD = math.radians(15.0)  # below this bank the ratio is not measured (noise, wind on heading)
+TURN_FACTOR_MIN = 0.5  # never predict turns slower than half the model's (a bad estimate must not freeze it)
 
 
 def escape_airspeed_mps(params: SafetyParams, model: FixedWingModel) -> float:
@@ -138,6 +142,11 @@ class SafetyParams(Params, frozen=True):
     """the airspeed every escape flies; None: the slowest safe one
     (`FixedWingModel.slowest_safe_airspeed_mps`, 16.8 m/s for the Antex); never
     below the aircraft's lowest held airspeed"""
+    learn_turn_rate: bool = True
+    """predict turns at the rate the aircraft is seen to fly them: in banked flight the monitor compares the
+    heading rate with g tan φ / V and, when the aircraft turns clearly slower than that (below
+    ``TURN_TRUST`` of it, smoothed over ``TURN_SMOOTHING_S``), predicts with the ratio it sees (ArduPlane SITL
+    turned at 0.72 of it, the simulator at 1.00)"""
     model: FixedWingModel | None = None
     """the aircraft; None: filled from the scenario's aircraft file"""
 
@@ -288,7 +297,7 @@ def _wrap(a: float) -> float:
 
 def track_heading(model: FixedWingModel, s: _Lateral, v_target: float, wv: float, target: float | None,
                   turn: float, duration: float, dt: float, out_t: list[float], out_xy: list[tuple[float, float]],
-                  t0: float, sample_s: float, settle: bool = False) -> float:
+                  t0: float, sample_s: float, settle: bool = False, turn_g: float = G) -> float:
     """Integrate the lateral loop for ``duration``: heading hold on ``target`` or,
     with ``target`` None, a hard turn (``turn`` = -1 left, +1 right), while the
     airspeed follows ``v_target`` with the autopilot's lag and the vertical rate
@@ -297,7 +306,8 @@ def track_heading(model: FixedWingModel, s: _Lateral, v_target: float, wv: float
     ``settle`` it stops early, at a sample, once the bank is within 0.5° of its
     command, the airspeed within `SPEED_TOLERANCE_MPS` of its target (and,
     holding a heading, the heading within 0.5°): the rest is a circle or a
-    straight line, which the callers write in closed form."""
+    straight line, which the callers write in closed form. The turn rate is
+    ``turn_g`` tan φ / V (``turn_g`` = g × the monitor's turn factor)."""
     bmax = math.radians(model.max_bank_deg)
     rmax = math.radians(model.max_roll_rate_dps)
     tau = model.bank_time_constant_s
@@ -317,7 +327,7 @@ def track_heading(model: FixedWingModel, s: _Lateral, v_target: float, wv: float
             cmd = max(-bmax, min(bmax, math.atan(model.heading_gain_per_s * v / G * err)))
         rate = max(-rmax, min(rmax, (cmd - bank) / tau))
         bank += rate * dt
-        heading = (heading + G * math.tan(bank) / v * dt) % TWO_PI
+        heading = (heading + turn_g * math.tan(bank) / v * dt) % TWO_PI
         vh = math.sqrt(max(v * v - wv * wv, 0.0))
         x += vh * math.sin(heading) * dt
         y += vh * math.cos(heading) * dt
@@ -332,10 +342,10 @@ def track_heading(model: FixedWingModel, s: _Lateral, v_target: float, wv: float
 
 
 def _settled_turn(model: FixedWingModel, s: _Lateral, v: float, vh: float, turn: float, t0: float,
-                  sample_s: float, turns: float = 1.0) -> tuple[FloatArray, FloatArray, FloatArray]:
+                  sample_s: float, turns: float = 1.0, turn_g: float = G) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Closed form of a steady hard turn at maximum bank from ``s`` for
     ``turns`` full circles, sampled every ``sample_s``: (t, x, y)."""
-    omega = turn * G * math.tan(math.radians(model.max_bank_deg)) / v
+    omega = turn * turn_g * math.tan(math.radians(model.max_bank_deg)) / v
     period = TWO_PI / abs(omega) * turns
     t = t0 + np.arange(1, math.ceil(period / sample_s) + 1) * sample_s
     psi = s.heading + omega * (t - t0)
@@ -377,6 +387,8 @@ class Predictor:
         self._tol = math.radians(0.5)
         self._every = max(1, round(params.sample_s / self.dt))
         self.escape_airspeed_mps = escape_airspeed_mps(params, model)
+        self.turn_factor = 1.0
+        """the turn rate predicted is this × g tan φ / V: what the aircraft is seen to turn (`TurnRateMonitor`)"""
         self._speed_keep = math.exp(-self.dt / model.airspeed_time_constant_s)
         # the roll-in ends once bank and airspeed have settled: 3 s for the bank, up to 5 τ_V for the airspeed
         self._n_roll = max(1, round((3.0 + 5.0 * model.airspeed_time_constant_s) / self.dt))
@@ -416,7 +428,8 @@ class Predictor:
             wind_e, wind_n, has_nominal, float(heading), float(vrate), self._n_prefix, self._every_prefix,
             p.sample_s, self._n_roll, self._every, only in (None, "hard_left", "climb_left"),
             only in (None, "hard_right", "climb_right"), only in (None, "climb"), straight,
-            max(1, round(straight / self.dt)), self.escape_airspeed_mps, self._speed_keep, SPEED_TOLERANCE_MPS)
+            max(1, round(straight / self.dt)), self.escape_airspeed_mps, self._speed_keep, SPEED_TOLERANCE_MPS,
+            G * self.turn_factor)
         return prefix, points, sizes, codes
 
     def _predict_python(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
@@ -425,6 +438,7 @@ class Predictor:
         m, p = self.model, self.params
         v = max(snap.airspeed_mps, 1.0)
         ve = self.escape_airspeed_mps
+        turn_g = G * self.turn_factor
         vl = m.vrate_limit_mps
         tau = m.vrate_time_constant_s
         lat = _Lateral(0.0, 0.0, snap.heading_rad, snap.bank_rad, v)
@@ -435,7 +449,7 @@ class Predictor:
             heading, vrate = nominal
             vrate = max(-vl, min(vl, vrate))
             t0 = track_heading(m, lat, v, vrate, heading, 0.0, p.nominal_horizon_s, self.dt, prefix_t, prefix_xy, 0.0,
-                               min(p.sample_s, p.nominal_horizon_s))
+                               min(p.sample_s, p.nominal_horizon_s), turn_g=turn_g)
             tp = np.array(prefix_t)
             zp, wp = _vertical(z0, w0, vrate, tau, tp)
             prefix = np.column_stack((np.array(prefix_xy).reshape(-1, 2), zp))
@@ -449,8 +463,9 @@ class Predictor:
         def hard_turn(start: _Lateral, wv: float, turn: float, t_start: float, tl: list[float],
                       xy: list[tuple[float, float]]) -> tuple[FloatArray, FloatArray, FloatArray]:
             s = _Lateral(start.x, start.y, start.heading, start.bank, start.v)
-            t1 = track_heading(m, s, ve, wv, None, turn, roll_in, self.dt, tl, xy, t_start, p.sample_s, True)
-            ts, xs, ys = _settled_turn(m, s, s.v, math.sqrt(max(s.v * s.v - wv * wv, 0.0)), turn, t1, p.sample_s)
+            t1 = track_heading(m, s, ve, wv, None, turn, roll_in, self.dt, tl, xy, t_start, p.sample_s, True, turn_g)
+            ts, xs, ys = _settled_turn(m, s, s.v, math.sqrt(max(s.v * s.v - wv * wv, 0.0)), turn, t1, p.sample_s,
+                                       turn_g=turn_g)
             return (np.concatenate((tl, ts)), np.concatenate((np.array(xy).reshape(-1, 2)[:, 0], xs)),
                     np.concatenate((np.array(xy).reshape(-1, 2)[:, 1], ys)))
 
@@ -470,7 +485,8 @@ class Predictor:
         if straight > 0.0 and with_climb:
             hold = lat.heading
             n_straight = max(1, round(straight / self.dt))
-            t1 = track_heading(m, s, ve, vl, hold, 0.0, n_straight * self.dt, self.dt, tl, xy, t0, p.sample_s, True)
+            t1 = track_heading(m, s, ve, vl, hold, 0.0, n_straight * self.dt, self.dt, tl, xy, t0, p.sample_s, True,
+                               turn_g)
             rest = t0 + straight - t1
             if rest > 1e-9:  # settled: straight on at the escape's airspeed
                 vh = math.sqrt(max(s.v * s.v - vl * vl, 0.0))
@@ -515,6 +531,7 @@ class SafetyCounters:
     switches: int = 0  # escape changed during an emergency
     no_clear_escape: int = 0  # checks where no escape kept the margin (the best was flown anyway)
     escape_steps: dict[str, int] = field(default_factory=dict)
+    turn_ratio: float = 1.0  # heading rate seen in banked flight / g tan φ / V, smoothed
 
 
 class SafetyMonitor:
@@ -535,6 +552,7 @@ class SafetyMonitor:
         self._wind = np.zeros(3)
         self._wind_t: float | None = None
         self._climb_turn = "climb_left"
+        self._turn_last: tuple[float, float, float] | None = None  # t, heading, bank of the last snapshot
 
     # wind: the mean drift, from ground velocity minus air velocity, smoothed over ~5 s
     def _update_wind(self, t: float, snap: Snapshot) -> None:
@@ -548,6 +566,28 @@ class SafetyMonitor:
             a = min(1.0, max(t - self._wind_t, 0.0) / 5.0)
             self._wind = self._wind + a * (w - self._wind)
         self._wind_t = t
+
+    def _update_turn(self, t: float, snap: Snapshot) -> None:
+        """The turn factor the predictor uses (``learn_turn_rate``): between two
+        snapshots at most 0.5 s apart, both banked beyond 15° the same way, the
+        heading rate over g tan φ / V (air-relative, so wind does not enter),
+        smoothed over 10 s of such flight; below ``TURN_TRUST`` the predictor
+        turns at that ratio of the model's rate."""
+        last, self._turn_last = self._turn_last, (t, snap.heading_rad, snap.bank_rad)
+        if not self.params.learn_turn_rate or last is None:
+            return
+        dt = t - last[0]
+        bank = 0.5 * (snap.bank_rad + last[2])
+        if not (0.0 < dt <= 0.5) or min(abs(snap.bank_rad), abs(last[2])) < TURN_MIN_BANK_RAD \
+                or snap.bank_rad * last[2] <= 0.0:
+            return
+        expected = G * math.tan(bank) / max(snap.airspeed_mps, 1.0)
+        ratio = ((snap.heading_rad - last[1] + math.pi) % TWO_PI - math.pi) / dt / expected
+        if not 0.0 < ratio < 2.0:
+            return
+        c = self.counters
+        c.turn_ratio += min(1.0, dt / TURN_SMOOTHING_S) * (ratio - c.turn_ratio)
+        self.predictor.turn_factor = 1.0 if c.turn_ratio >= TURN_TRUST else max(c.turn_ratio, TURN_FACTOR_MIN)
 
     @property
     def wind(self) -> FloatArray:
@@ -626,6 +666,7 @@ class SafetyMonitor:
         p = self.params
         heading, vrate, airspeed = nominal
         self._update_wind(t, snap)
+        self._update_turn(t, snap)
         self._set_boxes(boxes, np.asarray(snap.position_m, dtype=float))
         self.counters.checks += 1
         if not p.enabled or not self._arrays.n:

@@ -279,11 +279,13 @@ def test_compiled_prediction_gives_the_python_paths_trajectories(params, rng):
     (`Predictor(compiled=False)`, kept as the reference) give the same escapes,
     in the same order, with the same samples to round-off: from any state, in
     wind, with or without a nominal prefix, for one escape or all, with an
-    escape's straight part in progress."""
+    escape's straight part in progress, with the model's turn rate or a
+    slower one seen in flight."""
     from planner.safety import Predictor
 
     compiled, python = Predictor(MODEL, params), Predictor(MODEL, params, compiled=False)
     for k in range(120):
+        compiled.turn_factor = python.turn_factor = 1.0 if k % 2 else 0.7
         snap = Snapshot(rng.uniform(-500, 500, 3), rng.uniform(0, 2 * math.pi), rng.uniform(-0.6, 0.6),
                         rng.uniform(15, 30), rng.uniform(-3, 3))
         wind = rng.uniform(-5, 5, 3)
@@ -334,3 +336,33 @@ def test_escape_clearances_from_the_compiled_path_equal_the_python_paths(rng):
         assert a.keys() == b.keys()
         for name in a:
             assert a[name] == pytest.approx(b[name], abs=1e-9)
+
+
+@pytest.mark.parametrize("efficiency", [1.0, 0.72])
+def test_the_monitor_predicts_turns_at_the_rate_the_aircraft_is_seen_to_fly_them(efficiency):
+    """ArduPlane SITL reports a bank whose coordinated-turn rate g tan φ / V is
+    about 1/0.72 of the heading rate it flies. Here the simulator's aircraft
+    turns hard while its reported bank is inflated so that it turns at
+    ``efficiency`` of that rate: after 40 s the monitor has measured the
+    ratio, predicts with it (the simulator's own, 1.0, changes nothing), and
+    its predicted loiter circle is 1/ratio as wide."""
+    ac = _aircraft()
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    far = [Box((5000.0, 5000.0), (10.0, 10.0), 10.0)]
+
+    def command(s: AircraftState):
+        reported = math.atan(math.tan(s.bank_rad) / efficiency)
+        d = monitor.step(s.t, Snapshot(s.position.copy(), s.heading_rad, reported, s.airspeed_mps, s.vrate_mps,
+                                       s.air_velocity()), ((s.heading_rad + math.pi / 2) % (2 * math.pi), 0.0, 22.0),
+                         far)
+        return d.heading_rad, d.vrate_mps, d.airspeed_mps
+
+    _fly(ac, command, 40.0)
+    assert monitor.counters.turn_ratio == pytest.approx(efficiency, abs=0.02)
+    assert monitor.predictor.turn_factor == (1.0 if efficiency == 1.0 else pytest.approx(efficiency, abs=0.02))
+    level = _aircraft()
+    pred = monitor.predictor.predict(_snapshot(level), np.zeros(3), None)
+    pts = pred.points[pred.names.index("hard_left")][:, :2]
+    width = np.ptp(pts[:, 0])
+    circle = 2 * ESCAPE_SPEED ** 2 / (G * math.tan(math.radians(30.0)))
+    assert width == pytest.approx(circle / efficiency, rel=0.15)
