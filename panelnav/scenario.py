@@ -187,4 +187,5 @@ def safety_model(ap: AircraftParams) -> FixedWingModel:
                           heading_gain_per_s=ap.heading_gain_per_s, vrate_limit_mps=ap.vrate_limit_mps,
                           vrate_time_constant_s=ap.vrate_time_constant_s, stall_speed_mps=ap.stall_speed_mps,
                           min_airspeed_mps=ap.min_airspeed_mps,
-                          airspeed_time_constant_s=ap.airspeed_time_constant_s)
+                          airspeed_time_constant_s=ap.airspeed_time_constant_s,
+                          turn_efficiency=ap.turn_efficiency)

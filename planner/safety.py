@@ -90,6 +90,9 @@ class FixedWingModel(Params, frozen=True):
     min_airspeed_mps: Positive = 16.0
     """the lowest airspeed the autopilot holds (stall + its margin)"""
     airspeed_time_constant_s: Positive = 3.0
+    turn_efficiency: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0
+    """the heading rate over g tan φ / V the aircraft file declares: the turn
+    factor predicted with until one is measured in flight (``learn_turn_rate``)"""
 
     def slowest_safe_airspeed_mps(self) -> float:
         """The escapes' airspeed by default: 1.2 × the stall speed in a turn at
@@ -387,7 +390,7 @@ class Predictor:
         self._tol = math.radians(0.5)
         self._every = max(1, round(params.sample_s / self.dt))
         self.escape_airspeed_mps = escape_airspeed_mps(params, model)
-        self.turn_factor = 1.0
+        self.turn_factor = model.turn_efficiency
         """the turn rate predicted is this × g tan φ / V: what the aircraft is seen to turn (`TurnRateMonitor`)"""
         self._speed_keep = math.exp(-self.dt / model.airspeed_time_constant_s)
         # the roll-in ends once bank and airspeed have settled: 3 s for the bank, up to 5 τ_V for the airspeed
@@ -542,7 +545,7 @@ class SafetyMonitor:
         self.model = model or self.params.model or FixedWingModel()
         self.predictor = Predictor(self.model, self.params)
         self.manoeuvre = ""
-        self.counters = SafetyCounters()
+        self.counters = SafetyCounters(turn_ratio=self.model.turn_efficiency)
         self._boxes_key: tuple[Box, ...] | None = None
         self._arrays = BoxArrays([])
         self._raw = BoxArrays([])

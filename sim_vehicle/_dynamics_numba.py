@@ -26,11 +26,11 @@ def aircraft_step(dt, heading_cmd, vrate_cmd, airspeed_cmd, wind, gust, gust_hea
     the flight path, v right, w up) rotated by ``gust_heading``.
 
     ``limits``: heading gain, max bank, max roll rate, τ_φ, ḣ_max, τ_h, min and
-    max airspeed, τ_V, 90° and 120° in radians. Returns the new position (a
+    max airspeed, τ_V, 90° and 120° in radians, turn efficiency. Returns the new position (a
     new array) and (heading, airspeed, vrate, bank, turn_sign, distance flown)."""
     gain, bank_max, roll_max, tau_bank = limits[0], limits[1], limits[2], limits[3]
     vrate_limit, tau_vrate, speed_min, speed_max, tau_speed = limits[4], limits[5], limits[6], limits[7], limits[8]
-    deg90, deg120 = limits[9], limits[10]
+    deg90, deg120, turn_efficiency = limits[9], limits[10], limits[11]
     s, c = math.sin(gust_heading), math.cos(gust_heading)
     we = wind[0] + (gust[0] * s + gust[1] * c)
     wn = wind[1] + (gust[0] * c - gust[1] * s)
@@ -48,7 +48,7 @@ def aircraft_step(dt, heading_cmd, vrate_cmd, airspeed_cmd, wind, gust, gust_hea
     bank_rate = (bank_cmd - bank) / tau_bank
     bank_rate = max(-roll_max, min(roll_max, bank_rate))
     bank += bank_rate * dt
-    heading = (heading + G * math.tan(bank) / v * dt) % (2.0 * math.pi)
+    heading = (heading + turn_efficiency * G * math.tan(bank) / v * dt) % (2.0 * math.pi)
     target_vrate = max(-vrate_limit, min(vrate_limit, vrate_cmd))
     vrate += (target_vrate - vrate) * (1.0 - math.exp(-dt / tau_vrate))
     target_speed = max(speed_min, min(speed_max, airspeed_cmd))

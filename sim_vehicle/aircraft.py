@@ -4,7 +4,7 @@ saturated vertical rate, an airspeed held with a first-order lag.
 
 Kinematics (ENU, heading clockwise from North, air-relative):
 
-    turn rate      ψ̇ = g tan φ / V                       (coordinated turn)
+    turn rate      ψ̇ = η g tan φ / V                     (coordinated turn: η = 1)
     bank           φ̇ = clip((φ_cmd - φ) / τ_φ, ±p_max),   φ_cmd = clip(atan(k_ψ Δψ V / g), ±φ_max)
                    (a turn of more than 120° keeps the direction it started in)
     vertical rate  ḣ → clip(ḣ_cmd, ±ḣ_max) with time constant τ_h
@@ -49,6 +49,11 @@ class AircraftParams(Params, frozen=True):
     vrate_limit_mps: Positive = 3.3
     vrate_time_constant_s: Positive = 1.5
     airspeed_time_constant_s: Positive = 3.0
+    turn_efficiency: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0
+    """η: the turn rate for a bank over the coordinated g tan φ / V. 1 for the
+    paper's aircraft; an airframe that slips in its turns flies less (ArduPlane
+    SITL's plane model: 0.70 at 30° of bank, measured), which lets `fly`
+    reproduce what a real autopilot does in a tight place."""
 
     @property
     def min_airspeed_mps(self) -> float:
@@ -57,7 +62,7 @@ class AircraftParams(Params, frozen=True):
 
     def min_turn_radius_m(self, airspeed_mps: float | None = None) -> float:
         v = self.cruise_airspeed_mps if airspeed_mps is None else airspeed_mps
-        return v * v / (G * math.tan(math.radians(self.max_bank_deg)))
+        return v * v / (self.turn_efficiency * G * math.tan(math.radians(self.max_bank_deg)))
 
 
 @dataclass
@@ -94,7 +99,7 @@ class Aircraft:
         self._limits = np.array([params.heading_gain_per_s, self._bank_max, self._roll_rate_max,
                                  params.bank_time_constant_s, params.vrate_limit_mps, params.vrate_time_constant_s,
                                  params.min_airspeed_mps, params.max_speed_mps, params.airspeed_time_constant_s,
-                                 math.radians(90.0), math.radians(120.0)])
+                                 math.radians(90.0), math.radians(120.0), params.turn_efficiency])
 
     def _heading_error(self, target_rad: float) -> float:
         """Heading error, with the turn direction committed once a turn of more
@@ -130,7 +135,7 @@ class Aircraft:
         bank_rate = (bank_cmd - s.bank_rad) / p.bank_time_constant_s
         bank_rate = max(-self._roll_rate_max, min(self._roll_rate_max, bank_rate))
         s.bank_rad += bank_rate * dt
-        s.heading_rad = (s.heading_rad + G * math.tan(s.bank_rad) / v * dt) % (2.0 * math.pi)
+        s.heading_rad = (s.heading_rad + p.turn_efficiency * G * math.tan(s.bank_rad) / v * dt) % (2.0 * math.pi)
         target_vrate = max(-p.vrate_limit_mps, min(p.vrate_limit_mps, vrate_mps))
         s.vrate_mps += (target_vrate - s.vrate_mps) * (1.0 - math.exp(-dt / p.vrate_time_constant_s))
         target_speed = max(p.min_airspeed_mps, min(p.max_speed_mps, airspeed_mps))

@@ -125,3 +125,19 @@ def test_a_flight_into_a_wall_ends_at_first_contact_as_a_collision():
 
 def test_outcome_is_reached_for_a_clean_flight(flights):
     assert flights["paper-3"].summary["outcome"] == "reached"
+
+
+@pytest.mark.parametrize("name", ["paper-2", "paper-3"])
+def test_an_aircraft_that_turns_wider_than_its_bank_says_is_learned_and_still_flown_clear(name):
+    """An airframe turning at 0.70 of g tan(bank)/V (what ArduPlane SITL's plane
+    flies): the safety monitor measures that ratio in flight and predicts with
+    it, and the paper's corridor sets are still reached without contact."""
+    import msgspec
+
+    sc = load_scenario(str(SCENARIOS / f"{name}.yaml"))
+    assert sc.aircraft_params is not None
+    slipping = msgspec.structs.replace(sc, aircraft_params=msgspec.structs.replace(sc.aircraft_params,
+                                                                                  turn_efficiency=0.70))
+    summary = fly(slipping).summary
+    assert summary["outcome"] == "reached" and summary["collisions"] == 0
+    assert summary["safety"]["turn_factor"] == pytest.approx(0.70, abs=0.02)

@@ -366,3 +366,18 @@ def test_the_monitor_predicts_turns_at_the_rate_the_aircraft_is_seen_to_fly_them
     width = np.ptp(pts[:, 0])
     circle = 2 * ESCAPE_SPEED ** 2 / (G * math.tan(math.radians(30.0)))
     assert width == pytest.approx(circle / efficiency, rel=0.15)
+
+
+def test_an_aircraft_file_s_turn_efficiency_is_predicted_with_before_any_turn_is_seen():
+    """Safe first: a file that declares its airframe turns at 0.7 of the
+    coordinated rate is believed from the start: the hard turn's circle is
+    predicted 1/0.7 as wide before the aircraft has banked once."""
+    import msgspec
+
+    slipping = msgspec.structs.replace(MODEL, turn_efficiency=0.7)
+    widths = []
+    for model in (MODEL, slipping):
+        monitor = SafetyMonitor(SafetyParams(model=model))
+        pred = monitor.predictor.predict(_snapshot(_aircraft()), np.zeros(3), None)
+        widths.append(np.ptp(pred.points[pred.names.index("hard_left")][:, 0]))
+    assert widths[1] == pytest.approx(widths[0] / 0.7, rel=0.05)

@@ -35,6 +35,39 @@ def test_steady_turn_rate_is_g_tan_bank_over_v_at_the_bank_limit():
     assert PARAMS.min_turn_radius_m() == pytest.approx(22.0**2 / (G * math.tan(math.radians(30))))
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_an_airframe_that_slips_turns_at_its_efficiency_of_the_coordinated_rate(compiled):
+    """turn_efficiency η (ArduPlane SITL's plane flies 0.70): at the bank limit the
+    heading rate is η g tan φ / V, and the circle flown (its width, read off the
+    track, not from the formula's own terms) is 1/η as wide as the coordinated one."""
+    import msgspec
+
+    eta = 0.7
+    ac = Aircraft(msgspec.structs.replace(PARAMS, turn_efficiency=eta),
+                  AircraftState(0.0, np.array([0.0, 0.0, 180.0]), 0.0, 22.0))
+    gust = np.zeros(3)
+
+    def step():
+        target = ac.state.heading_rad + 2.5  # always well to the right: the bank stays at its limit
+        if compiled:
+            ac.step_compiled(0.02, target, 0.0, 22.0, np.zeros(3), gust, ac.state.heading_rad)
+        else:
+            ac.step(0.02, target, 0.0, 22.0, np.zeros(3))
+
+    for _ in range(500):
+        step()
+    h0 = ac.state.heading_rad
+    step()
+    rate = ((ac.state.heading_rad - h0) % (2 * math.pi)) / 0.02
+    assert rate == pytest.approx(eta * G * math.tan(ac.state.bank_rad) / ac.state.airspeed_mps, rel=0.02)
+    east = []
+    for _ in range(int(2 * math.pi / rate / 0.02) + 50):  # a whole circle and a little more
+        step()
+        east.append(ac.state.position[0])
+    width = max(east) - min(east)
+    assert width == pytest.approx(2 * PARAMS.min_turn_radius_m() / eta, rel=0.02)
+
+
 def test_vertical_rate_follows_with_lag_and_saturates():
     ac = make()
     ac.step(1.5, 0.0, 10.0, 22.0, np.zeros(3))  # one time constant
