@@ -87,6 +87,17 @@ def reposition_ahead(lat_deg: float, lon_deg: float, alt_amsl_m: float, change_m
                       round(lat_deg * 1e7), round(lon_deg * 1e7), alt_amsl_m)
 
 
+def px4_moves_hold_point(c: CommandInt) -> bool:
+    """Whether ``c`` is a DO_REPOSITION without the change-mode flag. PX4 1.15's
+    Commander answers every such one UNSUPPORTED (it only handles the mode
+    switch) while its Navigator, reading the same command, moves the Hold point
+    there (`commander/Commander.cpp`, `navigator/navigator_main.cpp`): for it
+    UNSUPPORTED is the normal answer, not a refusal (measured on PX4 SITL:
+    the aircraft follows each one)."""
+    change_mode = int(mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+    return c.command == mav.MAV_CMD_DO_REPOSITION and (int(c.param2) & change_mode) == 0
+
+
 class AltitudeRamp:
     """A vertical rate as a moving altitude target.
 

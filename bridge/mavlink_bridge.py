@@ -61,6 +61,7 @@ from bridge.autopilot_commands import (
     change_altitude,
     change_heading,
     change_speed,
+    px4_moves_hold_point,
     reposition_ahead,
 )
 from bridge.bus import BusConfig, Publisher, Subscriber
@@ -182,7 +183,7 @@ class BridgeService(Service):
         self._requested_mode_wall = -math.inf
         self._mode_accepted = False  # our last mode request was ACCEPTED
         self._in_control = False  # the autopilot has been in the commanding mode since we engaged
-        self._pending: dict[int, tuple[float, str]] = {}
+        self._pending: dict[int, tuple[float, str, bool]] = {}  # command → (sent, name, UNSUPPORTED is normal)
         self._last_hb_rx = -math.inf
         self._next_own_hb = 0.0
         self._next_open = 0.0
@@ -556,7 +557,7 @@ class BridgeService(Service):
         except OSError as exc:
             log.debug("send failed: %s", exc)
             return
-        self._note_sent(c.command, t, values)
+        self._note_sent(c.command, t, values, unsupported_ok=px4_moves_hold_point(c))
 
     def _send_long(self, command: int, *params: float, values: tuple[float, ...] = ()) -> None:
         assert self.link is not None and self.identity is not None
@@ -568,10 +569,11 @@ class BridgeService(Service):
             return
         self._note_sent(command, self._state.t if self._state else 0.0, values)
 
-    def _note_sent(self, command: int, t: float, values: tuple[float, ...]) -> None:
+    def _note_sent(self, command: int, t: float, values: tuple[float, ...], unsupported_ok: bool = False) -> None:
+        """``unsupported_ok``: an UNSUPPORTED answer is this command's normal one (`px4_moves_hold_point`)."""
         now = time.monotonic()
         self._sent[command] = (now, t, values)
-        self._pending[command] = (now, self._name(command))
+        self._pending[command] = (now, self._name(command), unsupported_ok)
         name = self._name(command)
         self.counters.sent[name] = self.counters.sent.get(name, 0) + 1
         if self.wire_log is not None:
@@ -588,7 +590,7 @@ class BridgeService(Service):
             return
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
             self._mode_accepted = msg.result == mav.MAV_RESULT_ACCEPTED
-        if msg.result == mav.MAV_RESULT_ACCEPTED:
+        if msg.result == mav.MAV_RESULT_ACCEPTED or (pending[2] and msg.result == mav.MAV_RESULT_UNSUPPORTED):
             self.counters.accepted += 1
             return
         self.counters.rejected += 1
@@ -596,7 +598,7 @@ class BridgeService(Service):
         self._event("command_rejected", f"{pending[1]}: {result}", "warning")
 
     def _expire_acks(self, now: float) -> None:
-        for command, (sent, name) in list(self._pending.items()):
+        for command, (sent, name, _) in list(self._pending.items()):
             if now - sent > self.params.ack_timeout_s:
                 del self._pending[command]
                 self.counters.ack_timeouts += 1

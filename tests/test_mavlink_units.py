@@ -18,6 +18,8 @@ from bridge.autopilot_commands import (
     change_heading,
     change_speed,
     heading_degrees,
+    px4_moves_hold_point,
+    reposition_ahead,
 )
 from bridge.geodesy import DEFAULT_HOME, LocalFrame
 from bridge.mavlink_link import LinkError, LinkSpec, open_link
@@ -249,6 +251,16 @@ def test_face_climbs_at_once_to_an_altitude_target_with_param3_zero_and_crawls_w
     up = float(rig.sim.state.position[2])
     assert rig.command_int(mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, p3=0.0, z=up + 200.0, frame=rel) == 0
     assert climb_for(20.0) > 0.8 * rig.sim.params.vrate_limit_mps * 20.0 - 10.0
+
+
+def test_px4_s_unsupported_answer_to_a_reposition_without_the_mode_flag_is_expected_not_a_refusal():
+    """PX4 1.15's Commander answers every flag-less DO_REPOSITION UNSUPPORTED while its
+    Navigator moves the Hold point: only those are classed so; the one that asks for the
+    mode switch, and every other command, keep UNSUPPORTED as a refusal."""
+    assert px4_moves_hold_point(reposition_ahead(39.0, -9.0, 200.0, change_mode=False))
+    assert not px4_moves_hold_point(reposition_ahead(39.0, -9.0, 200.0, change_mode=True))
+    assert not px4_moves_hold_point(change_speed(22.0))
+    assert not px4_moves_hold_point(change_heading(1.0, math.radians(30.0)))
 
 
 def test_the_bridge_asks_for_altitude_targets_without_a_slew_rate():
