@@ -80,6 +80,7 @@ class MapBox:
 
     box: Box
     cells: int
+    top_seen: bool = True  # its height is a top the range finder saw, not the top of the sensor's view
 
 
 class LocalMap:
@@ -100,6 +101,7 @@ class LocalMap:
         self._piece_cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
         # the last clustering: (anchor, heights, boxes), so a map update that changes no height costs nothing
         self._clustered: tuple[tuple[int, int], FloatArray, list[Box]] | None = None
+        self._unseen_tops: frozenset[Box] = frozenset()  # boxes of the last clustering whose top was not seen
 
     # -- window ---------------------------------------------------------------
     def world_cell(self, east: FloatArray, north: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -199,9 +201,17 @@ class LocalMap:
             if last is not None and last[0] == self.anchor and np.array_equal(last[1], h):
                 self._boxes = last[2]  # the cells changed, their heights did not: the same boxes
             else:
-                self._boxes = [mb.box for mb in self._cluster_boxes(h)]
+                clustered = self._cluster_boxes(h)
+                self._boxes = [mb.box for mb in clustered]
+                self._unseen_tops = frozenset(mb.box for mb in clustered if not mb.top_seen)
                 self._clustered = (self.anchor, h, self._boxes)
         return list(self._boxes)
+
+    def unseen_tops(self) -> frozenset[Box]:
+        """The boxes of `boxes` whose height is the top of the sensor's view (no
+        beam has passed over them yet): how tall they are is not known."""
+        self.boxes()
+        return self._unseen_tops
 
     def _cluster_boxes(self, heights: FloatArray | None = None) -> list[MapBox]:
         # Close one-cell gaps first: a yawed face seen at a grazing angle leaves
@@ -216,6 +226,7 @@ class LocalMap:
         n = self.n
         anchor = np.array(self.anchor, dtype=np.int64)
         cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
+        seen_h = np.where(self.seen_top > 0.0, np.maximum(self.seen_top, self.hit_max), 0.0)
         out: list[MapBox] = []
         start = 0
         for end in ends:
@@ -233,8 +244,10 @@ class LocalMap:
                 key = (self.anchor, world) if any(ties) else world
             cache[key] = pieces
             for piece, b in pieces:
-                height = float(h[piece[:, 0] - anchor[0], piece[:, 1] - anchor[1]].max())
-                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece)))
+                local = piece[:, 0] - anchor[0], piece[:, 1] - anchor[1]
+                height = float(h[local].max())
+                top_seen = float(seen_h[local].max()) >= height - 1e-6
+                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), top_seen))
         self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out
 

@@ -105,6 +105,7 @@ class MissionParams(Params, frozen=True):
     lookahead_s: Annotated[float, msgspec.Meta(ge=0.0, le=30.0)] = 0.0
     safety: SafetyParams = msgspec.field(default_factory=SafetyParams)
     adapt_field: bool = True  # a field for exactly the known boxes (see `AvoidancePlanner._solve_adapted`)
+    unseen_tops_round: bool = False  # boxes whose top the map has not seen go to the field CLIMB_TALL_M taller
     climb_aware: bool = False  # boxes the aircraft cannot climb over in the distance left go to the field taller
     climb_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0  # over a box's top, for `climb_aware`
     blend_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.0  # old → new field's reference after a re-solve
@@ -364,6 +365,10 @@ class AvoidancePlanner:
             self._leg_start = x.copy()
         self._boxes = boxes
         self._field_boxes = self.climb_limited(boxes, x) if self.mission.climb_aware else boxes
+        if self.mission.unseen_tops_round:
+            unseen = self.map.unseen_tops()
+            self._field_boxes = [Box(b.center, b.size, b.height + CLIMB_TALL_M, b.yaw_deg) if o in unseen else b
+                                 for b, o in zip(self._field_boxes, boxes, strict=True)]
         self._ensure_field(x)
         return boxes
 
@@ -400,7 +405,7 @@ class AvoidancePlanner:
         start = self._leg_start if self._leg_start is not None else x
         if np.linalg.norm(self.goal - start) < 1e-6:  # the leg has no direction: any will do
             start = self.goal + np.array([0.0, 1.0, 0.0])
-        boxes = self._field_boxes if self.mission.climb_aware else self._boxes
+        boxes = self._field_boxes if (self.mission.climb_aware or self.mission.unseen_tops_round) else self._boxes
         key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in boxes), tuple(start), self.goal_index)
         if self.field is not None and self._solved_key is not None and (
                 key == self._solved_key or _same_field(self._solved_key, key, self.mission.resolve_tolerance_m)):

@@ -119,6 +119,44 @@ def test_seen_top_gives_a_height_just_above_the_real_one():
     assert 120.0 <= box.height <= 120.0 + 300.0 * math.tan(math.radians(2.0)) + 1e-6
 
 
+def test_the_map_names_the_boxes_whose_top_it_has_not_seen():
+    """A wall taller than the fan can see is a box of unknown height (its height is
+    the top of the view); a low box looked over is not."""
+    tall = Box((0.0, -400.0), (200.0, 40.0), 2000.0)
+    low = Box((0.0, -250.0), (200.0, 40.0), 120.0)
+    m = approach([tall], "sensor_top", 100.0)
+    assert m.unseen_tops() == frozenset(m.boxes()) and len(m.boxes()) == 1
+    m = approach([low], "sensor_top", 100.0)
+    assert len(m.boxes()) == 1 and m.unseen_tops() == frozenset()
+
+
+def test_with_unseen_tops_round_the_field_goes_round_a_wall_of_unknown_height_and_the_monitor_sees_it_as_mapped():
+    """``mission.unseen_tops_round``: the field is solved with the box whose top the
+    map has not seen made `CLIMB_TALL_M` taller (the flow goes round, not up a
+    top that rises with the aircraft); the safety monitor's boxes stay the map's."""
+    import msgspec
+
+    from planner.field import FieldParams
+    from planner.mission import CLIMB_TALL_M, AvoidancePlanner, MissionParams
+
+    tall = Box((0.0, -450.0), (400.0, 40.0), 2000.0)
+    low = Box((0.0, -250.0), (200.0, 40.0), 120.0)
+    rf = RangeFinder(SensorParams(), [tall, low])
+    planner = AvoidancePlanner([(0.0, -3000.0, 180.0)], FieldParams(wingspan=2.4), MapParams(),
+                               msgspec.structs.replace(MissionParams(), unseen_tops_round=True))
+    for north in np.arange(0.0, -180.0, -11.0):
+        pos = np.array([0.0, north, 180.0])
+        planner.map.recentre(pos)
+        planner.on_scan(rf.scan(0.0, pos, math.pi))
+    mapped = planner.refresh(np.array([0.0, -180.0, 180.0]))
+    unseen = planner.map.unseen_tops()
+    assert unseen and len(unseen) < len(mapped)
+    field_heights = sorted(b.height for b in planner._field_boxes)
+    expected = sorted(b.height + (CLIMB_TALL_M if b in unseen else 0.0) for b in mapped)
+    assert field_heights == pytest.approx(expected)
+    assert planner.known_boxes == mapped
+
+
 def test_a_roof_looked_down_on_from_close_keeps_its_height_not_the_top_of_the_view():
     """Eval seed 979: beams looking down on a roof 60-90 m below land close to their upper neighbours
     on the same roof; that is a seen top, not a face whose top is hidden (the map once raised a 161 m
