@@ -573,8 +573,8 @@ class BridgeService(Service):
         """``unsupported_ok``: an UNSUPPORTED answer is this command's normal one (`px4_moves_hold_point`)."""
         now = time.monotonic()
         self._sent[command] = (now, t, values)
-        self._pending[command] = (now, self._name(command), unsupported_ok)
         name = self._name(command)
+        self._pending[command] = (now, name, unsupported_ok)
         self.counters.sent[name] = self.counters.sent.get(name, 0) + 1
         if self.wire_log is not None:
             self.wire_log.append((name, now, t))

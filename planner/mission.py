@@ -53,6 +53,11 @@ FloatArray = NDArray[np.float64]
 CLIMB_TALL_M = 1000.0
 
 
+def _taller(box: Box) -> Box:
+    """``box`` as the field sees a box it must go round: `CLIMB_TALL_M` taller."""
+    return Box(box.center, box.size, box.height + CLIMB_TALL_M, box.yaw_deg)
+
+
 def _horizontal_distance(box: Box, x: FloatArray) -> float:
     """Distance from ``x`` to ``box``'s footprint, in the horizontal plane."""
     return float(box.distance(np.array([[x[0], x[1], min(x[2], box.height / 2)]]))[0])
@@ -367,7 +372,7 @@ class AvoidancePlanner:
         self._field_boxes = self.climb_limited(boxes, x) if self.mission.climb_aware else boxes
         if self.mission.unseen_tops_round:
             unseen = self.map.unseen_tops()
-            self._field_boxes = [Box(b.center, b.size, b.height + CLIMB_TALL_M, b.yaw_deg) if o in unseen else b
+            self._field_boxes = [_taller(b) if o in unseen else b
                                  for b, o in zip(self._field_boxes, boxes, strict=True)]
         self._ensure_field(x)
         return boxes
@@ -385,7 +390,7 @@ class AvoidancePlanner:
             d = _horizontal_distance(b, x)
             need = b.height + self.field_params.wingspan + self.mission.climb_margin_m - x[2]
             if need > gradient * d:
-                b = Box(b.center, b.size, b.height + CLIMB_TALL_M, b.yaw_deg)
+                b = _taller(b)
             out.append(b)
         return out
 
@@ -405,7 +410,8 @@ class AvoidancePlanner:
         start = self._leg_start if self._leg_start is not None else x
         if np.linalg.norm(self.goal - start) < 1e-6:  # the leg has no direction: any will do
             start = self.goal + np.array([0.0, 1.0, 0.0])
-        boxes = self._field_boxes if (self.mission.climb_aware or self.mission.unseen_tops_round) else self._boxes
+        layered = self.mission.climb_aware or self.mission.unseen_tops_round  # the field's boxes differ from the map's
+        boxes = self._field_boxes if layered else self._boxes
         key = (tuple((b.center, b.size, b.height, b.yaw_deg) for b in boxes), tuple(start), self.goal_index)
         if self.field is not None and self._solved_key is not None and (
                 key == self._solved_key or _same_field(self._solved_key, key, self.mission.resolve_tolerance_m)):
