@@ -1,6 +1,7 @@
 """`panelnav bridge`: the bus ⇄ a MAVLink autopilot (ArduPlane or PX4).
 
-Telemetry (GLOBAL_POSITION_INT, VFR_HUD, ATTITUDE, HEARTBEAT, SYS_STATUS)
+Telemetry (GLOBAL_POSITION_INT, VFR_HUD, ATTITUDE, HEARTBEAT, SYS_STATUS, and
+PX4's CURRENT_MODE at 10 Hz, which shows a mode change at once)
 becomes the same `State` the simulator publishes, in the scenario's ENU
 frame; each `Command` from the ground station becomes autopilot commands
 (`bridge.autopilot_commands`), each one's COMMAND_ACK checked with a timeout.
@@ -68,6 +69,7 @@ from bridge.bus import BusConfig, Publisher, Subscriber
 from bridge.geodesy import LocalFrame
 from bridge.keys import BRIDGE_VERBS
 from bridge.mavlink_link import (
+    MSG_ID_CURRENT_MODE,
     Identity,
     LinkError,
     LinkSpec,
@@ -88,6 +90,7 @@ MIN_WALL_S = 0.02
 PX4_HOLD = (4 << 16) | (3 << 24)  # AUTO main mode, LOITER sub mode
 STREAMS_HZ = {mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 20.0, mav.MAVLINK_MSG_ID_ATTITUDE: 20.0,
               mav.MAVLINK_MSG_ID_VFR_HUD: 10.0, mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
+CURRENT_MODE_HZ = 10.0  # PX4's CURRENT_MODE: a pilot's mode change seen within 0.1 s, not a HEARTBEAT's 1 s
 LEGACY_STREAMS = ((mav.MAV_DATA_STREAM_POSITION, 20), (mav.MAV_DATA_STREAM_EXTRA1, 20),
                   (mav.MAV_DATA_STREAM_EXTRA2, 10), (mav.MAV_DATA_STREAM_EXTENDED_STATUS, 1))
 
@@ -325,6 +328,8 @@ class BridgeService(Service):
             self._att = msg
         elif kind == "COMMAND_ACK":
             self._on_ack(msg)
+        elif kind == "CURRENT_MODE" and self.connected:
+            self._set_mode(int(msg.custom_mode))
 
     def _on_heartbeat(self, msg: Any) -> None:
         who = identify(msg, msg.get_srcSystem(), msg.get_srcComponent())
@@ -348,7 +353,11 @@ class BridgeService(Service):
             self._ever_connected = True
             self._request_streams()
         self.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        previous, self.mode = self.mode, int(msg.custom_mode)
+        self._set_mode(int(msg.custom_mode))
+
+    def _set_mode(self, mode: int) -> None:
+        """The autopilot's mode, from its HEARTBEAT or (PX4, sooner) its CURRENT_MODE."""
+        previous, self.mode = self.mode, mode
         if self._lost is not None and self.mode == self._lost:
             self._lost_seen = True
         if previous != self.mode and previous is not None:
@@ -608,6 +617,8 @@ class BridgeService(Service):
         assert self.identity is not None
         for msg_id, hz in STREAMS_HZ.items():
             self._send_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / hz)
+        if self.identity.autopilot == "px4":  # its mode on every change, not only in the 1 Hz HEARTBEAT
+            self._send_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(MSG_ID_CURRENT_MODE), 1e6 / CURRENT_MODE_HZ)
         self._pending.pop(mav.MAV_CMD_SET_MESSAGE_INTERVAL, None)  # one ACK per request; not tracked
         assert self.link is not None
         for stream, hz in LEGACY_STREAMS:  # older firmware; harmless to newer

@@ -16,9 +16,26 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega, development
 
 DEFAULT_BAUD = 57600
 NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+
+
+def _decode_current_mode() -> None:
+    """Teach the ArduPilot dialect the links use to decode CURRENT_MODE (436).
+
+    PX4 sends its mode in a HEARTBEAT fixed at 1 Hz, so a pilot's mode change
+    could take a second to reach the bridge; its CURRENT_MODE stream (sent on
+    every change, at the rate asked with SET_MESSAGE_INTERVAL) tells it at
+    once. This pymavlink has the message only in its development dialect; the
+    message's id and CRC extra are the standard's, so the one class is enough."""
+    ardupilotmega.mavlink_map.setdefault(development.MAVLINK_MSG_ID_CURRENT_MODE,
+                                         development.MAVLink_current_mode_message)
+
+
+_decode_current_mode()
+MSG_ID_CURRENT_MODE = development.MAVLINK_MSG_ID_CURRENT_MODE
 
 
 class LinkError(ValueError):

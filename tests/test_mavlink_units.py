@@ -10,6 +10,7 @@ import time
 
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import development
 
 from bridge.autopilot_commands import (
     AltitudeRamp,
@@ -482,3 +483,56 @@ def test_face_stream_rates_are_per_link_so_a_gcs_asking_4_hz_does_not_slow_the_b
     finally:
         for link in (gcs, bridge, *face.links):
             link.close()
+
+
+def test_the_bridge_sees_a_px4_mode_change_in_current_mode_without_waiting_for_a_heartbeat():
+    """PX4's HEARTBEAT is fixed at 1 Hz; its CURRENT_MODE, asked at 10 Hz, is sent on every change. A pilot's
+    RTL must stop the bridge from the CURRENT_MODE alone (here no HEARTBEAT after the first says so)."""
+    from bridge.bus import BusConfig
+    from bridge.mavlink_bridge import CURRENT_MODE_HZ, PX4_HOLD, BridgeParams, BridgeService
+    from bridge.mavlink_link import MSG_ID_CURRENT_MODE
+
+    mission, rtl = (4 << 16) | (4 << 24), (4 << 16) | (5 << 24)  # PX4 AUTO.MISSION, AUTO.RTL
+    port = free_udp_port()
+    px4 = open_link(LinkSpec.parse(f"udpout:127.0.0.1:{port}"), 1, 1)
+    link = open_link(LinkSpec.parse(f"udpin:127.0.0.1:{port}"), 1, mav.MAV_COMP_ID_ONBOARD_COMPUTER)
+    bus = BusConfig(connect=("tcp/127.0.0.1:7447",))  # never opened: the test hands the bridge each frame
+    svc = BridgeService(bus, "uav1", LinkSpec.parse(f"udpin:127.0.0.1:{port}"), BridgeParams(LocalFrame(*DEFAULT_HOME)),
+                        link=link)
+    events: list[tuple[str, str]] = []
+    svc._event = lambda kind, detail, level="info": events.append((kind, level))  # no bus in this test
+
+    def deliver(send) -> None:
+        send()
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            msg = link.recv_match(blocking=True, timeout=0.1)
+            if msg is not None:
+                svc._handle(msg)
+                return
+        raise AssertionError("nothing arrived")
+
+    try:
+        armed = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        deliver(lambda: px4.mav.heartbeat_send(mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_PX4, armed, mission,
+                                               mav.MAV_STATE_ACTIVE))
+        assert svc.identity is not None and svc.identity.autopilot == "px4"
+        asked = {}
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and MSG_ID_CURRENT_MODE not in asked:
+            m = px4.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.1)
+            if m is not None and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+                asked[round(m.param1)] = m.param2
+        assert asked.get(MSG_ID_CURRENT_MODE) == pytest.approx(1e6 / CURRENT_MODE_HZ)
+
+        def current_mode(custom: int):
+            return lambda: px4.mav.send(development.MAVLink_current_mode_message(0, custom, custom))
+
+        deliver(current_mode(PX4_HOLD))  # the bridge's own mode: it is in control
+        assert svc.mode == PX4_HOLD and svc.engaged
+        deliver(current_mode(rtl))  # a pilot's RTL, before PX4's next HEARTBEAT
+        assert svc.mode == rtl and not svc.engaged
+        assert ("pilot_mode_change", "alarm") in events
+    finally:
+        px4.close()
+        link.close()

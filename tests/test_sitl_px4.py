@@ -101,7 +101,8 @@ def test_mavsdk_and_the_bridge_both_see_a_pilot_s_mode_change_from_px4_s_heartbe
     the bridge's pymavlink link? MAVSDK listens on PX4's onboard payload link (udp 14030), the bridge is on
     its offboard link (14540), a GCS on the GCS link switches RTL / Hold five times each; the latencies
     from the GCS's command to each one's notice are printed (the README's "MAVSDK or pymavlink" table).
-    Both learn the mode from PX4's 1 Hz HEARTBEAT, so both must notice every change within 1.5 s."""
+    MAVSDK learns the mode from PX4's 1 Hz HEARTBEAT, the bridge also from the CURRENT_MODE it asks at
+    10 Hz; each must notice every change within 1.5 s."""
     mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK not installed: pip install -e '.[mavsdk]'")
     from mavsdk.plugins.telemetry import Telemetry
 
