@@ -447,3 +447,31 @@ def add_hits(hit_max, seen_top, sensor_top, ie, jn, a0, a1, z_hit, top_seen, z_u
                 changed = True
             sensor_top[i, j] = new
     return changed
+
+
+@nb.njit(cache=True, nogil=True)
+def sweep_fan(swept, anchor_i, anchor_j, cell, east0, north0, heading, az0, res, n_rays, hit_az, hit_horizontal,
+              step, max_range):
+    """Mark ``swept`` (the window, grid cell [0, 0] at world cell (anchor_i,
+    anchor_j)) along rays ``res`` apart from azimuth ``az0`` (relative to
+    ``heading``, clockwise), from (east0, north0), every ``step`` metres, while
+    one cell short of ``max_range`` or of the nearest hit (horizontal distance)
+    of that ray or the rays either side (`planner.local_map.LocalMap._sweep`)."""
+    reach = np.full(n_rays, max_range)
+    for h in range(hit_az.shape[0]):
+        r0 = int(np.rint((hit_az[h] - az0) / res))
+        for r in range(max(r0 - 1, 0), min(r0 + 2, n_rays)):
+            reach[r] = min(reach[r], hit_horizontal[h])
+    n0, n1 = swept.shape
+    for r in range(n_rays):
+        b = heading + az0 + r * res
+        se, ce = np.sin(b), np.cos(b)
+        stop = reach[r] - cell
+        k = 0
+        while step + k * step < stop:
+            d = step + k * step
+            i = int(np.floor((east0 + d * se) / cell)) - anchor_i
+            j = int(np.floor((north0 + d * ce) / cell)) - anchor_j
+            if 0 <= i < n0 and 0 <= j < n1:
+                swept[i, j] = True
+            k += 1

@@ -1,9 +1,14 @@
 """The local map (paper Sec. 4.1): a square height grid centred on the UAV,
 updated from range-finder hits, and the boxes it implies.
 
-- The grid (600 m side, 20 m cells by default) is aligned with world cells and
+- The grid (2,000 m side, 20 m cells by default) is aligned with world cells and
   scrolls with the UAV: cells that leave the window are forgotten, cells that
-  stay keep their value.
+  stay keep their value. The paper's window is 600 m; with it a wall 300 m
+  behind is forgotten, and an aircraft that turns back in a pocket finds it
+  again, turns back, and loops (paper-3 flown by an aircraft turning at 0.70
+  of the coordinated rate, as ArduPlane SITL does: 6 of 9 starts timed out;
+  with 2,000 m, 1 of 9). The range finder's reach (300 m) is unchanged:
+  the window is what the map remembers, not what it sees.
 - A cell holds the height of the obstacle column in it.
 - Clusters of occupied cells (8-connected) become boxes: the minimum-area
   rectangle around the cluster's cells (shapely), as tall as the cluster.
@@ -40,6 +45,7 @@ top of the view, and eval seeds 979 and 167 were trapped by such a box.)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -49,7 +55,7 @@ from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner._map_numba import add_hits, cell_corners, close_and_label, min_area_rectangle, ring_area
+from planner._map_numba import add_hits, cell_corners, close_and_label, min_area_rectangle, ring_area, sweep_fan
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -58,7 +64,7 @@ FloatArray = NDArray[np.float64]
 class MapParams(Params, frozen=True):
     """Local map geometry and the height rule."""
 
-    size_m: float = 600.0
+    size_m: float = 2000.0  # what the map remembers around the aircraft (the paper: 600 m; see the docstring)
     cell_m: float = 20.0
     unseen_top: Literal["sensor_top", "hit"] = "sensor_top"
     min_fill: float = 0.5  # split clusters that fill less of their rectangle (0 = never split)
@@ -94,6 +100,7 @@ class LocalMap:
         self.hit_max = np.zeros((self.n, self.n))  # highest hit per cell
         self.seen_top = np.zeros((self.n, self.n))  # upper bound from a seen top (0: none)
         self.sensor_top = np.zeros((self.n, self.n))  # fan-top bound from unseen tops (0: none)
+        self.swept = np.zeros((self.n, self.n), dtype=bool)  # a level beam has passed over the cell (see `_sweep`)
         self.anchor = (0, 0)  # world cell index of grid cell [0, 0]
         self._centred = False
         self._boxes: list[Box] | None = []
@@ -117,7 +124,7 @@ class LocalMap:
         if self._centred:
             di, dj = new[0] - self.anchor[0], new[1] - self.anchor[1]
             keep = self._scroll_keeps_boxes(di, dj)
-            for name in ("hit_max", "seen_top", "sensor_top"):
+            for name in ("hit_max", "seen_top", "sensor_top", "swept"):
                 setattr(self, name, _shift(getattr(self, name), di, dj))
             if keep and self._clustered is not None:
                 self._clustered = (new, _shift(self._clustered[1], di, dj), self._clustered[2])
@@ -146,10 +153,11 @@ class LocalMap:
     # -- update ---------------------------------------------------------------
     def update(self, scan: Scan) -> None:
         """Add one scan's hits (the map must have been centred first)."""
-        if scan.range_m.shape[0] == 0:
-            return
         if not self._centred:
             self.recentre(scan.origin)
+        self._sweep(scan)
+        if scan.range_m.shape[0] == 0:
+            return
         z_hit = scan.points[:, 2]
         horizontal = scan.range_m * np.cos(scan.elevation_rad)
         upper_range = _upper_beam_range(scan)
@@ -178,6 +186,57 @@ class LocalMap:
         if add_hits(self.hit_max, self.seen_top, self.sensor_top, ie, jn, self.anchor[0], self.anchor[1],
                     z_hit, top_seen, z_upper, z_fan):
             self._boxes = None
+
+    def _sweep(self, scan: Scan) -> None:
+        """Mark the cells the fan has looked across (`swept`): along each azimuth
+        of the fan (at half its resolution; the fan is taken symmetric about
+        the heading, as the range finder builds it), from the aircraft to one
+        cell short of the nearest hit of that ray or the rays either side, at
+        any elevation, or of the sensor's range (compiled:
+        `planner._map_numba.sweep_fan`). A face continuing into cells never
+        swept may be there; a swept cell with no hit is free at the aircraft's height."""
+        res = 0.5 * scan.resolution_rad
+        c = float(self.params.cell_m)
+        sweep_fan(self.swept, self.anchor[0], self.anchor[1], c, float(scan.origin[0]), float(scan.origin[1]),
+                  scan.heading_rad, scan.azimuth_min_rad, res, max(1, round(-2.0 * scan.azimuth_min_rad / res) + 1),
+                  scan.azimuth_rad, scan.range_m * np.cos(scan.elevation_rad), 0.5 * c, float(scan.max_range_m))
+
+    def continued_into_unswept(self, boxes: Sequence[Box], max_m: float) -> list[Box]:
+        """``boxes`` with each end of its length carried on, up to ``max_m``,
+        over cells the fan has not swept (`swept`; outside the window counts
+        as not swept): the range finder sees ±30° ahead, so a face the aircraft
+        flies beside is held as the piece seen at a grazing angle, and the rest
+        of it may stand in the cells no beam has crossed. A continuation stops
+        at the first swept cell: where a beam passed, the face is not."""
+        if max_m <= 0.0 or not boxes:
+            return list(boxes)
+        c = self.params.cell_m
+        steps = np.arange(0.5 * c, max_m + 1e-9, 0.5 * c)
+        centre = np.array([b.center for b in boxes], dtype=float)
+        yaw = np.radians([b.yaw_deg for b in boxes])
+        u = np.column_stack((np.cos(yaw), np.sin(yaw)))
+        half = np.array([b.size[0] for b in boxes], dtype=float) / 2
+        grown = []
+        for sign in (1.0, -1.0):
+            end = centre + sign * half[:, None] * u
+            pts = end[:, None, :] + sign * steps[None, :, None] * u[:, None, :]  # (B, K, 2)
+            i, j = self.world_cell(pts[..., 0], pts[..., 1])
+            i, j = i - self.anchor[0], j - self.anchor[1]
+            inside = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
+            seen = np.zeros(inside.shape, dtype=bool)
+            seen[inside] = self.swept[i[inside], j[inside]]
+            first = np.where(seen.any(axis=1), seen.argmax(axis=1), len(steps))  # steps before the first swept cell
+            grown.append(np.where(first > 0, steps[np.maximum(first - 1, 0)], 0.0))
+        ahead, behind = grown
+        out = []
+        for b, k, a, r in zip(boxes, range(len(boxes)), ahead, behind, strict=True):
+            if a == 0.0 and r == 0.0:
+                out.append(b)
+                continue
+            shift = 0.5 * (a - r)
+            out.append(Box((float(centre[k, 0] + shift * u[k, 0]), float(centre[k, 1] + shift * u[k, 1])),
+                           (b.size[0] + a + r, b.size[1]), b.height, b.yaw_deg))
+        return out
 
     # -- read -----------------------------------------------------------------
     def heights(self) -> FloatArray:

@@ -186,6 +186,7 @@ class AvoidancePlanner:
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
         self._field_boxes: list[Box] = []  # what the field is solved for (climb-limited boxes taller)
+        self._monitor_boxes: list[Box] = []  # what the safety monitor checks against (`_continued`)
         self._blend_old: PotentialField | None = None
         self._blend_new: PotentialField | None = None
         self._blend_t = 0.0
@@ -259,7 +260,8 @@ class AvoidancePlanner:
         """The nominal reference through the safety monitor (when the aircraft's state is known)."""
         if aircraft is None or self.complete:
             return Guidance(t, heading, vrate, self.airspeed_mps, u, self.goal_index, len(boxes), self.complete)
-        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), boxes, nominal_valid=nominal_valid)
+        d = self.safety.step(t, aircraft, (heading, vrate, self.airspeed_mps), self._monitor_boxes,
+                             nominal_valid=nominal_valid)
         return Guidance(t, d.heading_rad, d.vrate_mps, d.airspeed_mps, u, self.goal_index, len(boxes), self.complete,
                         d.manoeuvre, d.event)
 
@@ -360,6 +362,7 @@ class AvoidancePlanner:
         if self.approaching(x):  # no field, no leg before the start line: the map only
             self.map.recentre(x)
             self._boxes = self.map.boxes()
+            self._monitor_boxes = self._continued(self._boxes)
             return list(self._boxes)
         self._advance_goal(x)
         self.map.recentre(x)
@@ -369,6 +372,7 @@ class AvoidancePlanner:
                 or avoidance_switches_on):
             self._leg_start = x.copy()
         self._boxes = boxes
+        self._monitor_boxes = self._continued(boxes)
         self._field_boxes = self.climb_limited(boxes, x) if self.mission.climb_aware else boxes
         if self.mission.unseen_tops_round:
             unseen = self.map.unseen_tops()
@@ -376,6 +380,11 @@ class AvoidancePlanner:
                                  for b, o in zip(self._field_boxes, boxes, strict=True)]
         self._ensure_field(x)
         return boxes
+
+    def _continued(self, boxes: list[Box]) -> list[Box]:
+        """The boxes the monitor checks: the map's, each carried on over the cells
+        the range finder has not swept (``mission.safety.unswept_continuation_m``)."""
+        return self.map.continued_into_unswept(boxes, self.safety.params.unswept_continuation_m)
 
     def climb_limited(self, boxes: Sequence[Box], x: FloatArray) -> list[Box]:
         """``mission.climb_aware``: a box whose top (plus wingspan and

@@ -141,6 +141,10 @@ class SafetyParams(Params, frozen=True):
     bridge_m: NonNegative = 20.0
     """each known box is taken this much longer at both ends of its length: the map holds a face seen
     at a distance as pieces with gaps between them, and an escape must not plan through those gaps"""
+    unswept_continuation_m: NonNegative = 300.0
+    """each known box is taken up to this much longer at each end of its length, over cells the range
+    finder's fan has not swept (`planner.local_map.LocalMap.continued_into_unswept`): a face flown beside
+    stays outside the ±30° fan, and the map holds only the piece seen at a grazing angle (0 = off)"""
     escape_airspeed_mps: Positive | None = None
     """the airspeed every escape flies; None: the slowest safe one
     (`FixedWingModel.slowest_safe_airspeed_mps`, 16.8 m/s for the Antex); never

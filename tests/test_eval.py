@@ -97,14 +97,15 @@ def test_a_wall_seen_inside_the_turn_radius_is_an_unavoidable_collision():
 
 
 def test_a_box_known_for_many_seconds_and_hit_without_the_monitor_was_avoidable():
-    """Seed 25 of the generator with the monitor off: the hit box was in the map for
-    15 s before contact, and from there an escape clears the true obstacles; with
+    """Seed 15 of the generator with the monitor off: the hit box was in the map for
+    26 s before contact, and from there an escape clears the true obstacles; with
     the monitor on the same mission does not collide. (Seed 1 was this case until
-    the map's height fix: without the monitor it now reaches the goal.)"""
+    the map's height fix, seed 25 until the map remembered 2 km: without the
+    monitor each now reaches the goal.)"""
     from panelnav.collision_analysis import analyse_collision
     from panelnav.evaluate import _with
 
-    sc = random_mission(25, BASE).scenario
+    sc = random_mission(15, BASE).scenario
     off = fly(_with(sc, {"mission": {"safety": {"enabled": False}}}))
     assert off.summary["outcome"] == "collision"
     a = analyse_collision(off)

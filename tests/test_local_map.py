@@ -83,11 +83,11 @@ def test_scrolling_keeps_obstacles_that_stay_inside_and_forgets_the_rest():
     m.update(rf.scan(0.0, pos, math.pi))
     before = m.boxes()
     assert len(before) == 1
-    pos2 = pos + np.array([0.0, 100.0, 0.0])  # fly away 100 m: still inside the 600 m window
+    pos2 = pos + np.array([0.0, 100.0, 0.0])  # fly away 100 m: still inside the window
     m.recentre(pos2)
     after = m.boxes()
     assert len(after) == 1 and after[0].center == pytest.approx(before[0].center)
-    m.recentre(pos + np.array([0.0, 600.0, 0.0]))  # now it is out of the window
+    m.recentre(pos + np.array([0.0, m.params.size_m, 0.0]))  # now it is out of the window
     assert m.boxes() == []
 
 
@@ -334,8 +334,8 @@ def test_an_update_that_changes_no_height_and_a_scroll_well_inside_the_window_co
     """A rise of a fan-top bound under a seen top changes no height, and a scroll
     that keeps every held cell well inside the window changes no box: both
     keep the boxes without clustering, and they are what clustering gives.
-    A scroll that takes a cell near the edge clusters again."""
-    m = LocalMap(MapParams(cell_m=10.0))
+    A scroll that takes a cell near the edge clusters again (a 60-cell window: the cells below are its)."""
+    m = LocalMap(MapParams(cell_m=10.0, size_m=600.0))
     m.recentre(np.array([5.0, 5.0, 100.0]))
     fill(m, [(28 + a, 30) for a in range(6)], 120.0)
     first = m.boxes()
@@ -439,3 +439,94 @@ def test_compiled_hit_accumulation_equals_numpys_maximum_at_and_reports_changes(
         for ours, theirs in zip(grids, expected, strict=True):
             np.testing.assert_array_equal(ours, theirs)
         assert changed == any(not np.array_equal(g, e) for g, e in zip(originals, expected, strict=True))
+
+
+def _fly_north(m: LocalMap, rf: RangeFinder, norths) -> None:
+    for north in norths:
+        pos = np.array([0.0, north, 200.0])
+        m.recentre(pos)
+        m.update(rf.scan(0.0, pos, 0.0))
+
+
+def test_a_face_flown_beside_outside_the_fan_is_carried_on_over_cells_the_fan_never_swept():
+    """The fan sees ±30° ahead: a wall 120 m to the right of a northbound aircraft enters it
+    208 m ahead, so the map holds only that piece, ahead. Abeam, where the wall also stands,
+    no beam has passed: there the continuation must cover it (the monitor checks against it)."""
+    wall = Box((130.0, 250.0), (20.0, 1500.0), 500.0)  # x 120..140, y -500..1000
+    m = LocalMap(MapParams(cell_m=10.0, size_m=1000.0))
+    _fly_north(m, RangeFinder(SensorParams(), [wall]), [0.0])
+    (held,) = m.boxes()
+    abeam = np.array([[121.0, 0.0, 100.0]])
+    assert not held.contains(abeam)[0], "the map should not know the wall abeam (the premise)"
+    (continued,) = m.continued_into_unswept([held], 300.0)
+    assert continued.contains(abeam)[0]
+    assert continued.size[0] > held.size[0] + 150.0
+    assert m.continued_into_unswept([held], 0.0) == [held]
+
+
+def test_a_face_whose_ends_the_fan_has_looked_past_is_not_carried_on():
+    """A 60 m wide wall straight ahead: the beams either side of it pass free, so its ends are
+    where the fan saw them end, and the continuation adds at most a cell's rounding."""
+    wall = Box((0.0, 200.0), (60.0, 20.0), 500.0)
+    m = LocalMap(MapParams(cell_m=10.0, size_m=1000.0))
+    _fly_north(m, RangeFinder(SensorParams(), [wall]), [0.0, 10.0, 20.0])
+    (held,) = m.boxes()
+    (continued,) = m.continued_into_unswept([held], 300.0)
+    assert continued.size[0] <= held.size[0] + 2 * 10.0
+    assert not continued.contains(np.array([[0.0, 200.0, 100.0]]) + np.array([[60.0, 0.0, 0.0]]))[0]
+
+
+def test_the_safety_monitor_checks_the_continued_boxes_and_the_field_the_mapped_ones():
+    import msgspec
+
+    from planner.field import FieldParams
+    from planner.mission import AvoidancePlanner, MissionParams
+
+    wall = Box((130.0, 250.0), (20.0, 1500.0), 500.0)
+    rf = RangeFinder(SensorParams(), [wall])
+    planner = AvoidancePlanner([(0.0, 3000.0, 200.0)], FieldParams(wingspan=2.4), MapParams(cell_m=10.0),
+                               MissionParams())
+    planner.on_scan(rf.scan(0.0, np.array([0.0, 0.0, 200.0]), 0.0))
+    mapped = planner.refresh(np.array([0.0, 0.0, 200.0]))
+    assert planner._field_boxes == mapped
+    assert planner._monitor_boxes == planner.map.continued_into_unswept(mapped, 300.0) != mapped
+    off = msgspec.structs.replace(MissionParams(), safety=msgspec.structs.replace(MissionParams().safety,
+                                                                                 unswept_continuation_m=0.0))
+    plain = AvoidancePlanner([(0.0, 3000.0, 200.0)], FieldParams(wingspan=2.4), MapParams(cell_m=10.0), off)
+    plain.on_scan(rf.scan(0.0, np.array([0.0, 0.0, 200.0]), 0.0))
+    assert plain._monitor_boxes == [] and plain.refresh(np.array([0.0, 0.0, 200.0])) == plain._monitor_boxes
+
+
+def _swept_numpy(m: LocalMap, scan) -> np.ndarray:
+    """`LocalMap._sweep` written out in numpy (the reference for the compiled kernel)."""
+    res, az0, c = 0.5 * scan.resolution_rad, scan.azimuth_min_rad, m.params.cell_m
+    n_rays = max(1, round(-2.0 * az0 / res) + 1)
+    reach = np.full(n_rays, scan.max_range_m)
+    ray = np.clip(np.rint((scan.azimuth_rad - az0) / res).astype(np.int64), 0, n_rays - 1)
+    for k in (-1, 0, 1):
+        np.minimum.at(reach, np.clip(ray + k, 0, n_rays - 1), scan.range_m * np.cos(scan.elevation_rad))
+    d = 0.5 * c + 0.5 * c * np.arange(int(scan.max_range_m / (0.5 * c)) + 1)
+    bearing = scan.heading_rad + az0 + res * np.arange(n_rays)
+    east = scan.origin[0] + np.outer(np.sin(bearing), d)
+    north = scan.origin[1] + np.outer(np.cos(bearing), d)
+    keep = d[None, :] < (reach - c)[:, None]
+    i, j = m.world_cell(east[keep], north[keep])
+    i, j = i - m.anchor[0], j - m.anchor[1]
+    inside = (i >= 0) & (i < m.n) & (j >= 0) & (j < m.n)
+    out = np.zeros_like(m.swept)
+    out[i[inside], j[inside]] = True
+    return out
+
+
+def test_the_compiled_sweep_marks_the_cells_the_numpy_reference_marks():
+    rng = np.random.default_rng(5)
+    boxes = [Box((float(x), float(y)), (80.0, 30.0), 400.0, float(yaw))
+             for x, y, yaw in rng.uniform([-400, -400, 0], [400, 400, 180], size=(12, 3))]
+    rf = RangeFinder(SensorParams(), boxes)
+    for _ in range(20):
+        pos = np.array([*rng.uniform(-300, 300, 2), rng.uniform(50, 450)])
+        m = LocalMap(MapParams(cell_m=10.0, size_m=1000.0))
+        m.recentre(pos)
+        scan = rf.scan(0.0, pos, float(rng.uniform(0, 2 * math.pi)))
+        m.update(scan)
+        assert np.array_equal(m.swept, _swept_numpy(m, scan))
