@@ -28,10 +28,11 @@ import pytest
 from panelnav.evaluate import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
-# seeds 25 and 26, and seed 25 again with the monitor off: that one collides (tests/test_eval.py checks it
+# seeds 15 and 16, and seed 15 again with the monitor off: that one collides (tests/test_eval.py checks it
 # alone), so the collision columns (cause, avoidable, known for, coverage) are compared too. Seed 1 with
-# the monitor off collided until the glide cone (planner.guidance.glide_limited_vrate) lowered its path.
-CASE = {"n": 2, "seed": 25, "ablation_n": 1, "variants": ["monitor off"]}
+# the monitor off collided until the glide cone (planner.guidance.glide_limited_vrate) lowered its path,
+# seed 25 until the map remembered 2,000 m.
+CASE = {"n": 2, "seed": 15, "ablation_n": 1, "variants": ["monitor off"]}
 LOOPBACK = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}
 
 
