@@ -229,7 +229,7 @@ class LocalMap:
             grown.append(np.where(first > 0, steps[np.maximum(first - 1, 0)], 0.0))
         ahead, behind = grown
         out = []
-        for b, k, a, r in zip(boxes, range(len(boxes)), ahead, behind, strict=True):
+        for k, (b, a, r) in enumerate(zip(boxes, ahead, behind, strict=True)):
             if a == 0.0 and r == 0.0:
                 out.append(b)
                 continue
