@@ -1,6 +1,6 @@
 """Compiled escape prediction for the safety monitor (`planner.safety.Predictor`).
 
-The monitor predicts the nominal prefix (at the airspeed flown now) and five
+The monitor predicts the nominal prefix (at the airspeed flown now) and its
 escapes (slowing to the escape airspeed) at every guidance step; in Python
 that was a per-sample loop (the lateral autopilot at 10 Hz) plus a dozen
 small numpy calls per trajectory, the largest share of a flight's wall time.
@@ -10,7 +10,8 @@ compiled=False)`, stays the reference the tests compare with).
 
 Output layout: ``prefix`` (M, 3); ``points`` (N, 3), the trajectories one
 after another, ``sizes[i]`` points each, ``codes[i]`` naming them (see
-`CODES`).
+`CODES`: the four turns, then the hold escapes in the order given, from 4 on;
+`planner.safety.Predictor.names` names them all).
 """
 
 from __future__ import annotations
@@ -78,9 +79,12 @@ def _settled(tan_bmax, v, vh, turn, x, y, heading, t0, sample_s, out_t, out_x, o
 def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h, dt,
                    v, heading0, bank0, z_start, w_start, origin_e, origin_n, wind_e, wind_n,
                    has_nominal, nom_heading, nom_vrate, n_prefix, every_prefix,
-                   sample_s, n_roll, every, with_hard_left, with_hard_right, with_climb, straight, n_straight,
-                   v_escape, speed_keep, tol_v, turn_g):
-    """The whole `Predictor.predict`; see the module docstring for the output."""
+                   sample_s, n_roll, every, with_hard_left, with_hard_right, hold_codes, hold_offsets, hold_abs,
+                   hold_durations, hold_n, v_escape, speed_keep, tol_v, turn_g):
+    """The whole `Predictor.predict`; see the module docstring for the output.
+    Each hold escape ``j`` holds ``hold_abs[j]`` (or, NaN, the heading after the
+    prefix plus ``hold_offsets[j]``) for ``hold_durations[j]`` s
+    (``hold_n[j]`` steps at most to settle), then turns both ways."""
     # -- nominal prefix (at the airspeed flown now)
     pmax = n_prefix // every_prefix + 1 if has_nominal else 0
     pt = np.empty(pmax)
@@ -107,17 +111,21 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
         z_last = z0 + vrate * pt[mp - 1] + (w0 - vrate) * tau_h * (1.0 - decay)
         w_last = vrate + (w0 - vrate) * decay
         z0, w0 = z_last, w_last
-    # -- trajectories, buffered: at most 6
+    # -- trajectories, buffered: at most 4 + 2 per hold escape
+    n_holds = hold_codes.shape[0]
+    n_max = 4 + 2 * n_holds
     roll_max = n_roll // every + 1
     circle_max = math.ceil(TWO_PI / abs(turn_g * tan_bmax / max(v, v_escape)) / sample_s) + 1
-    straight_max = n_straight // every + math.ceil(straight / sample_s) + 2
-    cap = 6 * (straight_max + roll_max + circle_max)
+    straight_max = 2
+    for j in range(n_holds):
+        straight_max = max(straight_max, hold_n[j] // every + math.ceil(hold_durations[j] / sample_s) + 2)
+    cap = n_max * (straight_max + roll_max + circle_max)
     tt = np.empty(cap)
     xx = np.empty(cap)
     yy = np.empty(cap)
-    target = np.empty(6)
-    sizes = np.zeros(6, dtype=np.int64)
-    codes = np.zeros(6, dtype=np.int64)
+    target = np.empty(n_max)
+    sizes = np.zeros(n_max, dtype=np.int64)
+    codes = np.zeros(n_max, dtype=np.int64)
     k_traj = 0
     m = 0
     for side in range(2):
@@ -134,16 +142,18 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
                          tt, xx, yy, m, turn_g)
             codes[k_traj], sizes[k_traj], target[k_traj] = 2 * side + climbing, m - start, wv
             k_traj += 1
-    if with_climb:
-        st = np.empty(straight_max)
-        sxs = np.empty(straight_max)
-        sys_ = np.empty(straight_max)
+    st = np.empty(straight_max)
+    sxs = np.empty(straight_max)
+    sys_ = np.empty(straight_max)
+    for j in range(n_holds):
+        straight = hold_durations[j]
+        hold = lh + hold_offsets[j] if math.isnan(hold_abs[j]) else hold_abs[j]
         ms = 0
         sx, sy, sh, sb, sv = lx, ly, lh, lb, v
         t1 = t0
         if straight > 0.0:
             t1, sx, sy, sh, sb, sv, ms = _track(bmax, rmax, tau_bank, heading_gain, tol, v, v_escape, speed_keep,
-                                                tol_v, vl, True, lh, 0.0, n_straight, every, dt, t0, True,
+                                                tol_v, vl, True, hold, 0.0, hold_n[j], every, dt, t0, True,
                                                 sx, sy, sh, sb, st, sxs, sys_, 0, turn_g)
             rest = t0 + straight - t1
             if rest > 1e-9:  # settled: straight on at the escape's airspeed
@@ -170,7 +180,7 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
                                                 sx, sy, sh, sb, tt, xx, yy, m, turn_g)
             m = _settled(tan_bmax, v2, math.sqrt(max(v2 * v2 - vl * vl, 0.0)), turn, x2, y2, h2, t2, sample_s,
                          tt, xx, yy, m, turn_g)
-            codes[k_traj], sizes[k_traj], target[k_traj] = 4, m - start, vl
+            codes[k_traj], sizes[k_traj], target[k_traj] = hold_codes[j], m - start, vl
             k_traj += 1
     points = np.empty((m, 3))
     i = 0

@@ -201,6 +201,16 @@ class LocalMap:
                   scan.heading_rad, scan.azimuth_min_rad, res, max(1, round(-2.0 * scan.azimuth_min_rad / res) + 1),
                   scan.azimuth_rad, scan.range_m * np.cos(scan.elevation_rad), 0.5 * c, float(scan.max_range_m))
 
+    def swept_at(self, points: FloatArray) -> NDArray[np.bool_]:
+        """Whether the fan has swept the cell under each point (N, 2+) (outside the window: no)."""
+        pts = np.asarray(points, dtype=float)
+        i, j = self.world_cell(pts[:, 0], pts[:, 1])
+        i, j = i - self.anchor[0], j - self.anchor[1]
+        inside = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
+        out = np.zeros(len(pts), dtype=bool)
+        out[inside] = self.swept[i[inside], j[inside]]
+        return out
+
     def continued_into_unswept(self, boxes: Sequence[Box], max_m: float) -> list[Box]:
         """``boxes`` with each end of its length carried on, up to ``max_m``,
         over cells the fan has not swept (`swept`; outside the window counts
@@ -230,7 +240,7 @@ class LocalMap:
         ahead, behind = grown
         out = []
         for k, (b, a, r) in enumerate(zip(boxes, ahead, behind, strict=True)):
-            if a == 0.0 and r == 0.0:
+            if (a == 0.0 and r == 0.0):
                 out.append(b)
                 continue
             shift = 0.5 * (a - r)

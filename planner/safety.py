@@ -15,8 +15,12 @@ a fixed-wing aircraft; Gurriet et al.: backup control barrier functions):
    (3.3 m/s), and the estimated wind drifts everything.
 2. The escape manoeuvres (`ESCAPES`): ``hard_left`` and ``hard_right`` (level,
    maximum bank), ``climb_left`` and ``climb_right`` (maximum bank, maximum
-   climb), and ``climb`` (maximum climb on the current heading for
-   ``climb_straight_s``, then a climbing hard turn to the clearer side). All
+   climb), ``climb`` (maximum climb on the current heading for
+   ``climb_straight_s``, then a climbing hard turn to the clearer side), and
+   the ``climb_out`` escapes (the same on a heading turned ``climb_out_deg``
+   to either side: at the entrance of a gap narrower than a loiter circle
+   every circle flown from there meets a wall, and only an escape that
+   reaches past the gap keeps clear). All
    fly at the slowest safe airspeed (`escape_airspeed_mps`: 1.2 × the stall
    speed at maximum bank), as a pilot slows for a canyon turn: the circle's
    radius goes with V² (50 m at 16.8 m/s against 85 m at 22 m/s) and the
@@ -29,9 +33,11 @@ a fixed-wing aircraft; Gurriet et al.: backup control barrier functions):
 3. At every guidance step the nominal reference is accepted only if, after
    following it for ``nominal_horizon_s``, at least one escape keeps at least
    ``margin_m`` from every known box expanded by the wingspan, all the way
-   round its loiter circle (`SafetyMonitor.step`). Otherwise the escape that
-   keeps the most clearance from where the aircraft is now is flown, and an
-   ``emergency`` event says why; when every escape runs into a known box, the
+   round its loiter circle (`SafetyMonitor.step`); a ``climb_out`` counts
+   only over cells the range finder has swept (``seen``), for it reaches
+   into ground the map may not know. Otherwise the escape (of all, climb-outs
+   too) that keeps the most clearance from where the aircraft is now is
+   flown, and an ``emergency`` event says why; when every escape runs into a known box, the
    one that runs into it latest (more time for the map to show a way out;
    taking the first of several clearances of 0 instead left 16 collisions in
    `panelnav eval` seeds 0-599, this rule 3). The monitor goes back to the field once
@@ -53,7 +59,7 @@ Pure: numpy, numba kernels (`planner._predict_numba`) and dataclasses; no bus, n
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -70,6 +76,7 @@ G = 9.80665
 TWO_PI = 2.0 * math.pi
 
 ESCAPES = ("hard_left", "hard_right", "climb", "climb_left", "climb_right")
+"""the fixed escapes; the ``climb_out`` ones are named by `climb_out_name` from ``climb_out_deg``"""
 ENTRY_SCORE_S = 1000.0  # an escape entering a known box after t s scores t - this (see `escape_clearances`)
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -111,6 +118,11 @@ TURN_MIN_BANK_RAD = math.radians(15.0)  # below this bank the ratio is not measu
 TURN_FACTOR_MIN = 0.5  # never predict turns slower than half the model's (a bad estimate must not freeze it)
 
 
+def climb_out_name(offset_deg: float) -> str:
+    """``climb_out_left_45`` for -45°, ``climb_out_right_90`` for +90° (positive is right, clockwise)."""
+    return f"climb_out_{'left' if offset_deg < 0 else 'right'}_{abs(offset_deg):g}"
+
+
 def escape_airspeed_mps(params: SafetyParams, model: FixedWingModel) -> float:
     """The airspeed the escapes fly: ``params.escape_airspeed_mps`` or the
     slowest safe one, never below what the autopilot holds."""
@@ -133,6 +145,11 @@ class SafetyParams(Params, frozen=True):
     """how long the nominal reference is followed before the escape is predicted"""
     climb_straight_s: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 8.0
     """the ``climb`` escape's straight part, before its climbing loiter circle"""
+    climb_out_deg: tuple[Annotated[float, msgspec.Meta(gt=0.0, lt=180.0)], ...] = (45.0, 90.0)
+    """the ``climb_out`` escapes, each way: turn this many degrees off the current heading, then as
+    ``climb`` (straight and climbing for ``climb_straight_s``, then a climbing loiter circle). They
+    reach past a gap narrower than a loiter circle, where every circle flown from here meets a wall
+    (empty: none)"""
     sample_s: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 0.5
     """spacing of the clearance samples along each predicted trajectory"""
     shadow_depth_m: NonNegative = 100.0
@@ -394,6 +411,12 @@ class Predictor:
         self._tol = math.radians(0.5)
         self._every = max(1, round(params.sample_s / self.dt))
         self.escape_airspeed_mps = escape_airspeed_mps(params, model)
+        self.holds: tuple[tuple[str, float], ...] = (("climb", 0.0), *(
+            (climb_out_name(sign * deg), math.radians(sign * deg)) for deg in params.climb_out_deg
+            for sign in (-1.0, 1.0)))
+        """the escapes that hold a heading first: (name, offset from the current heading, radians)"""
+        self.names: tuple[str, ...] = (*CODES[:4], *(name for name, _ in self.holds))
+        """every escape's name, indexed by the kernel's codes"""
         self.turn_factor = model.turn_efficiency
         """the turn rate predicted is this × g tan φ / V: what the aircraft is seen to turn (`TurnRateMonitor`)"""
         self._speed_keep = math.exp(-self.dt / model.airspeed_time_constant_s)
@@ -403,27 +426,68 @@ class Predictor:
         self._n_prefix = max(1, round(horizon / self.dt)) if horizon > 0.0 else 0
         self._every_prefix = max(1, round(min(params.sample_s, horizon) / self.dt)) if horizon > 0.0 else 1
 
+    def hold_s(self, name: str) -> float:
+        """How long the hold escape ``name`` holds its heading before its loiter
+        circle: ``climb_straight_s`` plus the time to turn to that heading at
+        maximum bank and the escape airspeed (at the turn rate seen), rounded up
+        to the sample spacing: the prediction's straight part ends on a sample,
+        so the command switches to the circle when the prediction does."""
+        offset = dict(self.holds)[name]
+        if offset == 0.0:
+            return self.params.climb_straight_s
+        omega = G * self.turn_factor * self._tan_bmax / self.escape_airspeed_mps
+        step = self.params.sample_s
+        return math.ceil((self.params.climb_straight_s + abs(offset) / omega) / step - 1e-9) * step
+
+    def _hold_plan(self, climb_left_s: float | None, only: str | None, hold: tuple[str, float] | None,
+                   climb_outs: bool = True) -> list[tuple[int, float, float, float]]:
+        """The hold escapes to predict: (code, offset from the heading after the
+        prefix, absolute heading held instead or NaN, seconds held). The one in
+        progress (``hold``'s name, else ``climb``) holds for ``climb_left_s``, a
+        ``climb_out`` one on the heading it set out on (``hold``'s heading).
+        Without ``climb_outs``, ``climb`` alone."""
+        in_progress = hold[0] if hold is not None else "climb"
+        plan = []
+        for k, (name, offset) in enumerate(self.holds):
+            if (only is not None and only != name) or (k > 0 and not climb_outs):
+                continue
+            absolute, duration = math.nan, self.hold_s(name)
+            if climb_left_s is not None and name == in_progress:
+                duration = max(climb_left_s, 0.0)
+                if hold is not None:
+                    absolute = hold[1]
+            plan.append((4 + k, offset, absolute, duration))
+        return plan
+
     def predict(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
-                climb_left_s: float | None = None, only: str | None = None) -> Prediction:
+                climb_left_s: float | None = None, only: str | None = None,
+                hold: tuple[str, float] | None = None, climb_outs: bool = True) -> Prediction:
         """Trajectories (ENU, wind drift included) of: the nominal reference for
         ``nominal_horizon_s`` (``nominal`` = (heading, vrate); None: no prefix),
         then each escape (or only the one named ``only``). ``climb_left_s``
-        overrides the straight time of ``climb``
-        (an escape already in progress)."""
+        overrides the straight time of the hold escape in progress: ``climb``,
+        or ``hold``'s (name, heading it holds). Without ``climb_outs`` the
+        ``climb_out`` escapes are left out."""
         if not self.compiled:
-            return self._predict_python(snap, wind, nominal, climb_left_s, only)
-        prefix, points, sizes, codes = self.predict_arrays(snap, wind, nominal, climb_left_s, only)
-        return Prediction([CODES[c] for c in codes], np.split(points, np.cumsum(sizes)[:-1]), prefix)
+            return self._predict_python(snap, wind, nominal, climb_left_s, only, hold, climb_outs)
+        prefix, points, sizes, codes = self.predict_arrays(snap, wind, nominal, climb_left_s, only, hold, climb_outs)
+        return Prediction([self.names[c] for c in codes], np.split(points, np.cumsum(sizes)[:-1]), prefix)
 
     def predict_arrays(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
-                       climb_left_s: float | None = None, only: str | None = None
+                       climb_left_s: float | None = None, only: str | None = None,
+                       hold: tuple[str, float] | None = None, climb_outs: bool = True
                        ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]]:
         """`predict` compiled, as the kernel returns it: the prefix (M, 3), every
         trajectory's points one after another (N, 3), their sizes and their
-        names' indices in `planner._predict_numba.CODES` (the monitor reads the
-        clearances straight from these)."""
+        names' indices in `names` (the monitor reads the clearances straight
+        from these)."""
         m, p = self.model, self.params
-        straight = p.climb_straight_s if climb_left_s is None else max(climb_left_s, 0.0)
+        plan = self._hold_plan(climb_left_s, only, hold, climb_outs)
+        hold_codes = np.array([c for c, _, _, _ in plan], dtype=np.int64)
+        hold_offsets = np.array([o for _, o, _, _ in plan], dtype=float)
+        hold_abs = np.array([a for _, _, a, _ in plan], dtype=float)
+        hold_durations = np.array([d for _, _, _, d in plan], dtype=float)
+        hold_n = np.array([max(1, round(d / self.dt)) for d in hold_durations], dtype=np.int64)
         has_nominal = nominal is not None and p.nominal_horizon_s > 0.0
         heading, vrate = nominal if nominal is not None else (0.0, 0.0)
         position = snap.position_m
@@ -434,13 +498,13 @@ class Predictor:
             snap.bank_rad, float(position[2]), snap.vrate_mps, float(position[0]), float(position[1]),
             wind_e, wind_n, has_nominal, float(heading), float(vrate), self._n_prefix, self._every_prefix,
             p.sample_s, self._n_roll, self._every, only in (None, "hard_left", "climb_left"),
-            only in (None, "hard_right", "climb_right"), only in (None, "climb"), straight,
-            max(1, round(straight / self.dt)), self.escape_airspeed_mps, self._speed_keep, SPEED_TOLERANCE_MPS,
-            G * self.turn_factor)
+            only in (None, "hard_right", "climb_right"), hold_codes, hold_offsets, hold_abs, hold_durations, hold_n,
+            self.escape_airspeed_mps, self._speed_keep, SPEED_TOLERANCE_MPS, G * self.turn_factor)
         return prefix, points, sizes, codes
 
     def _predict_python(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
-                        climb_left_s: float | None = None, only: str | None = None) -> Prediction:
+                        climb_left_s: float | None = None, only: str | None = None,
+                        hold: tuple[str, float] | None = None, climb_outs: bool = True) -> Prediction:
         """`predict` in Python: the reference the compiled kernel is tested against."""
         m, p = self.model, self.params
         v = max(snap.airspeed_mps, 1.0)
@@ -483,29 +547,29 @@ class Predictor:
                 tt, xx, yy = hard_turn(lat, wv, turn, t0, [], [])
                 names.append(escape)
                 trajs.append((tt, xx, yy, wv, t0))
-        straight = p.climb_straight_s if climb_left_s is None else max(climb_left_s, 0.0)
-        s = _Lateral(lat.x, lat.y, lat.heading, lat.bank, lat.v)
-        tl: list[float] = []
-        xy: list[tuple[float, float]] = []
-        t1 = t0
-        with_climb = only in (None, "climb")
-        if straight > 0.0 and with_climb:
-            hold = lat.heading
-            n_straight = max(1, round(straight / self.dt))
-            t1 = track_heading(m, s, ve, vl, hold, 0.0, n_straight * self.dt, self.dt, tl, xy, t0, p.sample_s, True,
-                               turn_g)
-            rest = t0 + straight - t1
-            if rest > 1e-9:  # settled: straight on at the escape's airspeed
-                vh = math.sqrt(max(s.v * s.v - vl * vl, 0.0))
-                k = np.arange(1, math.ceil(rest / p.sample_s - 1e-9) + 1) * p.sample_s
-                tl += list(t1 + k)
-                xy += list(zip(s.x + vh * math.sin(s.heading) * k, s.y + vh * math.cos(s.heading) * k, strict=True))
-                s.x, s.y = xy[-1]
-                t1 = tl[-1]
-        for turn in (-1.0, 1.0) if with_climb else ():
-            tt, xx, yy = hard_turn(s, vl, turn, t1, list(tl), list(xy))
-            names.append("climb")
-            trajs.append((tt, xx, yy, vl, t0))
+        for code, offset, absolute, duration in self._hold_plan(climb_left_s, only, hold, climb_outs):
+            target = lat.heading + offset if math.isnan(absolute) else absolute
+            s = _Lateral(lat.x, lat.y, lat.heading, lat.bank, lat.v)
+            tl: list[float] = []
+            xy: list[tuple[float, float]] = []
+            t1 = t0
+            if duration > 0.0:
+                n_straight = max(1, round(duration / self.dt))
+                t1 = track_heading(m, s, ve, vl, target, 0.0, n_straight * self.dt, self.dt, tl, xy, t0, p.sample_s,
+                                   True, turn_g)
+                rest = t0 + duration - t1
+                if rest > 1e-9:  # settled: straight on at the escape's airspeed
+                    vh = math.sqrt(max(s.v * s.v - vl * vl, 0.0))
+                    k = np.arange(1, math.ceil(rest / p.sample_s - 1e-9) + 1) * p.sample_s
+                    tl += list(t1 + k)
+                    xy += list(zip(s.x + vh * math.sin(s.heading) * k, s.y + vh * math.cos(s.heading) * k,
+                                   strict=True))
+                    s.x, s.y = xy[-1]
+                    t1 = tl[-1]
+            for turn in (-1.0, 1.0):
+                tt, xx, yy = hard_turn(s, vl, turn, t1, list(tl), list(xy))
+                names.append(self.names[code])
+                trajs.append((tt, xx, yy, vl, t0))
         wind_xy = np.asarray(wind, dtype=float)[:2]
         origin = np.asarray(snap.position_m, dtype=float)
         points = []
@@ -559,6 +623,11 @@ class SafetyMonitor:
         self._wind = np.zeros(3)
         self._wind_t: float | None = None
         self._climb_turn = "climb_left"
+        self._hold_names = frozenset(name for name, _ in self.predictor.holds)
+        self._hold_s = self.params.climb_straight_s  # the hold escape in progress holds its heading this long
+        self.seen: Callable[[FloatArray], NDArray[np.bool_]] | None = None
+        """which points (N, 2+) lie over cells the range finder has swept (`planner.local_map.LocalMap.swept_at`,
+        set by the mission); None: none known, and no climb-out lets the field fly on"""
         self._turn_last: tuple[float, float, float] | None = None  # t, heading, bank of the last snapshot
 
     # wind: the mean drift, from ground velocity minus air velocity, smoothed over ~5 s
@@ -609,23 +678,27 @@ class SafetyMonitor:
                                               self.model.wingspan_m)
 
     def escape_clearances(self, snap: Snapshot, nominal: tuple[float, float] | None,
-                          climb_left_s: float | None = None, only: str | None = None) -> tuple[float, dict[str, float]]:
+                          climb_left_s: float | None = None, only: str | None = None,
+                          hold: tuple[str, float] | None = None, climb_outs: bool = True
+                          ) -> tuple[float, dict[str, float]]:
         """Clearance (beyond the expanded known boxes) of the nominal prefix and
-        of each escape after it (the best of ``climb``'s two circles); with
-        ``only``, of that escape (and perhaps a few more).
+        of each escape after it (the best of a hold escape's two circles); with
+        ``only``, of that escape (and perhaps a few more); ``climb_left_s``,
+        ``hold`` and ``climb_outs`` as `Predictor.predict`.
 
         An escape that enters a known box scores ``entry_s - ENTRY_SCORE_S`` (negative)
         instead of its clearance 0, where ``entry_s`` is when it would enter: when
         every escape fails, the one that stays out longest is flown (it leaves the
         most time for the map to show a way out), not the first of equals."""
         if self.predictor.compiled:
-            prefix, points, sizes, codes = self.predictor.predict_arrays(snap, self._wind, nominal, climb_left_s, only)
-            names = [CODES[c] for c in codes]
+            prefix, points, sizes, codes = self.predictor.predict_arrays(snap, self._wind, nominal, climb_left_s, only,
+                                                                         hold, climb_outs)
+            names = [self.predictor.names[c] for c in codes]
             n0 = len(prefix)
             d = self._arrays.clearance(points)
             d0 = self._arrays.clearance(prefix) if n0 else d[:0]
         else:
-            pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s, only)
+            pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s, only, hold, climb_outs)
             names, sizes = pred.names, [len(p) for p in pred.points]
             n0 = len(pred.prefix)
             both = self._arrays.clearance(np.concatenate([pred.prefix, *pred.points]))
@@ -652,17 +725,17 @@ class SafetyMonitor:
     def _escape_command(self, name: str, snap: Snapshot, t: float) -> tuple[float, float, float]:
         vl = self.model.vrate_limit_mps
         slow = self.predictor.escape_airspeed_mps
-        if name == "climb" and t - self._escape_start_t < self.params.climb_straight_s:
+        if name in self._hold_names and t - self._escape_start_t < self._hold_s:
             return self._escape_heading, vl, slow
-        if name == "climb":  # the straight part is over: turn to the clearer side, chosen at entry
+        if name in self._hold_names:  # the straight part is over: turn to the clearer side, chosen at entry
             name = self._climb_turn
         turn = -1.0 if name.endswith("left") else 1.0
         vrate = vl if name.startswith("climb") else 0.0
         return (snap.heading_rad + turn * 0.5 * math.pi) % TWO_PI, vrate, slow
 
-    def _climb_side(self, snap: Snapshot, straight_s: float) -> str:
-        """Which way the ``climb`` escape turns after its straight part: the clearer circle."""
-        pred = self.predictor.predict(snap, self._wind, None, straight_s)
+    def _climb_side(self, snap: Snapshot, name: str) -> str:
+        """Which way the hold escape ``name``, starting now, turns after its straight part: the clearer circle."""
+        pred = self.predictor.predict(snap, self._wind, None, only=name)
         left, right = (float(self._arrays.clearance(p).min()) for p in pred.points[-2:])
         return "climb_left" if left >= right else "climb_right"
 
@@ -681,8 +754,10 @@ class SafetyMonitor:
         escaping = bool(self.manoeuvre)
         need = p.margin_m + (p.release_margin_m if escaping else 0.0)
         if nominal_valid:
-            _, after = self.escape_clearances(snap, (heading, vrate))
+            _, after = self.escape_clearances(snap, (heading, vrate), climb_outs=False)
             best_after = max(after.values())
+            if best_after < need:  # no circle close by: a climb-out over ground the range finder has seen will do
+                best_after = max(best_after, self._seen_climb_out(snap, (heading, vrate)))
         else:
             best_after = -math.inf
         if best_after >= need:
@@ -695,12 +770,14 @@ class SafetyMonitor:
         else:
             self._release_since = None
         # an escape flies: keep the current one while it holds, else the clearest
-        if self.manoeuvre == "climb" and t - self._escape_start_t >= p.climb_straight_s:
+        if self.manoeuvre in self._hold_names and t - self._escape_start_t >= self._hold_s:
             self.manoeuvre = self._climb_turn  # its straight part is over: it is that climbing circle now
-        left_s = max(p.climb_straight_s - (t - self._escape_start_t), 0.0) if self.manoeuvre == "climb" else None
-        _, now = self.escape_clearances(snap, None, left_s, self.manoeuvre or None)
+        holding = self.manoeuvre in self._hold_names
+        left_s = max(self._hold_s - (t - self._escape_start_t), 0.0) if holding else None
+        hold = (self.manoeuvre, self._escape_heading) if holding and self.manoeuvre != "climb" else None
+        _, now = self.escape_clearances(snap, None, left_s, self.manoeuvre or None, hold)
         if self.manoeuvre and now[self.manoeuvre] < p.margin_m:  # the one flying no longer holds: look at all
-            _, now = self.escape_clearances(snap, None, left_s)
+            _, now = self.escape_clearances(snap, None, left_s, None, hold)
         best = max(now, key=lambda k: now[k])
         event = None
         if not escaping:
@@ -722,13 +799,36 @@ class SafetyMonitor:
         h, w, a = self._escape_command(self.manoeuvre, snap, t)
         return Decision(h, w, a, self.manoeuvre, event, max(now[self.manoeuvre], 0.0))
 
+    def _seen_climb_out(self, snap: Snapshot, nominal: tuple[float, float]) -> float:
+        """The best clearance, after the nominal prefix, of the climb-outs whose
+        turn and straight part (up to their loiter circle) lie over cells the
+        range finder has swept (`seen`; none without it). A climb-out reaches
+        three times as far as a circle flown from here, into ground the map may
+        not know: accepting the field on one that crossed unswept cells led an
+        evaluation flight (seed 222) between two faces still being mapped."""
+        if self.seen is None or len(self.predictor.holds) < 2:
+            return -math.inf
+        pred = self.predictor.predict(snap, self._wind, nominal)
+        prefix_clear = float(self._arrays.clearance(pred.prefix).min()) if len(pred.prefix) else math.inf
+        best = -math.inf
+        for name, points in zip(pred.names, pred.points, strict=True):
+            if not name.startswith("climb_out"):
+                continue
+            straight = math.ceil(self.predictor.hold_s(name) / self.params.sample_s)
+            if not bool(np.all(self.seen(points[:straight]))):
+                continue
+            best = max(best, min(float(self._arrays.clearance(points).min()), prefix_clear))
+        return best
+
     def _start(self, name: str, t: float, snap: Snapshot) -> None:
         self.manoeuvre = name
         self._escape_start_t = t
         self._escape_heading = snap.heading_rad % TWO_PI
         self._release_since = None
-        if name == "climb":
-            self._climb_turn = self._climb_side(snap, self.params.climb_straight_s)
+        if name in self._hold_names:
+            self._escape_heading = (snap.heading_rad + dict(self.predictor.holds)[name]) % TWO_PI
+            self._hold_s = self.predictor.hold_s(name)
+            self._climb_turn = self._climb_side(snap, name)
 
     def _nominal(self, nominal: tuple[float, float, float], why: str) -> Decision:
         event = None

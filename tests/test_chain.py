@@ -66,8 +66,8 @@ def test_up_in_lockstep_flies_each_paper_set_like_fly(tmp_path, name):
     with open(tmp_path / "up" / "flight.csv") as f:
         flown = {row["safety"] for row in csv.DictReader(f)} - {""}
     announced = {name for _, name in bus_escapes}
-    if "climb" in announced:  # after its straight part the climb is flown as the climbing turn it chose
-        announced |= {"climb_left", "climb_right"}
+    if any(name == "climb" or name.startswith("climb_out") for name in announced):
+        announced |= {"climb_left", "climb_right"}  # after its straight part: the climbing turn it chose
     assert flown <= announced, (flown, announced)
 
 

@@ -476,6 +476,14 @@ def test_a_face_whose_ends_the_fan_has_looked_past_is_not_carried_on():
     assert not continued.contains(np.array([[0.0, 200.0, 100.0]]) + np.array([[60.0, 0.0, 0.0]]))[0]
 
 
+def test_swept_at_reads_the_cells_the_fan_has_swept():
+    wall = Box((0.0, 300.0), (60.0, 20.0), 500.0)
+    m = LocalMap(MapParams(cell_m=10.0, size_m=1000.0))
+    _fly_north(m, RangeFinder(SensorParams(), [wall]), [0.0])
+    ahead, behind_wall, abeam, outside = [0.0, 150.0], [0.0, 400.0], [200.0, 0.0], [5000.0, 0.0]
+    assert m.swept_at(np.array([ahead, behind_wall, abeam, outside])).tolist() == [True, False, False, False]
+
+
 def test_the_safety_monitor_checks_the_continued_boxes_and_the_field_the_mapped_ones():
     import msgspec
 

@@ -188,7 +188,7 @@ def test_with_no_escape_left_the_one_the_simulated_aircraft_flies_longest_before
     assert all(math.isfinite(t) for t in entry.values()), entry
     latest = max(entry, key=entry.get)
     assert latest.endswith("right") and entry[latest] > max(entry["hard_left"], entry["climb"]) + 5.0, entry
-    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    monitor = SafetyMonitor(SafetyParams(model=MODEL, climb_out_deg=()))  # the five escapes flown above
     d = monitor.step(0.0, _snapshot(_aircraft(**start)), (0.0, 0.0, 22.0), boxes)
     assert d.event is not None and d.event.kind == "emergency"
     assert entry[d.manoeuvre] >= entry[latest] - 1.0, (d.manoeuvre, entry)
@@ -381,3 +381,83 @@ def test_an_aircraft_file_s_turn_efficiency_is_predicted_with_before_any_turn_is
         pred = monitor.predictor.predict(_snapshot(_aircraft()), np.zeros(3), None)
         widths.append(np.ptp(pred.points[pred.names.index("hard_left")][:, 0]))
     assert widths[1] == pytest.approx(widths[0] / 0.7, rel=0.05)
+
+
+# the end of a pocket: a wall south of the aircraft ending under it, one north, one ahead ending 100 m south;
+# the way out is the gap to the south-east, narrower than any loiter circle flown from here
+POCKET = [Box((-300.0, -65.0), (600.0, 10.0), 1000.0), Box((-200.0, 95.0), (800.0, 10.0), 1000.0),
+          Box((150.0, 100.0), (20.0, 400.0), 1000.0)]
+
+
+@pytest.mark.parametrize("offset_deg", [-45.0, 90.0])
+@pytest.mark.parametrize("side", [-1.0, 1.0])
+def test_predicted_climb_out_follows_the_simulated_aircraft_flying_its_commands(offset_deg, side):
+    """A ``climb_out`` escape (turn ``offset_deg`` off the heading, climb
+    straight on it, then a climbing loiter circle to ``side``) as predicted and
+    as the simulator flies its commands (an independent 50 Hz integration)
+    agree within a few metres, over the turn, the straight part and the circle."""
+    from planner.safety import climb_out_name
+
+    ac = _aircraft(heading_deg=30.0)
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    name = climb_out_name(offset_deg)
+    pred = monitor.predictor.predict(_snapshot(ac), np.zeros(3), None, only=name)
+    assert pred.names == [name, name]
+    predicted = pred.points[0 if side < 0 else 1]
+    hold_s = monitor.predictor.hold_s(name)
+    target = math.radians(30.0 + offset_deg)
+
+    def command(s: AircraftState):
+        if s.t < hold_s - 1e-9:
+            return target, 3.3, ESCAPE_SPEED
+        return (s.heading_rad + side * math.pi / 2) % (2 * math.pi), 3.3, ESCAPE_SPEED
+
+    track = _fly(ac, command, hold_s + 40.0)
+    t_pred = np.arange(1, len(predicted) + 1) * 0.5
+    sim = track[np.round(t_pred / 0.02).astype(int) - 1]
+    err = np.linalg.norm(sim - predicted, axis=1)
+    assert err.max() < 8.0, f"{name} to the {'left' if side < 0 else 'right'}: prediction off by {err.max():.1f} m"
+
+
+def test_at_a_gap_no_loiter_circle_fits_the_monitor_escapes_through_it_and_accepts_the_field_over_seen_ground():
+    """At the end of a pocket (walls too tall to overfly south, north and
+    ahead) every loiter circle flown from here meets a wall; only turning right
+    into the gap and climbing on through it reaches open air. The field leads
+    into the gap. Where the range finder has swept the gap, the monitor
+    accepts the field's turn (a climb-out over seen ground keeps clear); where
+    it has not (or nothing is known of it), a climb-out does not license the
+    field, the monitor declares an emergency and flies the one escape that
+    keeps clear: the climb-out through the gap, which the simulator flies
+    clear of every wall all the way round its circle. With
+    the five fixed escapes alone no escape keeps clear."""
+    ac = _aircraft(position=(0.0, 0.0, 180.0), heading_deg=90.0)
+    into_gap = (math.pi, 0.0, 22.0)
+    without = SafetyMonitor(SafetyParams(model=MODEL, climb_out_deg=()))
+    d = without.step(0.0, _snapshot(ac), into_gap, POCKET)
+    assert d.event is not None and d.escape_clearance_m < 12.0  # none of the five keeps the margin
+
+    seen = SafetyMonitor(SafetyParams(model=MODEL))
+    seen.seen = lambda points: np.ones(len(points), dtype=bool)
+    d = seen.step(0.0, _snapshot(ac), into_gap, POCKET)
+    assert d.manoeuvre == "" and d.event is None
+
+    for unseen in (None, lambda points: np.zeros(len(points), dtype=bool)):
+        monitor = SafetyMonitor(SafetyParams(model=MODEL))
+        monitor.seen = unseen
+        d = monitor.step(0.0, _snapshot(ac), into_gap, POCKET)
+        assert d.event is not None and d.manoeuvre == "climb_out_right_90", d
+        assert d.escape_clearance_m >= 12.0
+
+    monitor = SafetyMonitor(SafetyParams(model=MODEL))
+    chosen = []
+
+    def command(s: AircraftState):
+        d = monitor.step(s.t, Snapshot(s.position.copy(), s.heading_rad, s.bank_rad, s.airspeed_mps, s.vrate_mps,
+                                       s.air_velocity()), into_gap, POCKET)
+        chosen.append(d.manoeuvre)
+        return d.heading_rad, d.vrate_mps, d.airspeed_mps
+
+    track = _fly(_aircraft(position=(0.0, 0.0, 180.0), heading_deg=90.0), command, 60.0)
+    assert chosen[0] == "climb_out_right_90"
+    assert min(Clearance(POCKET)(p) for p in track[::5]) > AIRCRAFT.wingspan_m + 5.5
+    assert track[-1][1] < -100.0  # through the gap, south of the walls
