@@ -471,7 +471,8 @@ class Predictor:
         if not self.compiled:
             return self._predict_python(snap, wind, nominal, climb_left_s, only, hold, climb_outs)
         prefix, points, sizes, codes = self.predict_arrays(snap, wind, nominal, climb_left_s, only, hold, climb_outs)
-        return Prediction([self.names[c] for c in codes], np.split(points, np.cumsum(sizes)[:-1]), prefix)
+        pieces = np.split(points, np.cumsum(sizes)[:-1]) if len(sizes) else []  # none asked: none, not one empty
+        return Prediction([self.names[c] for c in codes], pieces, prefix)
 
     def predict_arrays(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
                        climb_left_s: float | None = None, only: str | None = None,
