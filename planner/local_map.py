@@ -102,6 +102,7 @@ class LocalMap:
         self.sensor_top = np.zeros((self.n, self.n))  # fan-top bound from unseen tops (0: none)
         self.swept = np.zeros((self.n, self.n), dtype=bool)  # a level beam has passed over the cell (see `_sweep`)
         self.anchor = (0, 0)  # world cell index of grid cell [0, 0]
+        self._swept_view = (self.anchor, self.swept)  # both at once, for `swept_at` from another thread
         self._centred = False
         self._boxes: list[Box] | None = []
         # cluster (world cells) -> its pieces and their rectangles, for the clusters of the last clustering
@@ -131,6 +132,7 @@ class LocalMap:
             else:
                 self._boxes = None
         self.anchor, self._centred = new, True
+        self._swept_view = (new, self.swept)
 
     def _scroll_keeps_boxes(self, di: int, dj: int) -> bool:
         """Whether scrolling by (di, dj) cells leaves the boxes as they are: the
@@ -202,13 +204,16 @@ class LocalMap:
                   scan.azimuth_rad, scan.range_m * np.cos(scan.elevation_rad), 0.5 * c, float(scan.max_range_m))
 
     def swept_at(self, points: FloatArray) -> NDArray[np.bool_]:
-        """Whether the fan has swept the cell under each point (N, 2+) (outside the window: no)."""
+        """Whether the fan has swept the cell under each point (..., 2+) (outside
+        the window: no). The window's anchor and grid are read as one pair: the
+        safety monitor asks from the guidance thread while the map may scroll."""
+        anchor, swept = self._swept_view
         pts = np.asarray(points, dtype=float)
-        i, j = self.world_cell(pts[:, 0], pts[:, 1])
-        i, j = i - self.anchor[0], j - self.anchor[1]
+        i, j = self.world_cell(pts[..., 0], pts[..., 1])
+        i, j = i - anchor[0], j - anchor[1]
         inside = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
-        out = np.zeros(len(pts), dtype=bool)
-        out[inside] = self.swept[i[inside], j[inside]]
+        out = np.zeros(inside.shape, dtype=bool)
+        out[inside] = swept[i[inside], j[inside]]
         return out
 
     def continued_into_unswept(self, boxes: Sequence[Box], max_m: float) -> list[Box]:
@@ -230,17 +235,13 @@ class LocalMap:
         for sign in (1.0, -1.0):
             end = centre + sign * half[:, None] * u
             pts = end[:, None, :] + sign * steps[None, :, None] * u[:, None, :]  # (B, K, 2)
-            i, j = self.world_cell(pts[..., 0], pts[..., 1])
-            i, j = i - self.anchor[0], j - self.anchor[1]
-            inside = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
-            seen = np.zeros(inside.shape, dtype=bool)
-            seen[inside] = self.swept[i[inside], j[inside]]
+            seen = self.swept_at(pts)
             first = np.where(seen.any(axis=1), seen.argmax(axis=1), len(steps))  # steps before the first swept cell
             grown.append(np.where(first > 0, steps[np.maximum(first - 1, 0)], 0.0))
         ahead, behind = grown
         out = []
         for k, (b, a, r) in enumerate(zip(boxes, ahead, behind, strict=True)):
-            if (a == 0.0 and r == 0.0):
+            if a == 0.0 and r == 0.0:
                 out.append(b)
                 continue
             shift = 0.5 * (a - r)

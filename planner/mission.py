@@ -190,8 +190,7 @@ class AvoidancePlanner:
         self._blend_old: PotentialField | None = None
         self._blend_new: PotentialField | None = None
         self._blend_t = 0.0
-        self.safety = SafetyMonitor(self.mission.safety)
-        self.safety.seen = self.map.swept_at
+        self.safety = SafetyMonitor(self.mission.safety, seen=self.map.swept_at)
         self._approach = None if start is None else (np.asarray(start[0], dtype=float), float(start[1]))
         self.field_valid = True
         self.field_adaptations = 0

@@ -411,11 +411,11 @@ class Predictor:
         self._tol = math.radians(0.5)
         self._every = max(1, round(params.sample_s / self.dt))
         self.escape_airspeed_mps = escape_airspeed_mps(params, model)
-        self.holds: tuple[tuple[str, float], ...] = (("climb", 0.0), *(
-            (climb_out_name(sign * deg), math.radians(sign * deg)) for deg in params.climb_out_deg
-            for sign in (-1.0, 1.0)))
-        """the escapes that hold a heading first: (name, offset from the current heading, radians)"""
-        self.names: tuple[str, ...] = (*CODES[:4], *(name for name, _ in self.holds))
+        self.holds: dict[str, float] = {"climb": 0.0, **{
+            climb_out_name(sign * deg): math.radians(sign * deg) for deg in params.climb_out_deg
+            for sign in (-1.0, 1.0)}}
+        """the escapes that hold a heading first, in the kernel's order: name -> offset from the current heading"""
+        self.names: tuple[str, ...] = (*CODES[:4], *self.holds)
         """every escape's name, indexed by the kernel's codes"""
         self.turn_factor = model.turn_efficiency
         """the turn rate predicted is this × g tan φ / V: what the aircraft is seen to turn (`TurnRateMonitor`)"""
@@ -432,7 +432,7 @@ class Predictor:
         maximum bank and the escape airspeed (at the turn rate seen), rounded up
         to the sample spacing: the prediction's straight part ends on a sample,
         so the command switches to the circle when the prediction does."""
-        offset = dict(self.holds)[name]
+        offset = self.holds[name]
         if offset == 0.0:
             return self.params.climb_straight_s
         omega = G * self.turn_factor * self._tan_bmax / self.escape_airspeed_mps
@@ -440,16 +440,16 @@ class Predictor:
         return math.ceil((self.params.climb_straight_s + abs(offset) / omega) / step - 1e-9) * step
 
     def _hold_plan(self, climb_left_s: float | None, only: str | None, hold: tuple[str, float] | None,
-                   climb_outs: bool = True) -> list[tuple[int, float, float, float]]:
+                   climb_outs: bool = True, fixed: bool = True) -> list[tuple[int, float, float, float]]:
         """The hold escapes to predict: (code, offset from the heading after the
         prefix, absolute heading held instead or NaN, seconds held). The one in
         progress (``hold``'s name, else ``climb``) holds for ``climb_left_s``, a
         ``climb_out`` one on the heading it set out on (``hold``'s heading).
-        Without ``climb_outs``, ``climb`` alone."""
+        Without ``climb_outs``, ``climb`` alone; without ``fixed``, no ``climb``."""
         in_progress = hold[0] if hold is not None else "climb"
         plan = []
-        for k, (name, offset) in enumerate(self.holds):
-            if (only is not None and only != name) or (k > 0 and not climb_outs):
+        for k, (name, offset) in enumerate(self.holds.items()):
+            if (only is not None and only != name) or (k > 0 and not climb_outs) or (k == 0 and not fixed):
                 continue
             absolute, duration = math.nan, self.hold_s(name)
             if climb_left_s is not None and name == in_progress:
@@ -461,29 +461,30 @@ class Predictor:
 
     def predict(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
                 climb_left_s: float | None = None, only: str | None = None,
-                hold: tuple[str, float] | None = None, climb_outs: bool = True) -> Prediction:
+                hold: tuple[str, float] | None = None, climb_outs: bool = True, fixed: bool = True) -> Prediction:
         """Trajectories (ENU, wind drift included) of: the nominal reference for
         ``nominal_horizon_s`` (``nominal`` = (heading, vrate); None: no prefix),
         then each escape (or only the one named ``only``). ``climb_left_s``
         overrides the straight time of the hold escape in progress: ``climb``,
         or ``hold``'s (name, heading it holds). Without ``climb_outs`` the
-        ``climb_out`` escapes are left out."""
+        ``climb_out`` escapes are left out, without ``fixed`` the five others."""
         if not self.compiled:
-            return self._predict_python(snap, wind, nominal, climb_left_s, only, hold, climb_outs)
-        prefix, points, sizes, codes = self.predict_arrays(snap, wind, nominal, climb_left_s, only, hold, climb_outs)
+            return self._predict_python(snap, wind, nominal, climb_left_s, only, hold, climb_outs, fixed)
+        prefix, points, sizes, codes = self.predict_arrays(snap, wind, nominal, climb_left_s, only, hold, climb_outs,
+                                                           fixed)
         pieces = np.split(points, np.cumsum(sizes)[:-1]) if len(sizes) else []  # none asked: none, not one empty
         return Prediction([self.names[c] for c in codes], pieces, prefix)
 
     def predict_arrays(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
                        climb_left_s: float | None = None, only: str | None = None,
-                       hold: tuple[str, float] | None = None, climb_outs: bool = True
+                       hold: tuple[str, float] | None = None, climb_outs: bool = True, fixed: bool = True
                        ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]]:
         """`predict` compiled, as the kernel returns it: the prefix (M, 3), every
         trajectory's points one after another (N, 3), their sizes and their
         names' indices in `names` (the monitor reads the clearances straight
         from these)."""
         m, p = self.model, self.params
-        plan = self._hold_plan(climb_left_s, only, hold, climb_outs)
+        plan = self._hold_plan(climb_left_s, only, hold, climb_outs, fixed)
         hold_codes = np.array([c for c, _, _, _ in plan], dtype=np.int64)
         hold_offsets = np.array([o for _, o, _, _ in plan], dtype=float)
         hold_abs = np.array([a for _, _, a, _ in plan], dtype=float)
@@ -498,14 +499,16 @@ class Predictor:
             m.vrate_limit_mps, m.vrate_time_constant_s, self.dt, max(snap.airspeed_mps, 1.0), snap.heading_rad,
             snap.bank_rad, float(position[2]), snap.vrate_mps, float(position[0]), float(position[1]),
             wind_e, wind_n, has_nominal, float(heading), float(vrate), self._n_prefix, self._every_prefix,
-            p.sample_s, self._n_roll, self._every, only in (None, "hard_left", "climb_left"),
-            only in (None, "hard_right", "climb_right"), hold_codes, hold_offsets, hold_abs, hold_durations, hold_n,
-            self.escape_airspeed_mps, self._speed_keep, SPEED_TOLERANCE_MPS, G * self.turn_factor)
+            p.sample_s, self._n_roll, self._every, fixed and only in (None, "hard_left", "climb_left"),
+            fixed and only in (None, "hard_right", "climb_right"), hold_codes, hold_offsets, hold_abs,
+            hold_durations, hold_n, self.escape_airspeed_mps, self._speed_keep, SPEED_TOLERANCE_MPS,
+            G * self.turn_factor)
         return prefix, points, sizes, codes
 
     def _predict_python(self, snap: Snapshot, wind: FloatArray, nominal: tuple[float, float] | None,
                         climb_left_s: float | None = None, only: str | None = None,
-                        hold: tuple[str, float] | None = None, climb_outs: bool = True) -> Prediction:
+                        hold: tuple[str, float] | None = None, climb_outs: bool = True, fixed: bool = True
+                        ) -> Prediction:
         """`predict` in Python: the reference the compiled kernel is tested against."""
         m, p = self.model, self.params
         v = max(snap.airspeed_mps, 1.0)
@@ -542,13 +545,13 @@ class Predictor:
                     np.concatenate((np.array(xy).reshape(-1, 2)[:, 1], ys)))
 
         for name, turn in (("hard_left", -1.0), ("hard_right", 1.0)):
-            if only is not None and only not in (name, "climb" + name[4:]):
+            if not fixed or (only is not None and only not in (name, "climb" + name[4:])):
                 continue
             for escape, wv in ((name, 0.0), ("climb" + name[4:], vl)):
                 tt, xx, yy = hard_turn(lat, wv, turn, t0, [], [])
                 names.append(escape)
                 trajs.append((tt, xx, yy, wv, t0))
-        for code, offset, absolute, duration in self._hold_plan(climb_left_s, only, hold, climb_outs):
+        for code, offset, absolute, duration in self._hold_plan(climb_left_s, only, hold, climb_outs, fixed):
             target = lat.heading + offset if math.isnan(absolute) else absolute
             s = _Lateral(lat.x, lat.y, lat.heading, lat.bank, lat.v)
             tl: list[float] = []
@@ -609,7 +612,8 @@ class SafetyCounters:
 class SafetyMonitor:
     """The gatekeeper: see the module docstring."""
 
-    def __init__(self, params: SafetyParams | None = None, model: FixedWingModel | None = None) -> None:
+    def __init__(self, params: SafetyParams | None = None, model: FixedWingModel | None = None,
+                 seen: Callable[[FloatArray], NDArray[np.bool_]] | None = None) -> None:
         self.params = params or SafetyParams()
         self.model = model or self.params.model or FixedWingModel()
         self.predictor = Predictor(self.model, self.params)
@@ -624,11 +628,10 @@ class SafetyMonitor:
         self._wind = np.zeros(3)
         self._wind_t: float | None = None
         self._climb_turn = "climb_left"
-        self._hold_names = frozenset(name for name, _ in self.predictor.holds)
         self._hold_s = self.params.climb_straight_s  # the hold escape in progress holds its heading this long
-        self.seen: Callable[[FloatArray], NDArray[np.bool_]] | None = None
+        self.seen = seen
         """which points (N, 2+) lie over cells the range finder has swept (`planner.local_map.LocalMap.swept_at`,
-        set by the mission); None: none known, and no climb-out lets the field fly on"""
+        given by the mission); None: none known, and no climb-out lets the field fly on"""
         self._turn_last: tuple[float, float, float] | None = None  # t, heading, bank of the last snapshot
 
     # wind: the mean drift, from ground velocity minus air velocity, smoothed over ~5 s
@@ -726,9 +729,9 @@ class SafetyMonitor:
     def _escape_command(self, name: str, snap: Snapshot, t: float) -> tuple[float, float, float]:
         vl = self.model.vrate_limit_mps
         slow = self.predictor.escape_airspeed_mps
-        if name in self._hold_names and t - self._escape_start_t < self._hold_s:
+        if name in self.predictor.holds and t - self._escape_start_t < self._hold_s:
             return self._escape_heading, vl, slow
-        if name in self._hold_names:  # the straight part is over: turn to the clearer side, chosen at entry
+        if name in self.predictor.holds:  # the straight part is over: turn to the clearer side, chosen at entry
             name = self._climb_turn
         turn = -1.0 if name.endswith("left") else 1.0
         vrate = vl if name.startswith("climb") else 0.0
@@ -771,9 +774,9 @@ class SafetyMonitor:
         else:
             self._release_since = None
         # an escape flies: keep the current one while it holds, else the clearest
-        if self.manoeuvre in self._hold_names and t - self._escape_start_t >= self._hold_s:
+        if self.manoeuvre in self.predictor.holds and t - self._escape_start_t >= self._hold_s:
             self.manoeuvre = self._climb_turn  # its straight part is over: it is that climbing circle now
-        holding = self.manoeuvre in self._hold_names
+        holding = self.manoeuvre in self.predictor.holds
         left_s = max(self._hold_s - (t - self._escape_start_t), 0.0) if holding else None
         hold = (self.manoeuvre, self._escape_heading) if holding and self.manoeuvre != "climb" else None
         _, now = self.escape_clearances(snap, None, left_s, self.manoeuvre or None, hold)
@@ -809,12 +812,10 @@ class SafetyMonitor:
         evaluation flight (seed 222) between two faces still being mapped."""
         if self.seen is None or len(self.predictor.holds) < 2:
             return -math.inf
-        pred = self.predictor.predict(snap, self._wind, nominal)
+        pred = self.predictor.predict(snap, self._wind, nominal, fixed=False)  # the climb-outs alone
         prefix_clear = float(self._arrays.clearance(pred.prefix).min()) if len(pred.prefix) else math.inf
         best = -math.inf
         for name, points in zip(pred.names, pred.points, strict=True):
-            if not name.startswith("climb_out"):
-                continue
             straight = math.ceil(self.predictor.hold_s(name) / self.params.sample_s)
             if not bool(np.all(self.seen(points[:straight]))):
                 continue
@@ -826,8 +827,8 @@ class SafetyMonitor:
         self._escape_start_t = t
         self._escape_heading = snap.heading_rad % TWO_PI
         self._release_since = None
-        if name in self._hold_names:
-            self._escape_heading = (snap.heading_rad + dict(self.predictor.holds)[name]) % TWO_PI
+        if name in self.predictor.holds:
+            self._escape_heading = (snap.heading_rad + self.predictor.holds[name]) % TWO_PI
             self._hold_s = self.predictor.hold_s(name)
             self._climb_turn = self._climb_side(snap, name)
 

@@ -280,7 +280,7 @@ def test_compiled_prediction_gives_the_python_paths_trajectories(params, rng):
     in the same order, with the same samples to round-off: from any state, in
     wind, with or without a nominal prefix, for one escape or all, with an
     escape's straight part in progress (a climb-out's on the heading it set
-    out on), with or without the climb-outs, with the model's turn rate or a
+    out on), with or without the climb-outs or the five others, with the model's turn rate or a
     slower one seen in flight."""
     from planner.safety import Predictor
 
@@ -295,9 +295,9 @@ def test_compiled_prediction_gives_the_python_paths_trajectories(params, rng):
         only = (None, "hard_left", "climb_right", "climb", "climb_left", "climb_out_left_90")[k % 6]
         # a climb-out in progress holds the heading it set out on; without climb-outs only the five
         hold = ("climb_out_left_90", rng.uniform(0, 2 * math.pi)) if k % 6 == 5 and climb_left is not None else None
-        outs = k % 7 != 3
-        a = compiled.predict(snap, wind, nominal, climb_left, only, hold, outs)
-        b = python.predict(snap, wind, nominal, climb_left, only, hold, outs)
+        outs, fixed = k % 7 != 3, k % 5 != 2
+        a = compiled.predict(snap, wind, nominal, climb_left, only, hold, outs, fixed)
+        b = python.predict(snap, wind, nominal, climb_left, only, hold, outs, fixed)
         assert a.names == b.names
         np.testing.assert_allclose(a.prefix, b.prefix, rtol=0, atol=1e-9)
         assert [p.shape for p in a.points] == [p.shape for p in b.points]
