@@ -173,7 +173,10 @@ def test_view_alone_forwards_the_bus_and_record_with_a_scenario_writes_the_scene
     from panelnav.chain import ChainProcesses
 
     zenoh_port = free_port()
-    chain = ChainProcesses(PAPER_1, "uav1", zenoh_port, speedup=2.0, seed=None)
+    # Real time: the flight lasts 150 s, so the vehicle still publishes states
+    # however long a loaded machine takes to start the chain and the view (at x2
+    # a slow start once left only the view's own scene refreshes to see).
+    chain = ChainProcesses(PAPER_1, "uav1", zenoh_port, speedup=1.0, seed=None)
     view = None
     try:
         chain.start_all(timeout_s=60.0)
@@ -190,6 +193,7 @@ def test_view_alone_forwards_the_bus_and_record_with_a_scenario_writes_the_scene
                 if isinstance(frame, bytes):
                     _, sid, _ = struct.unpack_from("<BIQ", frame)
                     seen[sid] = json.loads(frame[13:])
+        assert set(seen) == {1, 2}, f"frames seen within 30 s on subscriptions {sorted(seen)}; exited: {chain.dead()}"
         assert seen[1]["type"] == "state" and len(seen[1]["position_m"]) == 3  # the bus message, as JSON
         held = sockets_of(view.pid)  # loopback only: it listens on its Foxglove port and nowhere else
         assert held and all(s[2].is_loopback for s in held), held
