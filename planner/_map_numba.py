@@ -475,3 +475,27 @@ def sweep_fan(swept, anchor_i, anchor_j, cell, east0, north0, heading, az0, res,
             if 0 <= i < n0 and 0 <= j < n1:
                 swept[i, j] = True
             k += 1
+
+
+@nb.njit(cache=True, nogil=True)
+def unswept_run(swept, anchor_i, anchor_j, cell, centre, u, half, steps, sign):
+    """For each box (footprint ``centre``, length axis ``u``, half length ``half``),
+    how far its ``sign`` end carries on over cells not swept: the last of
+    ``steps`` before the first swept cell along the axis (0 if the first step
+    is swept; outside the window counts as not swept). The same points and
+    cells as `planner.local_map.LocalMap.continued_into_unswept` computed on
+    arrays, operation for operation, so the result is bit for bit the same."""
+    n0, n1 = swept.shape
+    out = np.zeros(centre.shape[0])
+    for b in range(centre.shape[0]):
+        end_e = centre[b, 0] + (sign * half[b]) * u[b, 0]
+        end_n = centre[b, 1] + (sign * half[b]) * u[b, 1]
+        first = steps.shape[0]
+        for k in range(steps.shape[0]):
+            i = int(np.floor((end_e + (sign * steps[k]) * u[b, 0]) / cell)) - anchor_i
+            j = int(np.floor((end_n + (sign * steps[k]) * u[b, 1]) / cell)) - anchor_j
+            if 0 <= i < n0 and 0 <= j < n1 and swept[i, j]:
+                first = k
+                break
+        out[b] = steps[first - 1] if first > 0 else 0.0
+    return out

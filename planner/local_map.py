@@ -55,7 +55,15 @@ from shapely import MultiPoint, Polygon
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner._map_numba import add_hits, cell_corners, close_and_label, min_area_rectangle, ring_area, sweep_fan
+from planner._map_numba import (
+    add_hits,
+    cell_corners,
+    close_and_label,
+    min_area_rectangle,
+    ring_area,
+    sweep_fan,
+    unswept_run,
+)
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -231,13 +239,10 @@ class LocalMap:
         yaw = np.radians([b.yaw_deg for b in boxes])
         u = np.column_stack((np.cos(yaw), np.sin(yaw)))
         half = np.array([b.size[0] for b in boxes], dtype=float) / 2
-        grown = []
-        for sign in (1.0, -1.0):
-            end = centre + sign * half[:, None] * u
-            pts = end[:, None, :] + sign * steps[None, :, None] * u[:, None, :]  # (B, K, 2)
-            seen = self.swept_at(pts)
-            first = np.where(seen.any(axis=1), seen.argmax(axis=1), len(steps))  # steps before the first swept cell
-            grown.append(np.where(first > 0, steps[np.maximum(first - 1, 0)], 0.0))
+        (anchor_i, anchor_j), swept = self._swept_view  # one pair: see `swept_at`
+        # compiled, every guidance step: the same points and cells as `swept_at` along each end's axis
+        grown = [unswept_run(swept, anchor_i, anchor_j, float(c), centre, u, half, steps, sign)
+                 for sign in (1.0, -1.0)]
         ahead, behind = grown
         out = []
         for k, (b, a, r) in enumerate(zip(boxes, ahead, behind, strict=True)):

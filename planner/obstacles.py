@@ -48,6 +48,14 @@ _BOX_FACES: tuple[tuple[int, int, int, int], ...] = (
 
 
 def _pair(value: Sequence[float] | FloatArray, name: str) -> tuple[float, float]:
+    if type(value) is tuple and len(value) == 2:  # the common case (the map builds thousands a flight): no array
+        try:
+            a, b = float(value[0]), float(value[1])
+        except (TypeError, ValueError):
+            pass
+        else:
+            if math.isfinite(a) and math.isfinite(b):
+                return a, b
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise DegenerateGeometryError(f"Box.{name} must be two finite numbers, got {value!r}")
