@@ -19,14 +19,31 @@ import numpy as np
 def close_and_label(h, k):
     """(heights, labels, count): ``h`` > 0 with gaps of up to 2k cells closed,
     closed cells taking the tallest height within k cells; labels 1..count of
-    the 8-connected components (0 = free)."""
+    the 8-connected components (0 = free).
+
+    Only the occupied cells' bounding box grown by k (clipped to the grid) is
+    visited: nothing outside it can be reached by k dilations, so the result
+    is the whole grid's, and a 200 x 200 map holding one wall costs what its
+    wall's corner of the grid costs."""
     n0, n1 = h.shape
     occ = h > 0.0
+    out = np.zeros((n0, n1))
+    labels = np.zeros((n0, n1), dtype=np.int64)
+    i_lo, i_hi, j_lo, j_hi = n0, -1, n1, -1
+    for i in range(n0):
+        for j in range(n1):
+            if occ[i, j]:
+                i_lo, i_hi = min(i_lo, i), max(i_hi, i)
+                j_lo, j_hi = min(j_lo, j), max(j_hi, j)
+    if i_hi < 0:
+        return out, labels, 0
+    i0, i1 = max(i_lo - k, 0), min(i_hi + k + 1, n0)  # the region: rows i0..i1-1, columns j0..j1-1
+    j0, j1 = max(j_lo - k, 0), min(j_hi + k + 1, n1)
     cur = occ.copy()
     for _ in range(k):  # dilation: any cell of the 3 x 3 neighbourhood
         nxt = np.zeros((n0, n1), dtype=np.bool_)
-        for i in range(n0):
-            for j in range(n1):
+        for i in range(i0, i1):
+            for j in range(j0, j1):
                 if cur[i, j]:
                     for a in range(max(i - 1, 0), min(i + 2, n0)):
                         for b in range(max(j - 1, 0), min(j + 2, n1)):
@@ -34,8 +51,8 @@ def close_and_label(h, k):
         cur = nxt
     for _ in range(k):  # erosion: every cell of the 3 x 3 neighbourhood, outside the grid empty
         nxt = np.zeros((n0, n1), dtype=np.bool_)
-        for i in range(1, n0 - 1):
-            for j in range(1, n1 - 1):
+        for i in range(max(i0, 1), min(i1, n0 - 1)):
+            for j in range(max(j0, 1), min(j1, n1 - 1)):
                 keep = True
                 for a in range(i - 1, i + 2):
                     for b in range(j - 1, j + 2):
@@ -43,9 +60,8 @@ def close_and_label(h, k):
                             keep = False
                 nxt[i, j] = keep
         cur = nxt
-    out = np.zeros((n0, n1))
-    for i in range(n0):
-        for j in range(n1):
+    for i in range(i0, i1):
+        for j in range(j0, j1):
             if occ[i, j]:
                 out[i, j] = h[i, j]
             elif cur[i, j]:
@@ -55,11 +71,10 @@ def close_and_label(h, k):
                         if h[a, b] > best:
                             best = h[a, b]
                 out[i, j] = best
-    labels = np.zeros((n0, n1), dtype=np.int64)
-    stack = np.empty(n0 * n1 * 2, dtype=np.int64)
+    stack = np.empty((i1 - i0) * (j1 - j0) * 2, dtype=np.int64)
     count = 0
-    for i in range(n0):
-        for j in range(n1):
+    for i in range(i0, i1):
+        for j in range(j0, j1):
             if (occ[i, j] or cur[i, j]) and labels[i, j] == 0:
                 count += 1
                 labels[i, j] = count
@@ -76,6 +91,27 @@ def close_and_label(h, k):
                                 stack[top], stack[top + 1] = a, b
                                 top += 2
     return out, labels, count
+
+
+@nb.njit(cache=True, nogil=True)
+def column_heights(seen_top, hit_max, sensor_top, hit_only):
+    """`planner.local_map.LocalMap.heights` in one pass: the seen top (or the
+    highest hit, if higher) where a top was seen, else the highest hit, or
+    with ``hit_only`` False the fan-top bound where there is one."""
+    n0, n1 = hit_max.shape
+    out = np.empty((n0, n1))
+    for i in range(n0):
+        for j in range(n1):
+            hit = hit_max[i, j]
+            if seen_top[i, j] > 0.0:
+                top = seen_top[i, j]
+                out[i, j] = top if top >= hit or top != top else hit
+            elif not hit_only and sensor_top[i, j] > 0.0:
+                fan = sensor_top[i, j]
+                out[i, j] = fan if fan >= hit or fan != fan else hit
+            else:
+                out[i, j] = hit
+    return out
 
 
 # -- minimum-area rectangle, as GEOS computes it ---------------------------------------------------------------

@@ -59,6 +59,7 @@ from planner._map_numba import (
     add_hits,
     cell_corners,
     close_and_label,
+    column_heights,
     min_area_rectangle,
     ring_area,
     sweep_fan,
@@ -256,13 +257,9 @@ class LocalMap:
 
     # -- read -----------------------------------------------------------------
     def heights(self) -> FloatArray:
-        """Column height per cell (0 = free), by the rule in the module docstring."""
-        seen = self.seen_top > 0.0
-        if self.params.unseen_top == "hit":
-            assumed = self.hit_max
-        else:
-            assumed = np.where(self.sensor_top > 0.0, np.maximum(self.sensor_top, self.hit_max), self.hit_max)
-        return np.where(seen, np.maximum(self.seen_top, self.hit_max), assumed)
+        """Column height per cell (0 = free), by the rule in the module docstring
+        (compiled: `planner._map_numba.column_heights`, one pass, no temporaries)."""
+        return column_heights(self.seen_top, self.hit_max, self.sensor_top, self.params.unseen_top == "hit")
 
     def cell_origin(self, i: int, j: int) -> tuple[float, float]:
         c = self.params.cell_m
