@@ -214,3 +214,35 @@ def box_clearance(points, centre, cos, sin, half, top):
                 best = d
         out[i] = math.sqrt(best)
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def conservative_boxes(viewer_e, viewer_n, centre, cos, sin, half, top, depth_m, bridge_m, expand_m):
+    """`planner.safety.BoxArrays.conservative` on arrays, operation for
+    operation (so bit for bit the same): (centre, half, top) of the boxes with
+    each footprint side shorter than ``depth_m`` grown to it away from the
+    viewer, each length ``bridge_m`` longer, everything ``expand_m`` larger."""
+    n = centre.shape[0]
+    c_out = centre.copy()
+    h_out = half.copy()
+    half_depth = depth_m / 2
+    for j in range(n):
+        if depth_m > 0.0:
+            de = viewer_e - centre[j, 0]
+            dn = viewer_n - centre[j, 1]
+            along = cos[j] * de + sin[j] * dn
+            across = -sin[j] * de + cos[j] * dn
+            grow_l = half_depth - half[j, 0] if half[j, 0] < half_depth else 0.0
+            grow_w = half_depth - half[j, 1] if half[j, 1] < half_depth else 0.0
+            shift_l = -math.copysign(grow_l, along)
+            shift_w = -math.copysign(grow_w, across)
+            c_out[j, 0] += cos[j] * shift_l - sin[j] * shift_w
+            c_out[j, 1] += sin[j] * shift_l + cos[j] * shift_w
+            if half[j, 0] < half_depth:
+                h_out[j, 0] = half_depth
+            if half[j, 1] < half_depth:
+                h_out[j, 1] = half_depth
+        h_out[j, 0] += bridge_m
+        h_out[j, 0] += expand_m
+        h_out[j, 1] += expand_m
+    return c_out, h_out, top + expand_m

@@ -68,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.params import Params
-from planner._predict_numba import CODES, box_clearance, predict_kernel
+from planner._predict_numba import CODES, box_clearance, conservative_boxes, predict_kernel
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -239,6 +239,17 @@ class BoxArrays:
         footprint side shorter than ``depth_m`` extended to it away from
         ``viewer`` (as `shadowed`), each length ``bridge_m`` longer at both
         ends, then everything expanded by ``expand_m``."""
+        out = object.__new__(BoxArrays)
+        out.n, out.cos, out.sin = self.n, self.cos, self.sin
+        # compiled, every guidance step (`planner._predict_numba.conservative_boxes`; `conservative_numpy` is the
+        # same arithmetic vectorised, the reference)
+        out.centre, out.half, out.top = conservative_boxes(float(viewer[0]), float(viewer[1]), self.centre, self.cos,
+                                                           self.sin, self.half, self.top, float(depth_m),
+                                                           float(bridge_m), float(expand_m))
+        return out
+
+    def conservative_numpy(self, viewer: FloatArray, depth_m: float, bridge_m: float, expand_m: float) -> BoxArrays:
+        """`conservative` in numpy (the reference for the compiled one)."""
         out = object.__new__(BoxArrays)
         out.n, out.cos, out.sin = self.n, self.cos, self.sin
         half = self.half.copy()

@@ -315,6 +315,24 @@ def test_compiled_box_clearance_equals_the_numpy_formula(rng):
     np.testing.assert_allclose(arrays.clearance(points), arrays.clearance_numpy(points), rtol=0, atol=1e-9)
 
 
+def test_the_compiled_conservative_boxes_are_the_numpy_ones_bit_for_bit(rng):
+    """The boxes as the monitor takes them (shadow depth away from the viewer,
+    bridged ends, wingspan), compiled for every guidance step, equal the numpy
+    reference exactly, for short and long sides on either side of the viewer."""
+    from planner.safety import BoxArrays
+
+    boxes = [Box((rng.uniform(-200, 200), rng.uniform(-200, 200)), (rng.uniform(5, 150), rng.uniform(5, 150)),
+                 rng.uniform(20, 300), rng.uniform(-180, 180)) for _ in range(40)]
+    raw = BoxArrays(boxes)
+    for viewer, depth, bridge in ((np.array([0.0, 0.0, 100.0]), 100.0, 20.0), (np.array([150.0, -80.0, 50.0]), 60.0,
+                                                                                0.0), (np.zeros(3), 0.0, 10.0)):
+        a, b = raw.conservative(viewer, depth, bridge, 2.4), raw.conservative_numpy(viewer, depth, bridge, 2.4)
+        for name in ("centre", "half", "top"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    empty = BoxArrays([]).conservative(np.zeros(3), 100.0, 20.0, 2.4)
+    assert empty.n == 0 and empty.centre.shape == (0, 2)
+
+
 def test_escape_clearances_from_the_compiled_path_equal_the_python_paths(rng):
     """The monitor's clearances (nominal prefix and each escape, climb's best
     circle) read from the compiled kernels equal those of the Python
