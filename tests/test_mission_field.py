@@ -290,3 +290,15 @@ def test_a_goal_passed_within_the_pass_radius_at_its_altitude_is_reached_just_af
     assert _pass_by(AvoidancePlanner([goal]), goal, 70.0, 80.0) is None
     inside = _pass_by(AvoidancePlanner([goal]), goal, 30.0, 0.0)  # inside the 50 m sphere: reached on entering it
     assert inside is not None and inside < -30.0
+
+
+def test_the_glide_s_footprint_distance_is_box_distance_at_mid_height(rng):
+    """`_horizontal_distance` (scalar, every glide step) is `Box.distance` of the
+    point lowered to the box's mid-height, exactly, inside and outside footprints."""
+    from planner.mission import _horizontal_distance
+
+    for _ in range(2000):
+        b = Box((rng.uniform(-500, 500), rng.uniform(-500, 500)), (rng.uniform(1, 300), rng.uniform(1, 300)),
+                rng.uniform(1, 500), rng.uniform(-180, 180))
+        x = np.array([rng.uniform(-800, 800), rng.uniform(-800, 800), rng.uniform(0, 600)])
+        assert _horizontal_distance(b, x) == float(b.distance(np.array([[x[0], x[1], min(x[2], b.height / 2)]]))[0])
