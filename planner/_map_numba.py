@@ -535,3 +535,28 @@ def unswept_run(swept, anchor_i, anchor_j, cell, centre, u, half, steps, sign):
                 break
         out[b] = steps[first - 1] if first > 0 else 0.0
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def cells_by_label(labels, count):
+    """The labelled cells as (row, column) pairs, grouped by label (1..count) and
+    in raster order within each label, and where each label's run ends: what a
+    stable sort of the labels' flat indices gives, in one pass."""
+    n0, n1 = labels.shape
+    runs = np.zeros(count + 1, dtype=np.int64)
+    for i in range(n0):
+        for j in range(n1):
+            if labels[i, j]:
+                runs[labels[i, j]] += 1
+    ends = np.cumsum(runs[1:])
+    fill = np.zeros(count + 1, dtype=np.int64)
+    fill[1:] = ends - runs[1:]
+    cells = np.empty((ends[-1] if count else 0, 2), dtype=np.int64)
+    for i in range(n0):
+        for j in range(n1):
+            lab = labels[i, j]
+            if lab:
+                cells[fill[lab], 0] = i
+                cells[fill[lab], 1] = j
+                fill[lab] += 1
+    return cells, ends

@@ -58,6 +58,7 @@ from bridge.scan import Scan
 from planner._map_numba import (
     add_hits,
     cell_corners,
+    cells_by_label,
     close_and_label,
     column_heights,
     min_area_rectangle,
@@ -292,17 +293,13 @@ class LocalMap:
         # their tallest neighbour (compiled: `planner._map_numba`).
         h, labels, count = close_and_label(self.heights() if heights is None else heights,
                                            max(self.params.close_cells, 1))
-        flat = np.flatnonzero(labels)
-        flat = flat[np.argsort(labels.ravel()[flat], kind="stable")]  # by label, raster order within each
-        ends = np.cumsum(np.bincount(labels.ravel()[flat], minlength=count + 1)[1:])
-        n = self.n
+        labelled, ends = cells_by_label(labels, count)  # by label, raster order within each
         anchor = np.array(self.anchor, dtype=np.int64)
         cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
-        seen_h = np.where(self.seen_top > 0.0, np.maximum(self.seen_top, self.hit_max), 0.0)
         out: list[MapBox] = []
         start = 0
-        for end in ends:
-            cells = np.column_stack((flat[start:end] // n, flat[start:end] % n))
+        for end in ends.tolist():
+            cells = labelled[start:end]
             start = end
             world = (cells + anchor).tobytes()
             key: bytes | tuple[tuple[int, int], bytes] = world
@@ -318,7 +315,9 @@ class LocalMap:
             for piece, b in pieces:
                 local = piece[:, 0] - anchor[0], piece[:, 1] - anchor[1]
                 height = float(h[local].max())
-                top_seen = float(seen_h[local].max()) >= height - 1e-6
+                seen_top = self.seen_top[local]  # the seen top (or the highest hit above it), where one was seen
+                seen = np.where(seen_top > 0.0, np.maximum(seen_top, self.hit_max[local]), 0.0)
+                top_seen = float(seen.max()) >= height - 1e-6
                 out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), top_seen))
         self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out

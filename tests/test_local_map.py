@@ -286,6 +286,45 @@ def test_compiled_closing_and_labels_equal_scipys(rng):
             np.testing.assert_array_equal(ours_h, heights)
 
 
+def test_closing_a_large_grid_with_a_few_small_clusters_anywhere_equals_scipys(rng):
+    """The compiled closing visits only the occupied cells' bounding box grown
+    by k: clusters in corners and on edges of a large grid, where the grid's
+    border erodes, give scipy's result all the same."""
+    from planner._map_numba import close_and_label
+
+    for k in (1, 2):
+        for _ in range(40):
+            h = np.zeros((120, 120))
+            for _ in range(int(rng.integers(1, 4))):
+                i, j = (int(rng.choice([0, 1, 2, 60, 116, 117, 118, 119])) for _ in range(2))
+                a, b = (int(rng.integers(1, 5)) for _ in range(2))
+                h[i:i + a, j:j + b] = np.where(rng.uniform(size=h[i:i + a, j:j + b].shape) < 0.7,
+                                               rng.uniform(1, 300), 0.0)
+            closed = ndimage.binary_closing(h > 0, structure=_EIGHT, iterations=k) | (h > 0)
+            heights = np.where(h > 0, h, np.where(closed, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
+            labels, count = ndimage.label(closed, structure=_EIGHT)
+            ours_h, ours_labels, ours_count = close_and_label(h, k)
+            assert ours_count == count
+            np.testing.assert_array_equal(ours_labels, labels)
+            np.testing.assert_array_equal(ours_h, heights)
+    empty_h, empty_labels, none = close_and_label(np.zeros((50, 50)), 1)
+    assert none == 0 and not empty_h.any() and not empty_labels.any()
+
+
+def test_cells_by_label_are_a_stable_sort_of_the_labelled_cells(rng):
+    from planner._map_numba import cells_by_label, close_and_label
+
+    for _ in range(60):
+        n = int(rng.integers(3, 60))
+        h = np.where(rng.uniform(size=(n, n)) < rng.uniform(0.01, 0.5), rng.uniform(1, 300, (n, n)), 0.0)
+        _, labels, count = close_and_label(h, int(rng.integers(0, 3)))
+        flat = np.flatnonzero(labels)
+        flat = flat[np.argsort(labels.ravel()[flat], kind="stable")]  # by label, raster order within each
+        cells, ends = cells_by_label(labels, count)
+        np.testing.assert_array_equal(cells, np.column_stack((flat // n, flat % n)))
+        np.testing.assert_array_equal(ends, np.cumsum(np.bincount(labels.ravel()[flat], minlength=count + 1)[1:]))
+
+
 @pytest.mark.parametrize("params", [MapParams(), MapParams(close_cells=2, min_fill=0.6), MapParams(min_fill=0.0)])
 def test_map_boxes_equal_the_scipy_shapely_implementation_as_the_window_scrolls(rng, params):
     """Random maps, each read at several window positions (the cache of cut
