@@ -560,3 +560,25 @@ def cells_by_label(labels, count):
                 cells[fill[lab], 1] = j
                 fill[lab] += 1
     return cells, ends
+
+
+@nb.njit(cache=True, nogil=True)
+def shift_in_place(grid, di, dj):
+    """``grid``'s content moved by (-di, -dj) cells in place, the cells that come
+    in emptied: `planner.local_map._shift` without a new grid (each cell is
+    read before it is overwritten: rows and columns run in the direction of
+    the move)."""
+    n0, n1 = grid.shape
+    if abs(di) >= n0 or abs(dj) >= n1:
+        grid[:, :] = 0
+        return
+    rows = range(n0) if di >= 0 else range(n0 - 1, -1, -1)
+    for i in rows:
+        si = i + di
+        for jj in range(n1):
+            j = jj if dj >= 0 else n1 - 1 - jj
+            sj = j + dj
+            if 0 <= si < n0 and 0 <= sj < n1:
+                grid[i, j] = grid[si, sj]
+            else:
+                grid[i, j] = 0

@@ -63,6 +63,7 @@ from planner._map_numba import (
     column_heights,
     min_area_rectangle,
     ring_area,
+    shift_in_place,
     sweep_fan,
     unswept_run,
 )
@@ -135,8 +136,9 @@ class LocalMap:
         if self._centred:
             di, dj = new[0] - self.anchor[0], new[1] - self.anchor[1]
             keep = self._scroll_keeps_boxes(di, dj)
-            for name in ("hit_max", "seen_top", "sensor_top", "swept"):
-                setattr(self, name, _shift(getattr(self, name), di, dj))
+            for grid in (self.hit_max, self.seen_top, self.sensor_top):  # read by the map's own thread only
+                shift_in_place(grid, di, dj)
+            self.swept = _shift(self.swept, di, dj)  # a new grid: `swept_at` reads the old one with the old anchor
             if keep and self._clustered is not None:
                 self._clustered = (new, _shift(self._clustered[1], di, dj), self._clustered[2])
             else:
