@@ -577,3 +577,18 @@ def test_the_compiled_sweep_marks_the_cells_the_numpy_reference_marks():
         scan = rf.scan(0.0, pos, float(rng.uniform(0, 2 * math.pi)))
         m.update(scan)
         assert np.array_equal(m.swept, _swept_numpy(m, scan))
+
+
+def test_a_scroll_in_place_moves_the_grid_as_the_copying_shift_does(rng):
+    """`shift_in_place` (the height grids on every scroll) equals `_shift`
+    for moves either way along both axes, and moves past the window."""
+    from planner._map_numba import shift_in_place
+    from planner.local_map import _shift
+
+    for _ in range(400):
+        n = int(rng.integers(1, 25))
+        grid = np.where(rng.uniform(size=(n, n)) < 0.5, rng.uniform(1, 300, (n, n)), 0.0)
+        di, dj = (int(rng.integers(-n - 2, n + 3)) for _ in range(2))
+        moved = grid.copy()
+        shift_in_place(moved, di, dj)
+        np.testing.assert_array_equal(moved, _shift(grid, di, dj))
