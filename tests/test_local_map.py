@@ -271,19 +271,24 @@ def _random_map(rng, params: MapParams, anchor: tuple[int, int]) -> LocalMap:
     return m
 
 
-def test_compiled_closing_and_labels_equal_scipys(rng):
+def _assert_closing_equals_scipys(h, k):
+    """`close_and_label` of ``h`` against scipy's closing, maximum filter and labels."""
     from planner._map_numba import close_and_label
 
+    closed = (ndimage.binary_closing(h > 0, structure=_EIGHT, iterations=k) if k else h > 0) | (h > 0)
+    heights = np.where(h > 0, h, np.where(closed, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
+    labels, count = ndimage.label(closed, structure=_EIGHT)
+    ours_h, ours_labels, ours_count = close_and_label(h, k)
+    assert ours_count == count
+    np.testing.assert_array_equal(ours_labels, labels)
+    np.testing.assert_array_equal(ours_h, heights)
+
+
+def test_compiled_closing_and_labels_equal_scipys(rng):
     for k in (0, 1, 2):  # 0: labels only (the pieces' connected parts)
         for _ in range(60):
             h = np.where(rng.uniform(size=(30, 30)) < rng.uniform(0.05, 0.4), rng.uniform(1, 300, (30, 30)), 0.0)
-            closed = (ndimage.binary_closing(h > 0, structure=_EIGHT, iterations=k) if k else h > 0) | (h > 0)
-            heights = np.where(h > 0, h, np.where(closed, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
-            labels, count = ndimage.label(closed, structure=_EIGHT)
-            ours_h, ours_labels, ours_count = close_and_label(h, k)
-            assert ours_count == count
-            np.testing.assert_array_equal(ours_labels, labels)
-            np.testing.assert_array_equal(ours_h, heights)
+            _assert_closing_equals_scipys(h, k)
 
 
 def test_closing_a_large_grid_with_a_few_small_clusters_anywhere_equals_scipys(rng):
@@ -300,13 +305,7 @@ def test_closing_a_large_grid_with_a_few_small_clusters_anywhere_equals_scipys(r
                 a, b = (int(rng.integers(1, 5)) for _ in range(2))
                 h[i:i + a, j:j + b] = np.where(rng.uniform(size=h[i:i + a, j:j + b].shape) < 0.7,
                                                rng.uniform(1, 300), 0.0)
-            closed = ndimage.binary_closing(h > 0, structure=_EIGHT, iterations=k) | (h > 0)
-            heights = np.where(h > 0, h, np.where(closed, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
-            labels, count = ndimage.label(closed, structure=_EIGHT)
-            ours_h, ours_labels, ours_count = close_and_label(h, k)
-            assert ours_count == count
-            np.testing.assert_array_equal(ours_labels, labels)
-            np.testing.assert_array_equal(ours_h, heights)
+            _assert_closing_equals_scipys(h, k)
     empty_h, empty_labels, none = close_and_label(np.zeros((50, 50)), 1)
     assert none == 0 and not empty_h.any() and not empty_labels.any()
 
