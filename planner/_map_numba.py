@@ -518,9 +518,9 @@ def unswept_run(swept, anchor_i, anchor_j, cell, centre, u, half, steps, sign):
     """For each box (footprint ``centre``, length axis ``u``, half length ``half``),
     how far its ``sign`` end carries on over cells not swept: the last of
     ``steps`` before the first swept cell along the axis (0 if the first step
-    is swept; outside the window counts as not swept). The same points and
-    cells as `planner.local_map.LocalMap.continued_into_unswept` computed on
-    arrays, operation for operation, so the result is bit for bit the same."""
+    is swept; outside the window counts as not swept): the cells
+    `planner.local_map.LocalMap.swept_at` reads, walked one box at a time and
+    stopped at the first swept one."""
     n0, n1 = swept.shape
     out = np.zeros(centre.shape[0])
     for b in range(centre.shape[0]):

@@ -245,9 +245,8 @@ class LocalMap:
         half = np.array([b.size[0] for b in boxes], dtype=float) / 2
         (anchor_i, anchor_j), swept = self._swept_view  # one pair: see `swept_at`
         # compiled, every guidance step: the same points and cells as `swept_at` along each end's axis
-        grown = [unswept_run(swept, anchor_i, anchor_j, float(c), centre, u, half, steps, sign)
-                 for sign in (1.0, -1.0)]
-        ahead, behind = grown
+        ahead, behind = (unswept_run(swept, anchor_i, anchor_j, float(c), centre, u, half, steps, sign)
+                         for sign in (1.0, -1.0))
         out = []
         for k, (b, a, r) in enumerate(zip(boxes, ahead, behind, strict=True)):
             if a == 0.0 and r == 0.0:

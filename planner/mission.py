@@ -59,18 +59,8 @@ def _taller(box: Box) -> Box:
 
 
 def _horizontal_distance(box: Box, x: FloatArray) -> float:
-    """Distance from ``x`` to ``box``'s footprint, in the horizontal plane:
-    `Box.distance` of the point lowered to mid-height, in scalar arithmetic
-    (the same operations, so the same value; it runs for every known box
-    near the aircraft at every guidance step of a glide)."""
-    yaw = math.radians(box.yaw_deg)
-    c, s = math.cos(yaw), math.sin(yaw)
-    half_h = box.height / 2
-    de, dn = float(x[0]) - box.center[0], float(x[1]) - box.center[1]
-    qx = max(abs(c * de + s * dn) - box.size[0] / 2, 0.0)
-    qy = max(abs(-s * de + c * dn) - box.size[1] / 2, 0.0)
-    qz = max(abs(min(float(x[2]), half_h) - half_h) - half_h, 0.0)
-    return math.sqrt(qx * qx + qy * qy + qz * qz)
+    """Distance from ``x`` to ``box``'s footprint, in the horizontal plane."""
+    return float(box.distance(np.array([[x[0], x[1], min(x[2], box.height / 2)]]))[0])
 
 
 def _same_field(solved: tuple, key: tuple, tolerance_m: float) -> bool:
