@@ -582,3 +582,105 @@ def shift_in_place(grid, di, dj):
                 grid[i, j] = grid[si, sj]
             else:
                 grid[i, j] = 0
+
+
+@nb.njit(cache=True, nogil=True)
+def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
+    """`planner.local_map.LocalMap._pieces` in one compiled pass, for integral
+    cell corners: (cells, ends, rings, status, tied). ``cells`` come back
+    grouped by piece, in the order the recursion yields the pieces, each
+    piece's cells in the order they had in the cluster; ``ends`` are where
+    each piece's run ends and ``rings`` its 5 x 2 rectangle
+    (`min_area_rectangle`); ``tied``: some cut had a cell centre within
+    ``tie`` of it (the piece is then valid only at this window position).
+
+    status 1: a rectangle needs GEOS's double-double test; nothing is
+    returned and the caller cuts the cluster in Python (shapely). The cell
+    centres' positions along a cut's axis are the same BLAS product as
+    numpy's ``(cells + 0.5) @ axis`` (a plain sum differs in the last bit
+    for a quarter of the cells, and a cell on a cut goes to the side that
+    last bit says). The recursion is a depth-first stack: a piece's
+    sub-pieces, cut side first (below the cut, then at or above it),
+    connected components in scipy's label order, come before its next
+    sibling, as the recursive form yields them."""
+    n = cells.shape[0]
+    cap = n * (max_depth + 2)
+    buf = np.empty((cap, 2), dtype=np.int64)  # every segment's cells; a cut appends its parts
+    buf[:n] = cells
+    used = n
+    stack = np.empty((cap + 1, 3), dtype=np.int64)  # (start, end, depth) of segments still to visit
+    stack[0, 0], stack[0, 1], stack[0, 2] = 0, n, 0
+    top = 1
+    leaf_start = np.empty(n, dtype=np.int64)
+    leaf_end = np.empty(n, dtype=np.int64)
+    rings = np.empty((n, 5, 2))
+    leaves = 0
+    tied = False
+    c2 = c * c
+    axis = np.empty(2)
+    while top:
+        top -= 1
+        s, e, depth = stack[top, 0], stack[top, 1], stack[top, 2]
+        seg = buf[s:e]
+        m = e - s
+        ring, ok = min_area_rectangle(cell_corners(seg, ai, aj, c))
+        if not ok:
+            return cells[:0], np.zeros(0, dtype=np.int64), np.zeros((0, 5, 2)), 1, False
+        if m <= 2 or depth >= max_depth or min_fill <= 0.0 or m * c2 >= min_fill * ring_area(ring):
+            leaf_start[leaves], leaf_end[leaves] = s, e
+            rings[leaves] = ring
+            leaves += 1
+            continue
+        ax, ay = ring[1, 0] - ring[0, 0], ring[1, 1] - ring[0, 1]
+        bx, by = ring[2, 0] - ring[1, 0], ring[2, 1] - ring[1, 1]
+        if not np.hypot(ax, ay) >= np.hypot(bx, by):
+            ax, ay = bx, by
+        length = np.hypot(ax, ay)
+        axis[0], axis[1] = ax / length, ay / length
+        along = np.dot(seg.astype(np.float64) + 0.5, axis)
+        cut = 0.5 * (along.min() + along.max())
+        for k in range(m):
+            if abs(along[k] - cut) < tie:
+                tied = True
+        first_child = top
+        for side in range(2):
+            below = side == 0
+            i_lo, i_hi, j_lo, j_hi = seg[0, 0], seg[0, 0], seg[0, 1], seg[0, 1]
+            count_side = 0
+            for k in range(m):
+                if (along[k] < cut) == below:
+                    if count_side == 0:
+                        i_lo, i_hi, j_lo, j_hi = seg[k, 0], seg[k, 0], seg[k, 1], seg[k, 1]
+                    count_side += 1
+                    i_lo, i_hi = min(i_lo, seg[k, 0]), max(i_hi, seg[k, 0])
+                    j_lo, j_hi = min(j_lo, seg[k, 1]), max(j_hi, seg[k, 1])
+            if count_side == 0:
+                continue
+            grid = np.zeros((i_hi - i_lo + 1, j_hi - j_lo + 1))
+            for k in range(m):
+                if (along[k] < cut) == below:
+                    grid[seg[k, 0] - i_lo, seg[k, 1] - j_lo] = 1.0
+            _, labels, count = close_and_label(grid, 0)
+            for lab in range(1, count + 1):  # each component: its cells in the cluster's order
+                start = used
+                for k in range(m):
+                    if (along[k] < cut) == below and labels[seg[k, 0] - i_lo, seg[k, 1] - j_lo] == lab:
+                        buf[used, 0], buf[used, 1] = seg[k, 0], seg[k, 1]
+                        used += 1
+                stack[top, 0], stack[top, 1], stack[top, 2] = start, used, depth + 1
+                top += 1
+        lo, hi = first_child, top - 1  # pushed in yield order; the stack pops the last first
+        while lo < hi:
+            for q in range(3):
+                stack[lo, q], stack[hi, q] = stack[hi, q], stack[lo, q]
+            lo += 1
+            hi -= 1
+    out = np.empty((n, 2), dtype=np.int64)
+    ends = np.empty(leaves, dtype=np.int64)
+    t = 0
+    for q in range(leaves):
+        for k in range(leaf_start[q], leaf_end[q]):
+            out[t, 0], out[t, 1] = buf[k, 0], buf[k, 1]
+            t += 1
+        ends[q] = t
+    return out, ends, rings[:leaves].copy(), 0, tied

@@ -64,6 +64,7 @@ from planner._map_numba import (
     min_area_rectangle,
     ring_area,
     shift_in_place,
+    split_pieces,
     sweep_fan,
     unswept_run,
 )
@@ -310,7 +311,7 @@ class LocalMap:
                 pieces = self._piece_cache.get(key)
             if pieces is None:  # a cluster not seen as it is now: cut it, fit its rectangles
                 ties: list[bool] = []
-                pieces = [(piece + anchor, _ring_box(ring, 1.0)) for piece, ring in self._pieces(cells, 0, ties)]
+                pieces = self._cut(cells, anchor, ties)
                 key = (self.anchor, world) if any(ties) else world
             cache[key] = pieces
             for piece, b in pieces:
@@ -322,6 +323,27 @@ class LocalMap:
                 out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), top_seen))
         self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out
+
+    def _cut(self, cells: NDArray[np.int64], anchor: NDArray[np.int64], ties: list[bool]) -> list[_Piece]:
+        """The cluster's pieces (world cells) and their boxes, as `_pieces` cuts them.
+
+        Compiled (`planner._map_numba.split_pieces`) where the cell corners are
+        integers; `_pieces` where they are not, and where the compiled pass
+        meets a rectangle it defers to GEOS (about one cluster in ten), which
+        shapely settles as it always has. A cut with a cell on it (a tie) is
+        noted in ``ties`` either way."""
+        if self._exact_corners:
+            p = self.params
+            grouped, ends, rings, status, tied = split_pieces(cells, self.anchor[0], self.anchor[1],
+                                                              float(p.cell_m), float(p.min_fill),
+                                                              int(p.max_split_depth), _TIE)
+            if status == 0:
+                ties.append(tied)
+                world = grouped + anchor
+                starts = [0, *ends[:-1].tolist()]
+                return [(world[s:e], _ring_box(rings[q], 1.0))
+                        for q, (s, e) in enumerate(zip(starts, ends.tolist(), strict=True))]
+        return [(piece + anchor, _ring_box(ring, 1.0)) for piece, ring in self._pieces(cells, 0, ties)]
 
     def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
         """Every cell's four corners (world coordinates): the points its rectangle is fitted to."""

@@ -591,3 +591,44 @@ def test_a_scroll_in_place_moves_the_grid_as_the_copying_shift_does(rng):
         moved = grid.copy()
         shift_in_place(moved, di, dj)
         np.testing.assert_array_equal(moved, _shift(grid, di, dj))
+
+
+@pytest.mark.parametrize("params", [MapParams(), MapParams(cell_m=10.0, min_fill=0.6), MapParams(max_split_depth=1)])
+def test_the_compiled_cut_gives_the_recursive_cuts_pieces_in_order_with_their_ties(rng, params):
+    """`split_pieces` against `LocalMap._pieces` (the recursion it replaces) on
+    the clusters of random maps and the recorded tie: the same pieces in the
+    same order, each with the same cells in the same order and the same
+    rectangle bit for bit, and a tie reported where the recursion notes one.
+    Where it defers (a rectangle GEOS settles in double-double) the map
+    falls back to the recursion, so the boxes are the same either way."""
+    from planner._map_numba import cells_by_label, close_and_label, split_pieces
+
+    maps = [_random_map(rng, params, (int(rng.integers(-200, 200)), int(rng.integers(-200, 200))))
+            for _ in range(30)]
+    recorded = LocalMap(MapParams(cell_m=10.0))
+    recorded.anchor, recorded._centred = (-30, -45), True
+    for i, j, hit, top in _RECORDED:
+        recorded.hit_max[i, j], recorded.sensor_top[i, j] = hit, top
+    compared = deferred = tied = 0
+    for m in [*maps, recorded]:
+        p = m.params
+        _, labels, count = close_and_label(m.heights(), max(p.close_cells, 1))
+        labelled, ends = cells_by_label(labels, count)
+        for cells in np.split(labelled, ends[:-1]):
+            ties: list[bool] = []
+            expected = m._pieces(cells, 0, ties)
+            got, got_ends, rings, status, tie = split_pieces(cells, m.anchor[0], m.anchor[1], float(p.cell_m),
+                                                             float(p.min_fill), int(p.max_split_depth), 1e-6)
+            if status:
+                deferred += 1
+                continue
+            compared += 1
+            tied += tie
+            assert tie == any(ties)
+            assert len(got_ends) == len(expected)
+            for piece, ring, (want_cells, want_ring) in zip(np.split(got, got_ends[:-1]), rings, expected,
+                                                            strict=True):
+                np.testing.assert_array_equal(piece, want_cells)
+                np.testing.assert_array_equal(ring, want_ring)
+    assert compared > 20 and tied  # the comparison saw cuts, ties among them
+    assert deferred < compared
