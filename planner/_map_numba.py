@@ -684,3 +684,41 @@ def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
             t += 1
         ends[q] = t
     return out, ends, rings[:leaves].copy(), 0, tied
+
+
+@nb.njit(cache=True, nogil=True)
+def piece_top(h, seen_top, hit_max, cells, a0, a1):
+    """(height, seen) of a piece's world ``cells`` in the window anchored at (a0, a1):
+    its tallest column of ``h`` and the highest seen top over it (where a top
+    was seen, the larger of it and the highest hit; 0 if none was seen), as
+    `LocalMap._cluster_boxes` read them with fancy indexing."""
+    height = 0.0
+    seen = 0.0
+    for k in range(cells.shape[0]):
+        i, j = cells[k, 0] - a0, cells[k, 1] - a1
+        if h[i, j] > height:
+            height = h[i, j]
+        if seen_top[i, j] > 0.0:
+            v = max(seen_top[i, j], hit_max[i, j])
+            if v > seen:
+                seen = v
+    return height, seen
+
+
+@nb.njit(cache=True, nogil=True)
+def held_bounds(hit_max, seen_top, sensor_top):
+    """(first row, last row, first column, last column) of the cells any of the
+    three grids holds (> 0); (-1, -1, -1, -1) if none: what
+    `LocalMap._scroll_keeps_boxes` needs, without three boolean grids."""
+    n0, n1 = hit_max.shape
+    i_lo, i_hi, j_lo, j_hi = -1, -1, n1, -1
+    for i in range(n0):
+        for j in range(n1):
+            if hit_max[i, j] > 0.0 or seen_top[i, j] > 0.0 or sensor_top[i, j] > 0.0:
+                if i_lo < 0:
+                    i_lo = i
+                i_hi = i
+                j_lo, j_hi = min(j_lo, j), max(j_hi, j)
+    if i_lo < 0:
+        return -1, -1, -1, -1
+    return i_lo, i_hi, j_lo, j_hi

@@ -61,7 +61,9 @@ from planner._map_numba import (
     cells_by_label,
     close_and_label,
     column_heights,
+    held_bounds,
     min_area_rectangle,
+    piece_top,
     ring_area,
     shift_in_place,
     split_pieces,
@@ -157,13 +159,12 @@ class LocalMap:
         if (self._boxes is None or self._clustered is None or self._clustered[0] != self.anchor
                 or any(isinstance(k, tuple) for k in self._piece_cache)):
             return False
-        held = (self.hit_max > 0.0) | (self.seen_top > 0.0) | (self.sensor_top > 0.0)
-        rows, cols = np.flatnonzero(held.any(axis=1)), np.flatnonzero(held.any(axis=0))
-        if not len(rows):
+        i_lo, i_hi, j_lo, j_hi = held_bounds(self.hit_max, self.seen_top, self.sensor_top)
+        if i_lo < 0:
             return True
         m, n = 2 * max(self.params.close_cells, 1) + 1, self.n
         return all(lo >= m and hi < n - m and lo - d >= m and hi - d < n - m
-                   for lo, hi, d in ((rows[0], rows[-1], di), (cols[0], cols[-1], dj)))
+                   for lo, hi, d in ((i_lo, i_hi, di), (j_lo, j_hi, dj)))
 
     # -- update ---------------------------------------------------------------
     def update(self, scan: Scan) -> None:
@@ -314,13 +315,9 @@ class LocalMap:
                 pieces = self._cut(cells, anchor, ties)
                 key = (self.anchor, world) if any(ties) else world
             cache[key] = pieces
-            for piece, b in pieces:
-                local = piece[:, 0] - anchor[0], piece[:, 1] - anchor[1]
-                height = float(h[local].max())
-                seen_top = self.seen_top[local]  # the seen top (or the highest hit above it), where one was seen
-                seen = np.where(seen_top > 0.0, np.maximum(seen_top, self.hit_max[local]), 0.0)
-                top_seen = float(seen.max()) >= height - 1e-6
-                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), top_seen))
+            for piece, b in pieces:  # the seen top: where one was seen, it or the highest hit above it
+                height, seen = piece_top(h, self.seen_top, self.hit_max, piece, anchor[0], anchor[1])
+                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), seen >= height - 1e-6))
         self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out
 

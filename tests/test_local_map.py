@@ -632,3 +632,27 @@ def test_the_compiled_cut_gives_the_recursive_cuts_pieces_in_order_with_their_ti
                 np.testing.assert_array_equal(ring, want_ring)
     assert compared > 20 and tied  # the comparison saw cuts, ties among them
     assert deferred < compared
+
+
+def test_compiled_piece_tops_and_held_bounds_equal_their_numpy_forms(rng):
+    """`piece_top` (a piece's tallest column and highest seen top) and
+    `held_bounds` (the rows and columns any height grid holds) against the
+    fancy-indexing and boolean-grid forms they replace, on random grids."""
+    from planner._map_numba import held_bounds, piece_top
+
+    for _ in range(100):
+        n = int(rng.integers(2, 40))
+        grids = [np.where(rng.uniform(size=(n, n)) < rng.uniform(0.0, 0.2), rng.uniform(1, 300, (n, n)), 0.0)
+                 for _ in range(4)]
+        h, seen_top, hit_max, sensor_top = grids
+        held = (hit_max > 0.0) | (seen_top > 0.0) | (sensor_top > 0.0)
+        rows, cols = np.flatnonzero(held.any(axis=1)), np.flatnonzero(held.any(axis=0))
+        want = (rows[0], rows[-1], cols[0], cols[-1]) if len(rows) else (-1, -1, -1, -1)
+        assert held_bounds(hit_max, seen_top, sensor_top) == want
+        a0, a1 = (int(v) for v in rng.integers(-100, 100, 2))
+        local = np.column_stack(np.nonzero(rng.uniform(size=(n, n)) < 0.3))
+        if not len(local):
+            continue
+        idx = local[:, 0], local[:, 1]
+        seen = np.where(seen_top[idx] > 0.0, np.maximum(seen_top[idx], hit_max[idx]), 0.0)
+        assert piece_top(h, seen_top, hit_max, local + np.array([a0, a1]), a0, a1) == (h[idx].max(), seen.max())
