@@ -120,9 +120,9 @@ def column_heights(seen_top, hit_max, sensor_top, hit_only):
 # MinimumAreaRectangle (rotating calipers over the convex hull, JTS's algorithm) operation by operation, so the
 # rectangle comes out with the same corners in the same order, bit for bit: the boxes and the flights stay as
 # they were. The hull's vertices are cell corners (integer multiples of the cell size), so the hull itself is
-# exact; the line intersections are GEOS's double-double ones; only the orientation tests on projected points
-# can be undecided in double precision (GEOS then goes to double-double), and there the caller falls back to
-# shapely (``ok`` False). Tested against shapely on random clusters and on clusters recorded in flights.
+# exact; the line intersections are GEOS's double-double ones, and so are the orientation tests on projected
+# points that double precision cannot decide (`_orientation_dd`; about one cluster in a hundred, one cut in
+# five). Tested against shapely on random clusters and on clusters recorded in flights.
 
 _DP_SAFE_EPSILON = 1e-15
 
@@ -207,24 +207,25 @@ def _perp(px, py, ax, ay, bx, by):
 
 
 @nb.njit(cache=True, nogil=True)
-def _oriented(rx, ry, i, ax, ay, bx, by, orient, flag):
-    """GEOS MinimumAreaRectangle::orientedDistance of vertex i from segment a-b (flag[0] set if undecided)."""
+def _oriented(rx, ry, i, ax, ay, bx, by, orient):
+    """GEOS MinimumAreaRectangle::orientedDistance of vertex i from segment a-b (the orientation in
+    double-double where double precision cannot decide it, as GEOS does)."""
     d = _perp(rx[i], ry[i], ax, ay, bx, by)
     if orient == 0:
         return abs(d)
     o = _orientation(ax, ay, bx, by, rx[i], ry[i])
     if o == 2:
-        flag[0] = True
+        o = _orientation_dd(ax, ay, bx, by, rx[i], ry[i])
     if o < 0:
         return -d
     return d
 
 
 @nb.njit(cache=True, nogil=True)
-def _furthest(rx, ry, ax, ay, bx, by, start, orient, flag):
+def _furthest(rx, ry, ax, ay, bx, by, start, orient):
     """GEOS MinimumAreaRectangle::findFurthestVertex."""
     m = rx.shape[0] - 1
-    max_d = _oriented(rx, ry, start, ax, ay, bx, by, orient, flag)
+    max_d = _oriented(rx, ry, start, ax, ay, bx, by, orient)
     next_d = max_d
     max_i = start
     next_i = max_i
@@ -244,7 +245,7 @@ def _furthest(rx, ry, ax, ay, bx, by, start, orient, flag):
             next_i = 0
         if next_i == start:
             break
-        next_d = _oriented(rx, ry, next_i, ax, ay, bx, by, orient, flag)
+        next_d = _oriented(rx, ry, next_i, ax, ay, bx, by, orient)
     return max_i
 
 
@@ -324,6 +325,24 @@ def _dd_div(hi, lo, yhi, ylo):
 
 
 @nb.njit(cache=True, nogil=True)
+def _orientation_dd(ax, ay, bx, by, cx, cy):
+    """GEOS CGAlgorithmsDD::orientationIndex past its filter: the sign of the
+    determinant of (b - a, c - b) in double-double (1 left, -1 right, 0 collinear)."""
+    x1h, x1l = _dd_add(bx, 0.0, -ax, 0.0)
+    y1h, y1l = _dd_add(by, 0.0, -ay, 0.0)
+    x2h, x2l = _dd_add(cx, 0.0, -bx, 0.0)
+    y2h, y2l = _dd_add(cy, 0.0, -by, 0.0)
+    ah, al = _dd_mul(x1h, x1l, y2h, y2l)
+    bh, bl = _dd_mul(y1h, y1l, x2h, x2l)
+    dh, dl = _dd_sub(ah, al, bh, bl)
+    if dh < 0.0 or (dh == 0.0 and dl < 0.0):
+        return -1
+    if dh > 0.0 or (dh == 0.0 and dl > 0.0):
+        return 1
+    return 0
+
+
+@nb.njit(cache=True, nogil=True)
 def _intersection_dd(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y):
     """GEOS CGAlgorithmsDD::intersection of two lines, in double-double."""
     pxh, pxl = _dd_sub(p1y, 0.0, p2y, 0.0)
@@ -352,18 +371,16 @@ def _intersection_dd(p1x, p1y, p2x, p2y, q1x, q1y, q2x, q2y):
 
 @nb.njit(cache=True, nogil=True)
 def min_area_rectangle(points):
-    """(corners, ok): the 5 x 2 closed ring GEOS's minimum_rotated_rectangle gives for the points (at least
-    three not on one line, integer-valued), and False where GEOS's answer needs its double-double
-    orientation test (the caller then asks shapely)."""
+    """The 5 x 2 closed ring GEOS's minimum_rotated_rectangle gives for the points (at least three not on
+    one line, integer-valued)."""
     rx, ry = _hull_cw(points[:, 0].copy(), points[:, 1].copy())
     m = rx.shape[0] - 1
-    flag = np.zeros(1, dtype=np.bool_)
     best = np.inf
     b_base, b_diam, b_left, b_right = -1, -1, -1, -1
     diam, left, right = 1, 1, -1
     for i in range(m):
         ax, ay, bx, by = rx[i], ry[i], rx[i + 1], ry[i + 1]
-        diam = _furthest(rx, ry, ax, ay, bx, by, diam, 0, flag)
+        diam = _furthest(rx, ry, ax, ay, bx, by, diam, 0)
         qx, qy = rx[diam], ry[diam]
         if (qx == ax and qy == ay) or (qx == bx and qy == by):
             sx, sy = qx, qy
@@ -371,10 +388,10 @@ def min_area_rectangle(points):
             dx, dy = bx - ax, by - ay
             r = ((qx - ax) * dx + (qy - ay) * dy) / (dx * dx + dy * dy)
             sx, sy = ax + r * (bx - ax), ay + r * (by - ay)
-        left = _furthest(rx, ry, sx, sy, qx, qy, left, 1, flag)
+        left = _furthest(rx, ry, sx, sy, qx, qy, left, 1)
         if i == 0:
             right = diam
-        right = _furthest(rx, ry, sx, sy, qx, qy, right, -1, flag)
+        right = _furthest(rx, ry, sx, sy, qx, qy, right, -1)
         width = _perp(rx[left], ry[left], sx, sy, qx, qy) + _perp(rx[right], ry[right], sx, sy, qx, qy)
         area = np.sqrt((qx - sx) * (qx - sx) + (qy - sy) * (qy - sy)) * width
         if area < best:
@@ -413,7 +430,7 @@ def min_area_rectangle(points):
     else:
         out[3, 0], out[3, 1] = _intersection_dd(o0x, o0y, o1x, o1y, r0x, r0y, r1x, r1y)
     out[4] = out[0]
-    return out, not flag[0]
+    return out
 
 
 @nb.njit(cache=True, nogil=True)
@@ -587,17 +604,15 @@ def shift_in_place(grid, di, dj):
 @nb.njit(cache=True, nogil=True)
 def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
     """`planner.local_map.LocalMap._pieces` in one compiled pass, for integral
-    cell corners: (cells, ends, rings, status, tied). ``cells`` come back
-    grouped by piece, in the order the recursion yields the pieces, each
-    piece's cells in the order they had in the cluster; ``ends`` are where
-    each piece's run ends and ``rings`` its 5 x 2 rectangle
-    (`min_area_rectangle`); ``tied``: some cut had a cell centre within
-    ``tie`` of it (the piece is then valid only at this window position).
+    cell corners: (cells, ends, rings, tied). ``cells`` come back grouped by
+    piece, in the order the recursion yields the pieces, each piece's cells
+    in the order they had in the cluster; ``ends`` are where each piece's
+    run ends and ``rings`` its 5 x 2 rectangle (`min_area_rectangle`);
+    ``tied``: some cut had a cell centre within ``tie`` of it (the pieces
+    are then valid only at this window position).
 
-    status 1: a rectangle needs GEOS's double-double test; nothing is
-    returned and the caller cuts the cluster in Python (shapely). The cell
-    centres' positions along a cut's axis are the same BLAS product as
-    numpy's ``(cells + 0.5) @ axis`` (a plain sum differs in the last bit
+    The cell centres' positions along a cut's axis are the same BLAS product
+    as numpy's ``(cells + 0.5) @ axis`` (a plain sum differs in the last bit
     for a quarter of the cells, and a cell on a cut goes to the side that
     last bit says). The recursion is a depth-first stack: a piece's
     sub-pieces, cut side first (below the cut, then at or above it),
@@ -623,9 +638,7 @@ def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
         s, e, depth = stack[top, 0], stack[top, 1], stack[top, 2]
         seg = buf[s:e]
         m = e - s
-        ring, ok = min_area_rectangle(cell_corners(seg, ai, aj, c))
-        if not ok:
-            return cells[:0], np.zeros(0, dtype=np.int64), np.zeros((0, 5, 2)), 1, False
+        ring = min_area_rectangle(cell_corners(seg, ai, aj, c))
         if m <= 2 or depth >= max_depth or min_fill <= 0.0 or m * c2 >= min_fill * ring_area(ring):
             leaf_start[leaves], leaf_end[leaves] = s, e
             rings[leaves] = ring
@@ -683,7 +696,7 @@ def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
             out[t, 0], out[t, 1] = buf[k, 0], buf[k, 1]
             t += 1
         ends[q] = t
-    return out, ends, rings[:leaves].copy(), 0, tied
+    return out, ends, rings[:leaves].copy(), tied
 
 
 @nb.njit(cache=True, nogil=True)

@@ -322,25 +322,19 @@ class LocalMap:
         return out
 
     def _cut(self, cells: NDArray[np.int64], anchor: NDArray[np.int64], ties: list[bool]) -> list[_Piece]:
-        """The cluster's pieces (world cells) and their boxes, as `_pieces` cuts them.
-
-        Compiled (`planner._map_numba.split_pieces`) where the cell corners are
-        integers; `_pieces` where they are not, and where the compiled pass
-        meets a rectangle it defers to GEOS (about one cluster in ten), which
-        shapely settles as it always has. A cut with a cell on it (a tie) is
-        noted in ``ties`` either way."""
-        if self._exact_corners:
-            p = self.params
-            grouped, ends, rings, status, tied = split_pieces(cells, self.anchor[0], self.anchor[1],
-                                                              float(p.cell_m), float(p.min_fill),
-                                                              int(p.max_split_depth), _TIE)
-            if status == 0:
-                ties.append(tied)
-                world = grouped + anchor
-                starts = [0, *ends[:-1].tolist()]
-                return [(world[s:e], _ring_box(rings[q], 1.0))
-                        for q, (s, e) in enumerate(zip(starts, ends.tolist(), strict=True))]
-        return [(piece + anchor, _ring_box(ring, 1.0)) for piece, ring in self._pieces(cells, 0, ties)]
+        """The cluster's pieces (world cells) and their boxes, as `_pieces` cuts them:
+        compiled (`planner._map_numba.split_pieces`) where the cell corners are
+        integers, else `_pieces` (shapely). A cut with a cell on it (a tie) is
+        noted in ``ties``."""
+        if not self._exact_corners:
+            return [(piece + anchor, _ring_box(ring, 1.0)) for piece, ring in self._pieces(cells, 0, ties)]
+        p = self.params
+        grouped, ends, rings, tied = split_pieces(cells, self.anchor[0], self.anchor[1], float(p.cell_m),
+                                                  float(p.min_fill), int(p.max_split_depth), _TIE)
+        ties.append(tied)
+        world = grouped + anchor
+        starts = [0, *ends[:-1].tolist()]
+        return [(world[s:e], _ring_box(ring, 1.0)) for s, e, ring in zip(starts, ends.tolist(), rings, strict=True)]
 
     def _corners(self, cells: NDArray[np.int64]) -> FloatArray:
         """Every cell's four corners (world coordinates): the points its rectangle is fitted to."""
@@ -350,13 +344,11 @@ class LocalMap:
         """The cells' minimum-area rectangle as GEOS (shapely) fits it: its closed 5-corner ring and its area.
 
         Compiled (`planner._map_numba.min_area_rectangle`, the same corners bit for bit) where the corners are
-        integers, so the hull is exact; shapely where they are not, and where GEOS would settle an
-        orientation test in double-double (about 1 % of clusters)."""
+        integers, so the hull is exact; shapely where they are not."""
         corners = self._corners(cells)
         if self._exact_corners:
-            ring, ok = min_area_rectangle(corners)
-            if ok:
-                return ring, float(ring_area(ring))
+            ring = min_area_rectangle(corners)
+            return ring, float(ring_area(ring))
         rect = MultiPoint(corners).minimum_rotated_rectangle
         return np.asarray(rect.exterior.coords), float(rect.area)
 

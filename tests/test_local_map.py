@@ -425,9 +425,11 @@ def _random_cluster(rng) -> np.ndarray:
     return np.unique(np.array(cells, dtype=np.int64), axis=0)
 
 
-def test_compiled_rectangle_has_shapelys_corners_bit_for_bit_or_defers_to_it(rng):
+def test_compiled_rectangle_has_shapelys_corners_bit_for_bit(rng):
     """The boxes (and the flights) depend on the rectangle's exact corners and
-    their order: the compiled rectangle must be GEOS's, or say it cannot be."""
+    their order: the compiled rectangle must be GEOS's, also where GEOS
+    decides an orientation in double-double (174 of 20,000 such random
+    clusters; more than 1 in 200 of these)."""
     from shapely import MultiPoint
 
     from planner._map_numba import min_area_rectangle, ring_area
@@ -435,20 +437,38 @@ def test_compiled_rectangle_has_shapelys_corners_bit_for_bit_or_defers_to_it(rng
     clusters = [(_random_cluster(rng), (int(rng.integers(-300, 300)), int(rng.integers(-300, 300))),
                  float(rng.choice([10.0, 20.0]))) for _ in range(3000)]
     clusters.append((np.array([(i, j) for i, j, _, _ in _RECORDED]), (-30, -45), 10.0))
-    deferred = 0
     for cells, anchor, c in clusters:
         m = LocalMap(MapParams(cell_m=c))
         m.anchor = anchor
         corners = m._corners(cells)
-        ring, ok = min_area_rectangle(corners)
-        if not ok:
-            deferred += 1
-            continue
+        ring = min_area_rectangle(corners)
         rect = MultiPoint(corners).minimum_rotated_rectangle
         np.testing.assert_array_equal(ring, np.asarray(rect.exterior.coords))
         assert ring_area(ring) == rect.area
         assert _ring_box(ring, 1.0) == rectangle_box(rect, 1.0)
-    assert deferred < 0.05 * len(clusters)
+
+
+def test_the_double_double_orientation_decides_what_double_precision_cannot_as_exact_arithmetic_does(rng):
+    """`_orientation_dd` where the double filter gives up (nearly collinear
+    points off the integer grid, as the calipers' projected points are):
+    the sign of the exact determinant (rational arithmetic)."""
+    from fractions import Fraction
+
+    from planner._map_numba import _orientation, _orientation_dd
+
+    undecided = 0
+    for _ in range(4000):
+        a = rng.integers(-500, 500, 2).astype(float)
+        b = a + rng.integers(-50, 50, 2)
+        t = rng.uniform(-2, 3)
+        c = a + t * (b - a) + rng.choice([0.0, 1e-13, -1e-13, 1e-11]) * rng.normal(size=2)
+        if _orientation(*a, *b, *c) != 2:
+            continue
+        undecided += 1
+        ax, ay, bx, by, cx, cy = (Fraction(float(v)) for v in (*a, *b, *c))
+        det = (bx - ax) * (cy - by) - (by - ay) * (cx - bx)
+        assert _orientation_dd(*a, *b, *c) == (det > 0) - (det < 0)
+    assert undecided > 100
 
 
 def test_compiled_hit_accumulation_equals_numpys_maximum_at_and_reports_changes(rng):
@@ -598,9 +618,7 @@ def test_the_compiled_cut_gives_the_recursive_cuts_pieces_in_order_with_their_ti
     """`split_pieces` against `LocalMap._pieces` (the recursion it replaces) on
     the clusters of random maps and the recorded tie: the same pieces in the
     same order, each with the same cells in the same order and the same
-    rectangle bit for bit, and a tie reported where the recursion notes one.
-    Where it defers (a rectangle GEOS settles in double-double) the map
-    falls back to the recursion, so the boxes are the same either way."""
+    rectangle bit for bit, and a tie reported where the recursion notes one."""
     from planner._map_numba import cells_by_label, close_and_label, split_pieces
 
     maps = [_random_map(rng, params, (int(rng.integers(-200, 200)), int(rng.integers(-200, 200))))
@@ -609,7 +627,7 @@ def test_the_compiled_cut_gives_the_recursive_cuts_pieces_in_order_with_their_ti
     recorded.anchor, recorded._centred = (-30, -45), True
     for i, j, hit, top in _RECORDED:
         recorded.hit_max[i, j], recorded.sensor_top[i, j] = hit, top
-    compared = deferred = tied = 0
+    compared = tied = 0
     for m in [*maps, recorded]:
         p = m.params
         _, labels, count = close_and_label(m.heights(), max(p.close_cells, 1))
@@ -617,11 +635,8 @@ def test_the_compiled_cut_gives_the_recursive_cuts_pieces_in_order_with_their_ti
         for cells in np.split(labelled, ends[:-1]):
             ties: list[bool] = []
             expected = m._pieces(cells, 0, ties)
-            got, got_ends, rings, status, tie = split_pieces(cells, m.anchor[0], m.anchor[1], float(p.cell_m),
-                                                             float(p.min_fill), int(p.max_split_depth), 1e-6)
-            if status:
-                deferred += 1
-                continue
+            got, got_ends, rings, tie = split_pieces(cells, m.anchor[0], m.anchor[1], float(p.cell_m),
+                                                     float(p.min_fill), int(p.max_split_depth), 1e-6)
             compared += 1
             tied += tie
             assert tie == any(ties)
@@ -631,7 +646,6 @@ def test_the_compiled_cut_gives_the_recursive_cuts_pieces_in_order_with_their_ti
                 np.testing.assert_array_equal(piece, want_cells)
                 np.testing.assert_array_equal(ring, want_ring)
     assert compared > 20 and tied  # the comparison saw cuts, ties among them
-    assert deferred < compared
 
 
 def test_compiled_piece_tops_and_held_bounds_equal_their_numpy_forms(rng):
