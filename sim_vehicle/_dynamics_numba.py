@@ -76,3 +76,29 @@ def true_clearance(p, centre, cos, sin, half):
         if d < best:
             best = d
     return math.sqrt(best)
+
+
+@nb.njit(cache=True, nogil=True)
+def _matvec_in_order(a, x):
+    """``a @ x`` summed left to right in plain double arithmetic, as numpy's own
+    loop does where it does not call BLAS."""
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        s = a[i, 0] * x[0]
+        for k in range(1, a.shape[1]):
+            s += a[i, k] * x[k]
+        out[i] = s
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def dryden_advance(ad, chol_q, c, x, z):
+    """One exact-discretisation step of a Dryden shaping filter
+    (`sim_vehicle.turbulence.DrydenTurbulence.step`): the new state
+    Ad x + chol(Q) z and its unit-variance output C x, each product rounded
+    as numpy's ``@`` rounds it, so the gusts are the same bit for bit: numpy
+    sums the transposed view Ad and the single row C in its own loop, and
+    sends the square contiguous chol(Q) to BLAS (fused multiply-adds), as
+    ``np.dot`` here does (measured, and tested)."""
+    x_new = _matvec_in_order(ad, x) + np.dot(chol_q, z)
+    return x_new, _matvec_in_order(c, x_new)[0]

@@ -27,6 +27,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from sim_vehicle._dynamics_numba import dryden_advance
+
 FT = 0.3048
 
 
@@ -71,6 +73,10 @@ def _discrete(kind: str, T: float, dt: float) -> tuple[NDArray[np.float64], ...]
     return Ad, chol_q, C, chol_p
 
 
+_STATES_SPLIT = [1, 3]  # u has one state, v and w two each (`_shaping_filter`)
+_STATES_TOTAL = 5
+
+
 class DrydenTurbulence:
     """Gust velocities (u along the flight path, v to the right, w up) in m/s."""
 
@@ -97,17 +103,15 @@ class DrydenTurbulence:
             filters = [(float(sigmas[i]), *_discrete(kind, float(lengths[i] / v), float(dt)))
                        for i, kind in enumerate(("u", "v", "w"))]
             self._filters[key] = filters
+        if self._states is None:  # the stationary start: each filter's start draw, then its first noise draw
+            self._states, noise = [], []
+            for _, Ad, _, _, chol_p in filters:
+                self._states.append(chol_p @ self._rng.standard_normal(Ad.shape[0]))
+                noise.append(self._rng.standard_normal(Ad.shape[0]))
+        else:  # one draw for the three filters: the same numbers in the same order as one draw per filter
+            noise = np.split(self._rng.standard_normal(_STATES_TOTAL), _STATES_SPLIT)
         out = np.empty(3)
-        new_states = []
-        for i, (sigma, Ad, chol_q, C, chol_p) in enumerate(filters):
-            if self._states is None:
-                x = chol_p @ self._rng.standard_normal(Ad.shape[0])
-            else:
-                x = self._states[i]
-                if x.shape[0] != Ad.shape[0]:  # pragma: no cover - same kinds always
-                    x = chol_p @ self._rng.standard_normal(Ad.shape[0])
-            x = Ad @ x + chol_q @ self._rng.standard_normal(Ad.shape[0])
-            new_states.append(x)
-            out[i] = sigma * float((C @ x)[0])
-        self._states = new_states
+        for i, (sigma, Ad, chol_q, C, _) in enumerate(filters):  # compiled: the same products as numpy's @
+            self._states[i], unit = dryden_advance(Ad, chol_q, C, self._states[i], noise[i])
+            out[i] = sigma * unit
         return out

@@ -267,3 +267,37 @@ def test_compiled_true_clearance_equals_the_numpy_formula(rng):
     clearance = Clearance(boxes)
     for p in np.column_stack((rng.uniform(-300, 300, 300), rng.uniform(-300, 300, 300), rng.uniform(-5, 400, 300))):
         assert clearance(p) == pytest.approx(clearance.numpy(p), abs=1e-9)
+
+
+def _reference_gusts(w20: float, seed: int, steps: list[tuple[float, float, float]]) -> list[np.ndarray]:
+    """`DrydenTurbulence.step` as it was written in numpy: one draw and three
+    products per filter and step."""
+    from sim_vehicle.turbulence import _discrete
+
+    rng, states, out = np.random.default_rng(seed), None, []
+    for dt, altitude, airspeed in steps:
+        h = max(10.0, round(altitude / 10.0) * 10.0)
+        v = max(1.0, round(airspeed * 2.0) / 2.0)
+        lengths, sigmas = dryden_parameters(h, w20)
+        gust, new = np.empty(3), []
+        for i, kind in enumerate(("u", "v", "w")):
+            Ad, chol_q, C, chol_p = _discrete(kind, float(lengths[i] / v), float(dt))
+            x = chol_p @ rng.standard_normal(Ad.shape[0]) if states is None else states[i]
+            x = Ad @ x + chol_q @ rng.standard_normal(Ad.shape[0])
+            new.append(x)
+            gust[i] = sigmas[i] * float((C @ x)[0])
+        states = new
+        out.append(gust)
+    return out
+
+
+def test_compiled_gusts_equal_the_numpy_filters_bit_for_bit(rng):
+    """The compiled filter step (one draw for the three filters, the products
+    rounded as numpy's) gives the same gusts as the numpy form, bit for bit,
+    through changes of altitude and airspeed bin: the flights stay the same."""
+    steps = [(0.1, float(a), float(v)) for a, v in zip(np.cumsum(rng.normal(0, 3, 3000)) + 200,
+                                                        np.clip(22 + np.cumsum(rng.normal(0, 0.2, 3000)), 14, 35),
+                                                        strict=True)]
+    turb = DrydenTurbulence(7.7, 11)
+    got = [turb.step(dt, a, v) for dt, a, v in steps]
+    np.testing.assert_array_equal(np.array(got), np.array(_reference_gusts(7.7, 11, steps)))
