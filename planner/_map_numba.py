@@ -580,28 +580,6 @@ def cells_by_label(labels, count):
 
 
 @nb.njit(cache=True, nogil=True)
-def shift_in_place(grid, di, dj):
-    """``grid``'s content moved by (-di, -dj) cells in place, the cells that come
-    in emptied: `planner.local_map._shift` without a new grid (each cell is
-    read before it is overwritten: rows and columns run in the direction of
-    the move)."""
-    n0, n1 = grid.shape
-    if abs(di) >= n0 or abs(dj) >= n1:
-        grid[:, :] = 0
-        return
-    rows = range(n0) if di >= 0 else range(n0 - 1, -1, -1)
-    for i in rows:
-        si = i + di
-        for jj in range(n1):
-            j = jj if dj >= 0 else n1 - 1 - jj
-            sj = j + dj
-            if 0 <= si < n0 and 0 <= sj < n1:
-                grid[i, j] = grid[si, sj]
-            else:
-                grid[i, j] = 0
-
-
-@nb.njit(cache=True, nogil=True)
 def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
     """`planner.local_map.LocalMap._pieces` in one compiled pass, for integral
     cell corners: (cells, ends, rings, tied). ``cells`` come back grouped by
@@ -722,16 +700,28 @@ def piece_top(h, seen_top, hit_max, cells, a0, a1):
 def held_bounds(hit_max, seen_top, sensor_top):
     """(first row, last row, first column, last column) of the cells any of the
     three grids holds (> 0); (-1, -1, -1, -1) if none: what
-    `LocalMap._scroll_keeps_boxes` needs, without three boolean grids."""
+    `LocalMap._scroll_keeps_boxes` needs, without three boolean grids. Each
+    row is tested in one branch-free pass; only held rows are searched for
+    their first and last held column."""
     n0, n1 = hit_max.shape
     i_lo, i_hi, j_lo, j_hi = -1, -1, n1, -1
     for i in range(n0):
+        held = 0
         for j in range(n1):
+            held |= (hit_max[i, j] > 0.0) | (seen_top[i, j] > 0.0) | (sensor_top[i, j] > 0.0)
+        if not held:
+            continue
+        if i_lo < 0:
+            i_lo = i
+        i_hi = i
+        for j in range(min(j_lo, n1)):
             if hit_max[i, j] > 0.0 or seen_top[i, j] > 0.0 or sensor_top[i, j] > 0.0:
-                if i_lo < 0:
-                    i_lo = i
-                i_hi = i
-                j_lo, j_hi = min(j_lo, j), max(j_hi, j)
+                j_lo = j
+                break
+        for j in range(n1 - 1, j_hi, -1):
+            if hit_max[i, j] > 0.0 or seen_top[i, j] > 0.0 or sensor_top[i, j] > 0.0:
+                j_hi = j
+                break
     if i_lo < 0:
         return -1, -1, -1, -1
     return i_lo, i_hi, j_lo, j_hi

@@ -601,8 +601,7 @@ def test_the_compiled_sweep_marks_the_cells_the_numpy_reference_marks():
 def test_a_scroll_in_place_moves_the_grid_as_the_copying_shift_does(rng):
     """`shift_in_place` (the height grids on every scroll) equals `_shift`
     for moves either way along both axes, and moves past the window."""
-    from planner._map_numba import shift_in_place
-    from planner.local_map import _shift
+    from planner.local_map import _shift, shift_in_place
 
     for _ in range(400):
         n = int(rng.integers(1, 25))
