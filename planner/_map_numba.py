@@ -699,27 +699,28 @@ def piece_top(h, seen_top, hit_max, cells, a0, a1):
 @nb.njit(cache=True, nogil=True)
 def held_bounds(hit_max, seen_top, sensor_top):
     """(first row, last row, first column, last column) of the cells any of the
-    three grids holds (> 0); (-1, -1, -1, -1) if none: what
-    `LocalMap._scroll_keeps_boxes` needs, without three boolean grids. Each
-    row is tested in one branch-free pass; only held rows are searched for
-    their first and last held column."""
+    three grids holds (not 0: heights are >= 0, and a NaN counts as held);
+    (-1, -1, -1, -1) if none: what a scroll moves (`shift_held_in_place`) and
+    `LocalMap._scroll_keeps_boxes` checks, without boolean grids. Each row is
+    tested in one branch-free pass; only held rows are searched for their
+    first and last held column."""
     n0, n1 = hit_max.shape
     i_lo, i_hi, j_lo, j_hi = -1, -1, n1, -1
     for i in range(n0):
         held = 0
         for j in range(n1):
-            held |= (hit_max[i, j] > 0.0) | (seen_top[i, j] > 0.0) | (sensor_top[i, j] > 0.0)
+            held |= (hit_max[i, j] != 0.0) | (seen_top[i, j] != 0.0) | (sensor_top[i, j] != 0.0)
         if not held:
             continue
         if i_lo < 0:
             i_lo = i
         i_hi = i
         for j in range(min(j_lo, n1)):
-            if hit_max[i, j] > 0.0 or seen_top[i, j] > 0.0 or sensor_top[i, j] > 0.0:
+            if hit_max[i, j] != 0.0 or seen_top[i, j] != 0.0 or sensor_top[i, j] != 0.0:
                 j_lo = j
                 break
         for j in range(n1 - 1, j_hi, -1):
-            if hit_max[i, j] > 0.0 or seen_top[i, j] > 0.0 or sensor_top[i, j] > 0.0:
+            if hit_max[i, j] != 0.0 or seen_top[i, j] != 0.0 or sensor_top[i, j] != 0.0:
                 j_hi = j
                 break
     if i_lo < 0:

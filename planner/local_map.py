@@ -137,28 +137,32 @@ class LocalMap:
             return
         if self._centred:
             di, dj = new[0] - self.anchor[0], new[1] - self.anchor[1]
-            keep = self._scroll_keeps_boxes(di, dj)
+            held = held_bounds(self.hit_max, self.seen_top, self.sensor_top)
+            keep = self._scroll_keeps_boxes(di, dj, held)
             for grid in (self.hit_max, self.seen_top, self.sensor_top):  # read by the map's own thread only
-                shift_in_place(grid, di, dj)
+                shift_held_in_place(grid, di, dj, held)
             self.swept = _shift(self.swept, di, dj)  # a new grid: `swept_at` reads the old one with the old anchor
-            if keep and self._clustered is not None:
-                self._clustered = (new, _shift(self._clustered[1], di, dj), self._clustered[2])
+            if keep and self._clustered is not None:  # its heights are held cells' only
+                heights = self._clustered[1].copy()
+                shift_held_in_place(heights, di, dj, held)
+                self._clustered = (new, heights, self._clustered[2])
             else:
                 self._boxes = None
         self.anchor, self._centred = new, True
         self._swept_view = (new, self.swept)
 
-    def _scroll_keeps_boxes(self, di: int, dj: int) -> bool:
+    def _scroll_keeps_boxes(self, di: int, dj: int, held: tuple[int, int, int, int]) -> bool:
         """Whether scrolling by (di, dj) cells leaves the boxes as they are: the
         boxes are of this window's clustering, everything the map holds is at
         least 2k+1 cells (k = ``close_cells``) inside both windows, so no cell
         leaves and the gap closing never meets an edge, and no cluster was cut
         on a tie (see `_pieces`). Then clustering the scrolled window would
-        give the same boxes, and the scroll costs no clustering."""
+        give the same boxes, and the scroll costs no clustering. ``held``: the
+        held cells' bounds (`held_bounds`)."""
         if (self._boxes is None or self._clustered is None or self._clustered[0] != self.anchor
                 or any(isinstance(k, tuple) for k in self._piece_cache)):
             return False
-        i_lo, i_hi, j_lo, j_hi = held_bounds(self.hit_max, self.seen_top, self.sensor_top)
+        i_lo, i_hi, j_lo, j_hi = held
         if i_lo < 0:
             return True
         m, n = 2 * max(self.params.close_cells, 1) + 1, self.n
@@ -430,28 +434,25 @@ def _shift(grid: FloatArray, di: int, dj: int) -> FloatArray:
     return out
 
 
-def shift_in_place(grid: NDArray[Any], di: int, dj: int) -> None:
+def shift_held_in_place(grid: NDArray[Any], di: int, dj: int, held: tuple[int, int, int, int]) -> None:
     """``grid``'s content moved by (-di, -dj) cells in place, the cells that come
-    in emptied: `_shift` without a new grid. numpy copies an overlapping slice
-    through a buffer, so this is exact; on a 200 x 200 grid it took 25-30 us
-    against 52-70 us for a compiled cell-by-cell loop (measured)."""
-    n = grid.shape[0]
-    if abs(di) >= n or abs(dj) >= n:
-        grid[:, :] = 0
+    in emptied (`_shift` without a new grid), for a grid whose non-zero cells
+    all lie within ``held`` (first row, last row, first column, last column;
+    first row -1: none, as `held_bounds` gives them): only that block is
+    moved and its old place emptied, so a scroll costs what the mapped
+    obstacles cover, not the window (a 2,000 m map of 10 m cells is
+    200 x 200; the whole grid moved cell by cell, compiled, took 52-160 us)."""
+    i0, i1, j0, j1 = held
+    if i0 < 0:
         return
-    src_i = slice(max(di, 0), n + min(di, 0))
-    dst_i = slice(max(-di, 0), n + min(-di, 0))
-    src_j = slice(max(dj, 0), n + min(dj, 0))
-    dst_j = slice(max(-dj, 0), n + min(-dj, 0))
-    grid[dst_i, dst_j] = grid[src_i, src_j]
-    if di > 0:
-        grid[n - di:] = 0
-    elif di < 0:
-        grid[:-di] = 0
-    if dj > 0:
-        grid[:, n - dj:] = 0
-    elif dj < 0:
-        grid[:, :-dj] = 0
+    n0, n1 = grid.shape
+    block = grid[i0:i1 + 1, j0:j1 + 1].copy()
+    grid[i0:i1 + 1, j0:j1 + 1] = 0
+    a0, b0 = i0 - di, j0 - dj  # where the block's first cell goes
+    r0, r1 = max(a0, 0), min(a0 + block.shape[0], n0)
+    c0, c1 = max(b0, 0), min(b0 + block.shape[1], n1)
+    if r0 < r1 and c0 < c1:
+        grid[r0:r1, c0:c1] = block[r0 - a0:r1 - a0, c0 - b0:c1 - b0]
 
 
 def _upper_beam_range(scan: Scan) -> FloatArray:

@@ -599,17 +599,19 @@ def test_the_compiled_sweep_marks_the_cells_the_numpy_reference_marks():
 
 
 def test_a_scroll_in_place_moves_the_grid_as_the_copying_shift_does(rng):
-    """`shift_in_place` (the height grids on every scroll) equals `_shift`
-    for moves either way along both axes, and moves past the window."""
-    from planner.local_map import _shift, shift_in_place
+    """`shift_held_in_place` (the height grids on every scroll: only the block
+    of held cells moves) equals `_shift` for moves either way along both
+    axes, and moves past the window."""
+    from planner._map_numba import held_bounds
+    from planner.local_map import _shift, shift_held_in_place
 
     for _ in range(400):
         n = int(rng.integers(1, 25))
-        grid = np.where(rng.uniform(size=(n, n)) < 0.5, rng.uniform(1, 300, (n, n)), 0.0)
-        di, dj = (int(rng.integers(-n - 2, n + 3)) for _ in range(2))
-        moved = grid.copy()
-        shift_in_place(moved, di, dj)
-        np.testing.assert_array_equal(moved, _shift(grid, di, dj))
+        grid = np.where(rng.uniform(size=(n, n)) < rng.uniform(0.0, 0.5), rng.uniform(1, 300, (n, n)), 0.0)
+        di, dj = (int(rng.integers(-n - 2, n + 3)) if rng.uniform() < 0.8 else 0 for _ in range(2))
+        block_moved = grid.copy()
+        shift_held_in_place(block_moved, di, dj, held_bounds(grid, grid * 0.0, grid * 0.0))
+        np.testing.assert_array_equal(block_moved, _shift(grid, di, dj))
 
 
 @pytest.mark.parametrize("params", [MapParams(), MapParams(cell_m=10.0, min_fill=0.6), MapParams(max_split_depth=1)])
