@@ -11,12 +11,29 @@ import numpy as np
 
 
 @nb.njit(cache=True, nogil=True)
-def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, half, height):
-    """Directions (n, 3) and nearest entry distance (n,) (inf: no box) of each beam."""
+def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, half, height, cull=True):
+    """Directions (n, 3) and nearest entry distance (n,) (inf: no box) of each beam.
+
+    A beam whose bearing misses a box's footprint circle (half its diagonal
+    round its centre, seen from the origin) cannot enter the box, so its slab
+    test is skipped: the same distances, for a few operations per beam and
+    box instead of a rotation and three divisions (beams look up to 45° up or
+    down, so every beam has a bearing). The angular margin (1e-9 rad) keeps a
+    beam grazing a corner in the test. ``cull=False`` tests every beam against
+    every box (the tests' reference).
+    """
     n = az.shape[0]
     m = centre.shape[0]
     dirs = np.empty((n, 3))
     nearest = np.full(n, np.inf)
+    bearing_to = np.empty(m)
+    half_angle = np.empty(m)  # > pi: the origin is within the circle, every bearing is tested
+    for j in range(m):
+        de, dn = centre[j, 0] - origin[0], centre[j, 1] - origin[1]
+        distance = math.hypot(de, dn)
+        radius = math.hypot(half[j, 0], half[j, 1])
+        bearing_to[j] = math.atan2(de, dn)
+        half_angle[j] = math.asin(radius / distance) + 1e-9 if distance > radius else 4.0
     for i in range(n):
         bearing = heading + az[i]
         d0 = cos_el[i] * math.sin(bearing)
@@ -26,6 +43,9 @@ def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, 
         dirs[i, 1] = d1
         dirs[i, 2] = d2
         for j in range(m):
+            off = (bearing - bearing_to[j] + math.pi) % (2.0 * math.pi) - math.pi
+            if cull and abs(off) > half_angle[j]:
+                continue
             oe = origin[0] - centre[j, 0]
             on = origin[1] - centre[j, 1]
             c = cos_yaw[j]

@@ -301,3 +301,33 @@ def test_compiled_gusts_equal_the_numpy_filters_bit_for_bit(rng):
     turb = DrydenTurbulence(7.7, 11)
     got = [turb.step(dt, a, v) for dt, a, v in steps]
     np.testing.assert_array_equal(np.array(got), np.array(_reference_gusts(7.7, 11, steps)))
+
+
+def test_the_scans_bearing_cull_skips_only_beams_that_cannot_hit(rng):
+    """`nearest_hits` skips a beam's slab test for a box whose footprint circle
+    its bearing misses: every distance equals the uncull'd test's bit for
+    bit, with origins far off, beside, and inside a box's circle, and beams
+    grazing boxes at their corners."""
+    from sim_vehicle._raycast_numba import nearest_hits
+
+    p = SensorParams(resolution_deg=1.0)
+    az, el = p.beam_angles()
+    hits = 0
+    for _ in range(300):
+        boxes = [Box(tuple(rng.uniform(-150, 150, 2)), tuple(rng.uniform(5, 120, 2)), rng.uniform(20, 400),
+                     rng.uniform(0, 180)) for _ in range(int(rng.integers(1, 6)))]
+        origin = np.array([*rng.uniform(-250, 250, 2), rng.uniform(5, 350)])
+        if rng.uniform() < 0.3:  # point the fan's edge beams at a corner
+            corner = boxes[0].vertices()[int(rng.integers(4)), :2]
+            heading = math.atan2(corner[0] - origin[0], corner[1] - origin[1]) - az[int(rng.integers(len(az)))]
+        else:
+            heading = rng.uniform(0, 2 * math.pi)
+        args = (origin, float(heading), az, np.cos(el), np.sin(el), np.array([b.center for b in boxes]),
+                np.cos(np.radians([b.yaw_deg for b in boxes])), np.sin(np.radians([b.yaw_deg for b in boxes])),
+                np.array([[b.size[0] / 2, b.size[1] / 2] for b in boxes]), np.array([b.height for b in boxes]))
+        dirs, nearest = nearest_hits(*args, True)
+        ref_dirs, ref = nearest_hits(*args, False)
+        np.testing.assert_array_equal(dirs, ref_dirs)
+        np.testing.assert_array_equal(nearest, ref)
+        hits += int(np.isfinite(ref).sum())
+    assert hits > 1000
