@@ -18,8 +18,9 @@ def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, 
     round its centre, seen from the origin) cannot enter the box, so its slab
     test is skipped: the same distances, for a few operations per beam and
     box instead of a rotation and three divisions (beams look up to 45° up or
-    down, so every beam has a bearing). The angular margin (1e-9 rad) keeps a
-    beam grazing a corner in the test. ``cull=False`` tests every beam against
+    down, so every beam has a bearing); the test is made once per azimuth
+    column of the fan. The angular margin (1e-9 rad) keeps a beam grazing a
+    corner in the test. ``cull=False`` tests every beam against
     every box (the tests' reference).
     """
     n = az.shape[0]
@@ -34,17 +35,24 @@ def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, 
         radius = math.hypot(half[j, 0], half[j, 1])
         bearing_to[j] = math.atan2(de, dn)
         half_angle[j] = math.asin(radius / distance) + 1e-9 if distance > radius else 4.0
+    facing = np.ones(m, dtype=np.bool_)  # the boxes the current azimuth's bearing can enter
+    last_az, sin_b, cos_b = np.nan, 0.0, 0.0
     for i in range(n):
-        bearing = heading + az[i]
-        d0 = cos_el[i] * math.sin(bearing)
-        d1 = cos_el[i] * math.cos(bearing)
+        if az[i] != last_az:  # the fan is azimuth-major: bearing, its sine and cosine once per column
+            last_az = az[i]
+            bearing = heading + az[i]
+            sin_b, cos_b = math.sin(bearing), math.cos(bearing)
+            for j in range(m):
+                off = (bearing - bearing_to[j] + math.pi) % (2.0 * math.pi) - math.pi
+                facing[j] = not cull or abs(off) <= half_angle[j]
+        d0 = cos_el[i] * sin_b
+        d1 = cos_el[i] * cos_b
         d2 = sin_el[i]
         dirs[i, 0] = d0
         dirs[i, 1] = d1
         dirs[i, 2] = d2
         for j in range(m):
-            off = (bearing - bearing_to[j] + math.pi) % (2.0 * math.pi) - math.pi
-            if cull and abs(off) > half_angle[j]:
+            if not facing[j]:
                 continue
             oe = origin[0] - centre[j, 0]
             on = origin[1] - centre[j, 1]
@@ -75,3 +83,18 @@ def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, 
             if hit and t_near < nearest[i]:
                 nearest[i] = t_near
     return dirs, nearest
+
+
+@nb.njit(cache=True, nogil=True)
+def hit_points(origin, directions, index, range_m):
+    """``origin + directions[index] * range_m[:, None]`` in one pass: the hit
+    points (k, 3) of the beams ``index`` at their ranges (the same operations
+    on the same numbers, without the three temporary arrays)."""
+    k = index.shape[0]
+    out = np.empty((k, 3))
+    for q in range(k):
+        i = index[q]
+        r = range_m[q]
+        for a in range(3):
+            out[q, a] = origin[a] + directions[i, a] * r
+    return out

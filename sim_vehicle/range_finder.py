@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from bridge.params import Params
 from bridge.scan import Scan
 from planner import Box
-from sim_vehicle._raycast_numba import nearest_hits
+from sim_vehicle._raycast_numba import hit_points, nearest_hits
 
 FloatArray = NDArray[np.float64]
 
@@ -116,10 +116,11 @@ class RangeFinder:
         hit = nearest <= p.range_m
         if p.dropout > 0.0:
             hit &= self._rng.random(hit.shape[0]) >= p.dropout
-        rng_m = nearest[hit]
+        index = np.flatnonzero(hit)
+        rng_m = nearest[index]
         if p.range_noise_m > 0.0:
             rng_m = np.clip(rng_m + self._rng.normal(0.0, p.range_noise_m, rng_m.shape), 0.0, p.range_m)
-        points = np.asarray(origin, dtype=float) + directions[hit] * rng_m[:, None]
-        return Scan(t, np.asarray(origin, dtype=float).copy(), heading_rad, self._az[hit], self._el[hit], rng_m,
+        points = hit_points(origin, directions, index, rng_m)
+        return Scan(t, origin.copy(), heading_rad, self._az[index], self._el[index], rng_m,
                     points, p.range_m, math.radians(p.elevation_deg[1]), math.radians(p.resolution_deg),
                     math.radians(p.elevation_deg[0]), math.radians(p.azimuth_deg[0]))
