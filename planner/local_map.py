@@ -123,6 +123,7 @@ class LocalMap:
         # the last clustering: (anchor, heights, boxes), so a map update that changes no height costs nothing
         self._clustered: tuple[tuple[int, int], FloatArray, list[Box]] | None = None
         self._unseen_tops: frozenset[Box] = frozenset()  # boxes of the last clustering whose top was not seen
+        self._continued: dict[tuple[Box, float, float], Box] = {}  # the last `continued_into_unswept`'s boxes
 
     # -- window ---------------------------------------------------------------
     def world_cell(self, east: FloatArray, north: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -253,13 +254,21 @@ class LocalMap:
         ahead, behind = (unswept_run(swept, anchor_i, anchor_j, float(c), centre, u, half, steps, sign)
                          for sign in (1.0, -1.0))
         out = []
-        for k, (b, a, r) in enumerate(zip(boxes, ahead, behind, strict=True)):
+        made: dict[tuple[Box, float, float], Box] = {}  # this call's continued boxes, for the next call
+        last = self._continued
+        for k, (b, a, r) in enumerate(zip(boxes, ahead.tolist(), behind.tolist(), strict=True)):
             if a == 0.0 and r == 0.0:
                 out.append(b)
                 continue
-            shift = 0.5 * (a - r)
-            out.append(Box((float(centre[k, 0] + shift * u[k, 0]), float(centre[k, 1] + shift * u[k, 1])),
-                           (b.size[0] + a + r, b.size[1]), b.height, b.yaw_deg))
+            key = (b, a, r)
+            grown = last.get(key)
+            if grown is None:  # a box carried on as far as in the last call is that call's box
+                shift = 0.5 * (a - r)
+                grown = Box((float(centre[k, 0] + shift * u[k, 0]), float(centre[k, 1] + shift * u[k, 1])),
+                            (b.size[0] + a + r, b.size[1]), b.height, b.yaw_deg)
+            made[key] = grown
+            out.append(grown)
+        self._continued = made
         return out
 
     # -- read -----------------------------------------------------------------

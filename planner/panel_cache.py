@@ -266,7 +266,8 @@ def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, in
             if old_at.get(key):
                 kept_new.append(index)
                 kept_old.append(old_at[key].pop(0))
-    fresh = np.setdiff1d(np.arange(len(keys)), np.asarray(kept_new, dtype=np.int64)).astype(np.int64)
+    kept = set(kept_new)  # the boxes whose P blocks are copied; the rest are computed, in box order
+    fresh = np.array([b for b in range(len(keys)) if b not in kept], dtype=np.int64)
     centres = np.ascontiguousarray(panels.centres)
     normals = np.ascontiguousarray(panels.normals)
     if kept_new:

@@ -133,14 +133,16 @@ class FlightMonitor:
         self.min_airspeed = math.inf
         self.max_abs_vrate = 0.0
         self._inside = False
-        self._last: NDArray[np.float64] | None = None
+        self._last: tuple[float, float, float] | None = None
 
     def sample(self, position: NDArray[np.float64], airspeed_mps: float, vrate_mps: float) -> float:
-        """Record one sample; returns its clearance."""
+        """Record one sample; returns its clearance. (Scalar arithmetic: it runs at
+        every 50 Hz step, and three floats cost less than two small arrays.)"""
+        x, y, z = float(position[0]), float(position[1]), float(position[2])
         if self._last is not None:
-            d = position - self._last
-            self.path_m += math.sqrt(float(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
-        self._last = np.array(position, dtype=float)
+            dx, dy, dz = x - self._last[0], y - self._last[1], z - self._last[2]
+            self.path_m += math.sqrt(dx * dx + dy * dy + dz * dz)
+        self._last = (x, y, z)
         d = self.clearance(position)
         self.min_clearance = min(self.min_clearance, d)
         if d == 0.0 and not self._inside:
