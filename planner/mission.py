@@ -63,6 +63,18 @@ def _horizontal_distance(box: Box, x: FloatArray) -> float:
     return float(box.distance(np.array([[x[0], x[1], min(x[2], box.height / 2)]]))[0])
 
 
+def _within_horizontally(box: Box, x: FloatArray, radius: float) -> bool:
+    """`_horizontal_distance` <= ``radius``, with boxes whose footprint circle
+    (half the diagonal round the centre) stays more than 1 mm beyond it
+    rejected in scalar arithmetic first: the footprint lies inside that
+    circle, so they are farther, and most boxes are (the glide asks at every
+    step above its cone)."""
+    reach = radius + 0.5 * math.hypot(box.size[0], box.size[1]) + 1e-3
+    if math.hypot(float(x[0]) - box.center[0], float(x[1]) - box.center[1]) > reach:
+        return False
+    return _horizontal_distance(box, x) <= radius
+
+
 def _same_field(solved: tuple, key: tuple, tolerance_m: float) -> bool:
     """Whether the field solved for ``solved`` (boxes, leg start, goal index)
     serves ``key`` unchanged within ``tolerance_m`` (`MissionParams.resolve_tolerance_m`):
@@ -248,7 +260,8 @@ class AvoidancePlanner:
             if not any(b.contains(ahead[None], margin=margin)[0] for b in boxes):
                 probe = ahead
         u = self.field.velocity(probe)[0]
-        if not np.all(np.isfinite(u)) or not np.any(u):
+        u0, u1, u2 = float(u[0]), float(u[1]), float(u[2])
+        if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)) or u0 == u1 == u2 == 0.0:
             u = self.goal - x  # at the sink itself or a stagnation point: head for the goal
         u = self._blended(t, probe, u)
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
@@ -279,7 +292,7 @@ class AvoidancePlanner:
         if fraction <= 0.0 or glide_excess_m(x, self.goal, gradient, until) <= 0.0:
             return vrate  # below the cone (most steps): no box distances on the guidance path
         radius = self.mission.glide_clear_radius_m
-        tops = [b.height for b in boxes if (vrate > 0.0 or b.height < x[2]) and _horizontal_distance(b, x) <= radius]
+        tops = [b.height for b in boxes if (vrate > 0.0 or b.height < x[2]) and _within_horizontally(b, x, radius)]
         floor = max(tops) + self.field_params.wingspan + self.mission.climb_margin_m if tops else -math.inf
         return glide_limited_vrate(x, self.goal, vrate, gradient, floor, self.vrate_limit_mps, until)
 
