@@ -302,3 +302,23 @@ def test_the_glide_s_footprint_distance_is_box_distance_at_mid_height(rng):
                 rng.uniform(1, 500), rng.uniform(-180, 180))
         x = np.array([rng.uniform(-800, 800), rng.uniform(-800, 800), rng.uniform(0, 600)])
         assert _horizontal_distance(b, x) == float(b.distance(np.array([[x[0], x[1], min(x[2], b.height / 2)]]))[0])
+
+
+def test_the_glides_footprint_prefilter_answers_as_the_exact_distance_does(rng):
+    """`_within_horizontally` (a scalar footprint-circle test before the exact
+    distance) says a box is within the glide's clear radius exactly when
+    `_horizontal_distance` does, also for points right at the radius."""
+    from planner.mission import _horizontal_distance, _within_horizontally
+
+    near = 0
+    for _ in range(3000):
+        box = Box(tuple(rng.uniform(-300, 300, 2)), tuple(rng.uniform(5, 200, 2)), rng.uniform(10, 500),
+                  rng.uniform(0, 180))
+        x = np.array([*rng.uniform(-600, 600, 2), rng.uniform(0, 600)])
+        radius = float(rng.uniform(0, 400))
+        if rng.uniform() < 0.2:  # exactly at the radius
+            radius = _horizontal_distance(box, x)
+        inside = _horizontal_distance(box, x) <= radius
+        near += inside
+        assert _within_horizontally(box, x, radius) == inside
+    assert near > 300
