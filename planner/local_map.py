@@ -476,10 +476,16 @@ def _upper_beam_range(scan: Scan) -> FloatArray:
     # sparse: one key per beam, memory O(hits) whatever the fan's geometry says;
     # of hits on one beam the last counts (as a dense grid written in order would)
     key = (key_az - key_az.min()) * (int(key_el.max() - key_el.min()) + 2) + (key_el - key_el.min())
+    out = np.full(key.shape, math.inf)
+    if key.size == 1 or bool(np.all(key[1:] > key[:-1])):
+        # the hits in fan order, one per beam (a range finder's scan): the beam above a hit, if it returned,
+        # is the next hit -- what the sorted lookup below finds, without the sort
+        above = key[1:] == key[:-1] + 1
+        out[:-1][above] = scan.range_m[1:][above]
+        return out
     order = np.argsort(key, kind="stable")
     sorted_key, sorted_range = key[order], scan.range_m[order]
     above = np.searchsorted(sorted_key, key + 1, side="right") - 1
     found = (above >= 0) & (sorted_key[np.maximum(above, 0)] == key + 1)
-    out = np.full(key.shape, math.inf)
     out[found] = sorted_range[above[found]]
     return out

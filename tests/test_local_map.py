@@ -170,17 +170,22 @@ def test_a_roof_looked_down_on_from_close_keeps_its_height_not_the_top_of_the_vi
 
 def test_the_beam_above_each_hit_is_found_as_a_beam_by_beam_lookup_finds_it(rng):
     """`_upper_beam_range` against the plain route: a dict from (azimuth, elevation)
-    beam to range, the last hit of a beam winning, on random fans with repeated beams."""
+    beam to range, the last hit of a beam winning, on random fans with repeated
+    beams, and on fans in the range finder's order (one hit per beam, azimuth
+    by azimuth, elevation upwards: the lookup without a sort)."""
     import math as m
     from types import SimpleNamespace
 
     from planner.local_map import _upper_beam_range
 
-    for _ in range(20):
+    for trial in range(40):
         res = rng.uniform(0.01, 0.1)
         az_min, el_min = -rng.uniform(0.2, 0.6), -rng.uniform(0.2, 0.8)
         n = int(rng.integers(1, 200))
         i, j = rng.integers(0, 12, n), rng.integers(0, 12, n)
+        if trial % 2:  # fan order, one hit per beam
+            i, j = np.unique(np.column_stack((i, j)), axis=0).T
+            n = len(i)
         ranges = rng.uniform(1.0, 300.0, n)
         scan = SimpleNamespace(azimuth_rad=az_min + i * res, elevation_rad=el_min + j * res, range_m=ranges,
                                azimuth_min_rad=az_min, elevation_min_rad=el_min, resolution_rad=res)
