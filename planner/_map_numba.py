@@ -16,80 +16,103 @@ import numpy as np
 
 
 @nb.njit(cache=True, nogil=True)
-def close_and_label(h, k):
-    """(heights, labels, count): ``h`` > 0 with gaps of up to 2k cells closed,
-    closed cells taking the tallest height within k cells; labels 1..count of
-    the 8-connected components (0 = free).
+def close_and_label_region(h, k):
+    """`close_and_label` on the only part of the grid it can change: (heights,
+    labels, count, i0, j0), the first two of the region that starts at grid
+    cell (i0, j0) -- the occupied cells' bounding box grown by k, clipped to
+    the grid (nothing outside it can be reached by k dilations). Cells outside
+    the region are free with label 0, and the labels are the whole grid's
+    (raster order within the region is the grid's). An empty grid gives a
+    0 x 0 region.
 
-    Only the occupied cells' bounding box grown by k (clipped to the grid) is
-    visited: nothing outside it can be reached by k dilations, so the result
-    is the whole grid's, and a 200 x 200 map holding one wall costs what its
-    wall's corner of the grid costs."""
+    The work arrays are the region's size: a 200 x 200 map holding one wall
+    costs what the wall's corner of the grid costs, not five full grids
+    allocated and cleared."""
     n0, n1 = h.shape
-    occ = h > 0.0
-    out = np.zeros((n0, n1))
-    labels = np.zeros((n0, n1), dtype=np.int64)
     i_lo, i_hi, j_lo, j_hi = n0, -1, n1, -1
     for i in range(n0):
         for j in range(n1):
-            if occ[i, j]:
+            if h[i, j] > 0.0:
                 i_lo, i_hi = min(i_lo, i), max(i_hi, i)
                 j_lo, j_hi = min(j_lo, j), max(j_hi, j)
     if i_hi < 0:
-        return out, labels, 0
+        return np.zeros((0, 0)), np.zeros((0, 0), dtype=np.int64), 0, 0, 0
     i0, i1 = max(i_lo - k, 0), min(i_hi + k + 1, n0)  # the region: rows i0..i1-1, columns j0..j1-1
     j0, j1 = max(j_lo - k, 0), min(j_hi + k + 1, n1)
+    r0, r1 = i1 - i0, j1 - j0
+    occ = np.zeros((r0, r1), dtype=np.bool_)
+    for a in range(r0):
+        for b in range(r1):
+            occ[a, b] = h[i0 + a, j0 + b] > 0.0
     cur = occ.copy()
-    for _ in range(k):  # dilation: any cell of the 3 x 3 neighbourhood
-        nxt = np.zeros((n0, n1), dtype=np.bool_)
-        for i in range(i0, i1):
-            for j in range(j0, j1):
-                if cur[i, j]:
-                    for a in range(max(i - 1, 0), min(i + 2, n0)):
-                        for b in range(max(j - 1, 0), min(j + 2, n1)):
-                            nxt[a, b] = True
+    for _ in range(k):  # dilation: any cell of the 3 x 3 neighbourhood (it never leaves the region)
+        nxt = np.zeros((r0, r1), dtype=np.bool_)
+        for a in range(r0):
+            for b in range(r1):
+                if cur[a, b]:
+                    for x in range(max(a - 1, 0), min(a + 2, r0)):
+                        for y in range(max(b - 1, 0), min(b + 2, r1)):
+                            nxt[x, y] = True
         cur = nxt
-    for _ in range(k):  # erosion: every cell of the 3 x 3 neighbourhood, outside the grid empty
-        nxt = np.zeros((n0, n1), dtype=np.bool_)
-        for i in range(max(i0, 1), min(i1, n0 - 1)):
-            for j in range(max(j0, 1), min(j1, n1 - 1)):
+    for _ in range(k):  # erosion: every cell of the 3 x 3 neighbourhood; outside the region (and grid) empty
+        nxt = np.zeros((r0, r1), dtype=np.bool_)
+        for a in range(1, r0 - 1):
+            for b in range(1, r1 - 1):
                 keep = True
-                for a in range(i - 1, i + 2):
-                    for b in range(j - 1, j + 2):
-                        if not cur[a, b]:
+                for x in range(a - 1, a + 2):
+                    for y in range(b - 1, b + 2):
+                        if not cur[x, y]:
                             keep = False
-                nxt[i, j] = keep
+                nxt[a, b] = keep
         cur = nxt
-    for i in range(i0, i1):
-        for j in range(j0, j1):
-            if occ[i, j]:
-                out[i, j] = h[i, j]
-            elif cur[i, j]:
+    out = np.zeros((r0, r1))
+    for a in range(r0):
+        for b in range(r1):
+            i, j = i0 + a, j0 + b
+            if occ[a, b]:
+                out[a, b] = h[i, j]
+            elif cur[a, b]:
                 best = 0.0  # heights are >= 0: the clipped window's maximum is the reflected one's
-                for a in range(max(i - k, 0), min(i + k + 1, n0)):
-                    for b in range(max(j - k, 0), min(j + k + 1, n1)):
-                        if h[a, b] > best:
-                            best = h[a, b]
-                out[i, j] = best
-    stack = np.empty((i1 - i0) * (j1 - j0) * 2, dtype=np.int64)
+                for x in range(max(i - k, 0), min(i + k + 1, n0)):
+                    for y in range(max(j - k, 0), min(j + k + 1, n1)):
+                        if h[x, y] > best:
+                            best = h[x, y]
+                out[a, b] = best
+    labels = np.zeros((r0, r1), dtype=np.int64)
+    stack = np.empty(r0 * r1 * 2, dtype=np.int64)
     count = 0
-    for i in range(i0, i1):
-        for j in range(j0, j1):
-            if (occ[i, j] or cur[i, j]) and labels[i, j] == 0:
+    for a in range(r0):
+        for b in range(r1):
+            if (occ[a, b] or cur[a, b]) and labels[a, b] == 0:
                 count += 1
-                labels[i, j] = count
-                top = 0
-                stack[0], stack[1] = i, j
+                labels[a, b] = count
+                stack[0], stack[1] = a, b
                 top = 2
                 while top:
                     top -= 2
-                    ci, cj = stack[top], stack[top + 1]
-                    for a in range(max(ci - 1, 0), min(ci + 2, n0)):
-                        for b in range(max(cj - 1, 0), min(cj + 2, n1)):
-                            if (occ[a, b] or cur[a, b]) and labels[a, b] == 0:
-                                labels[a, b] = count
-                                stack[top], stack[top + 1] = a, b
+                    ca, cb = stack[top], stack[top + 1]
+                    for x in range(max(ca - 1, 0), min(ca + 2, r0)):
+                        for y in range(max(cb - 1, 0), min(cb + 2, r1)):
+                            if (occ[x, y] or cur[x, y]) and labels[x, y] == 0:
+                                labels[x, y] = count
+                                stack[top], stack[top + 1] = x, y
                                 top += 2
+    return out, labels, count, i0, j0
+
+
+@nb.njit(cache=True, nogil=True)
+def close_and_label(h, k):
+    """(heights, labels, count): ``h`` > 0 with gaps of up to 2k cells closed,
+    closed cells taking the tallest height within k cells; labels 1..count of
+    the 8-connected components (0 = free), numbered in raster order of each
+    component's first cell as scipy numbers them. The whole grid's arrays of
+    `close_and_label_region`."""
+    region, region_labels, count, i0, j0 = close_and_label_region(h, k)
+    out = np.zeros(h.shape)
+    labels = np.zeros(h.shape, dtype=np.int64)
+    r0, r1 = region.shape
+    out[i0:i0 + r0, j0:j0 + r1] = region
+    labels[i0:i0 + r0, j0:j0 + r1] = region_labels
     return out, labels, count
 
 
@@ -678,17 +701,18 @@ def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
 
 
 @nb.njit(cache=True, nogil=True)
-def piece_top(h, seen_top, hit_max, cells, a0, a1):
+def piece_top(h, seen_top, hit_max, cells, a0, a1, h0=0, h1=0):
     """(height, seen) of a piece's world ``cells`` in the window anchored at (a0, a1):
-    its tallest column of ``h`` and the highest seen top over it (where a top
-    was seen, the larger of it and the highest hit; 0 if none was seen), as
-    `LocalMap._cluster_boxes` read them with fancy indexing."""
+    its tallest column of ``h`` (a region of the window starting at its cell
+    (h0, h1), as `close_and_label_region` gives it) and the highest seen top
+    over it (where a top was seen, the larger of it and the highest hit; 0 if
+    none was seen), as `LocalMap._cluster_boxes` read them with fancy indexing."""
     height = 0.0
     seen = 0.0
     for k in range(cells.shape[0]):
         i, j = cells[k, 0] - a0, cells[k, 1] - a1
-        if h[i, j] > height:
-            height = h[i, j]
+        if h[i - h0, j - h1] > height:
+            height = h[i - h0, j - h1]
         if seen_top[i, j] > 0.0:
             v = max(seen_top[i, j], hit_max[i, j])
             if v > seen:

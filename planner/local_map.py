@@ -60,6 +60,7 @@ from planner._map_numba import (
     cell_corners,
     cells_by_label,
     close_and_label,
+    close_and_label_region,
     column_heights,
     held_bounds,
     min_area_rectangle,
@@ -306,9 +307,10 @@ class LocalMap:
         # its hits in cells that do not touch, and a gap in the map is a gap
         # the flow will try to fly through. Closed cells take the height of
         # their tallest neighbour (compiled: `planner._map_numba`).
-        h, labels, count = close_and_label(self.heights() if heights is None else heights,
-                                           max(self.params.close_cells, 1))
+        h, labels, count, h0, h1 = close_and_label_region(self.heights() if heights is None else heights,
+                                                          max(self.params.close_cells, 1))
         labelled, ends = cells_by_label(labels, count)  # by label, raster order within each
+        labelled += np.array([h0, h1], dtype=np.int64)  # region -> window cells
         anchor = np.array(self.anchor, dtype=np.int64)
         cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
         out: list[MapBox] = []
@@ -328,7 +330,7 @@ class LocalMap:
                 key = (self.anchor, world) if any(ties) else world
             cache[key] = pieces
             for piece, b in pieces:  # the seen top: where one was seen, it or the highest hit above it
-                height, seen = piece_top(h, self.seen_top, self.hit_max, piece, anchor[0], anchor[1])
+                height, seen = piece_top(h, self.seen_top, self.hit_max, piece, anchor[0], anchor[1], h0, h1)
                 out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), seen >= height - 1e-6))
         self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out

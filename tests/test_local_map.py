@@ -676,3 +676,30 @@ def test_compiled_piece_tops_and_held_bounds_equal_their_numpy_forms(rng):
         idx = local[:, 0], local[:, 1]
         seen = np.where(seen_top[idx] > 0.0, np.maximum(seen_top[idx], hit_max[idx]), 0.0)
         assert piece_top(h, seen_top, hit_max, local + np.array([a0, a1]), a0, a1) == (h[idx].max(), seen.max())
+
+
+def test_the_closing_region_is_the_occupied_bounding_box_grown_by_k_and_holds_all_of_it(rng):
+    """`close_and_label_region` (what the map's clustering reads) returns the
+    occupied cells' bounding box grown by k and clipped to the grid, and the
+    whole grid's result (scipy's, `_assert_closing_equals_scipys`) has
+    nothing outside it."""
+    from planner._map_numba import close_and_label, close_and_label_region
+
+    for _ in range(200):
+        n, k = int(rng.integers(1, 40)), int(rng.integers(0, 3))
+        h = np.where(rng.uniform(size=(n, n)) < rng.uniform(0.0, 0.1), rng.uniform(1, 300, (n, n)), 0.0)
+        region, labels, count, i0, j0 = close_and_label_region(h, k)
+        full_h, full_labels, full_count = close_and_label(h, k)
+        assert count == full_count
+        rows, cols = np.nonzero(h > 0)
+        if not len(rows):
+            assert region.shape == (0, 0) and not full_labels.any()
+            continue
+        assert (i0, j0) == (max(rows.min() - k, 0), max(cols.min() - k, 0))
+        assert region.shape == (min(rows.max() + k + 1, n) - i0, min(cols.max() + k + 1, n) - j0)
+        inside = np.zeros((n, n), dtype=bool)
+        inside[i0:i0 + region.shape[0], j0:j0 + region.shape[1]] = True
+        np.testing.assert_array_equal(full_h[i0:i0 + region.shape[0], j0:j0 + region.shape[1]], region)
+        np.testing.assert_array_equal(full_labels[i0:i0 + region.shape[0], j0:j0 + region.shape[1]], labels)
+        assert not full_h[~inside].any() and not full_labels[~inside].any()
+        _assert_closing_equals_scipys(h, k)
