@@ -11,7 +11,7 @@ updated from range-finder hits, and the boxes it implies.
   the window is what the map remembers, not what it sees.
 - A cell holds the height of the obstacle column in it.
 - Clusters of occupied cells (8-connected) become boxes: the minimum-area
-  rectangle around the cluster's cells (shapely), as tall as the cluster.
+  rectangle around the cluster's cells (GEOS's, as shapely fits it), as tall as the cluster.
   Unlike the paper, a cluster whose rectangle is mostly empty (cells cover
   less than ``min_fill`` of it: an L, a U, two walls joined at a corner) is
   cut in two across the rectangle's longer side, and each connected piece is
