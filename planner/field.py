@@ -96,12 +96,15 @@ def _points(points: object) -> FloatArray:
 
 
 def _inside_expanded(box: Box, point: FloatArray, wingspan: float) -> bool:
-    local = box.to_local(point)[0]
-    return bool(
-        abs(local[0]) < box.size[0] / 2 + wingspan
-        and abs(local[1]) < box.size[1] / 2 + wingspan
-        and abs(local[2]) < box.height + wingspan
-    )
+    """Whether ``point`` is inside ``box`` grown by ``wingspan`` (and mirrored below
+    ground). `Box.to_local`'s arithmetic in scalars: a solve asks it for every
+    box, and the array form cost 26 us a box (1.3 ms of a 50-box solve)."""
+    yaw = math.radians(box.yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    de, dn = float(point[0]) - box.center[0], float(point[1]) - box.center[1]
+    return (abs(c * de + s * dn) < box.size[0] / 2 + wingspan
+            and abs(-s * de + c * dn) < box.size[1] / 2 + wingspan
+            and abs(float(point[2])) < box.height + wingspan)
 
 
 @cache

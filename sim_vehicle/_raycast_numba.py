@@ -17,11 +17,12 @@ def nearest_hits(origin, heading, az, cos_el, sin_el, centre, cos_yaw, sin_yaw, 
     A beam whose bearing misses a box's footprint circle (half its diagonal
     round its centre, seen from the origin) cannot enter the box, so its slab
     test is skipped: the same distances, for a few operations per beam and
-    box instead of a rotation and three divisions (beams look up to 45° up or
-    down, so every beam has a bearing); the test is made once per azimuth
-    column of the fan. The angular margin (1e-9 rad) keeps a beam grazing a
-    corner in the test. ``cull=False`` tests every beam against
-    every box (the tests' reference).
+    box instead of a rotation and three divisions. (A beam's horizontal track
+    runs along its bearing at any elevation; a vertical one stays over the
+    origin, and with the origin inside a circle every beam is tested.) The
+    test is made once per azimuth, which the fan's beams share in runs. The
+    angular margin (1e-9 rad) keeps a beam grazing a corner in the test.
+    ``cull=False`` tests every beam against every box (the tests' reference).
     """
     n = az.shape[0]
     m = centre.shape[0]

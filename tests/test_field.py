@@ -3,6 +3,8 @@ method, with consistent signs"), checked by routes independent of the solve."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -169,3 +171,29 @@ def test_degenerate_leg_is_a_clear_error(bad):
 def test_bad_parameters_name_the_field(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         FieldParams(**kwargs)
+
+
+def test_the_goal_inside_check_answers_as_the_box_frame_does(rng):
+    """`_inside_expanded` (scalar, asked for every box at every solve) against
+    `Box.to_local`'s array form of the same test, on random boxes and points,
+    points on the grown faces included."""
+    from planner.field import _inside_expanded
+
+    inside = 0
+    for _ in range(3000):
+        box = Box(tuple(rng.uniform(-300, 300, 2)), tuple(rng.uniform(5, 200, 2)), rng.uniform(10, 500),
+                  rng.uniform(0, 180))
+        wingspan = float(rng.uniform(0, 5))
+        point = np.array([*rng.uniform(-400, 400, 2), rng.uniform(-50, 550)])
+        if rng.uniform() < 0.3:  # near the box
+            point[:2] = np.asarray(box.center) + rng.uniform(-100, 100, 2)
+        elif rng.uniform() < 0.2:  # on a grown face, along the box's length axis
+            c, s = math.cos(math.radians(box.yaw_deg)), math.sin(math.radians(box.yaw_deg))
+            reach = box.size[0] / 2 + wingspan
+            point[:2] = (box.center[0] + reach * c, box.center[1] + reach * s)
+        local = box.to_local(point)[0]
+        expected = bool(abs(local[0]) < box.size[0] / 2 + wingspan and abs(local[1]) < box.size[1] / 2 + wingspan
+                        and abs(local[2]) < box.height + wingspan)
+        inside += expected
+        assert _inside_expanded(box, point, wingspan) == expected
+    assert inside > 150
