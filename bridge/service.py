@@ -84,7 +84,9 @@ class Service:
                 return 0
             with session:
                 reason = self._serve(session, max_wall_s, received)
-        self.log.info("stopped: role %s (%s)", self.role, reason)
+            # said while the handler still holds: a second stop signal (seen once in CI, 2 ms after the
+            # first, when `up` was killed) must not turn the clean stop into an interrupted one
+            self.log.info("stopped: role %s (%s)", self.role, reason)
         return 0
 
     def _serve(self, session: zenoh.Session, max_wall_s: float | None, received: list[int]) -> str:
