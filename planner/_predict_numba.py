@@ -196,24 +196,52 @@ def predict_kernel(bmax, rmax, tau_bank, heading_gain, tol, tan_bmax, vl, tau_h,
     return prefix, points, sizes[:k_traj], codes[:k_traj]
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _clearance(points, i, centre, cos, sin, half, top):
+    """Distance of point ``i`` to the nearest box (0 inside; inf with no boxes)."""
+    best = np.inf
+    for j in range(centre.shape[0]):
+        de = points[i, 0] - centre[j, 0]
+        dn = points[i, 1] - centre[j, 1]
+        qx = max(abs(cos[j] * de + sin[j] * dn) - half[j, 0], 0.0)
+        qy = max(abs(cos[j] * dn - sin[j] * de) - half[j, 1], 0.0)
+        qz = max(points[i, 2] - top[j], 0.0)
+        d = qx * qx + qy * qy + qz * qz
+        if d < best:
+            best = d
+    return math.sqrt(best)
+
+
 @nb.njit(cache=True, nogil=True)
 def box_clearance(points, centre, cos, sin, half, top):
     """`planner.safety.BoxArrays.clearance`, one point at a time (no (N, boxes) temporaries)."""
     n = points.shape[0]
     out = np.empty(n)
     for i in range(n):
+        out[i] = _clearance(points, i, centre, cos, sin, half, top)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def clearance_minima(points, sizes, centre, cos, sin, half, top):
+    """For trajectories stored one after another in ``points`` (``sizes[k]``
+    points each): each one's smallest clearance (`box_clearance`) and the index
+    within it of its first point inside a box (-1: none). What the monitor
+    scores an escape by, without the clearances of every point as an array."""
+    mins = np.empty(sizes.shape[0])
+    firsts = np.full(sizes.shape[0], -1, dtype=np.int64)
+    i = 0
+    for k in range(sizes.shape[0]):
         best = np.inf
-        for j in range(centre.shape[0]):
-            de = points[i, 0] - centre[j, 0]
-            dn = points[i, 1] - centre[j, 1]
-            qx = max(abs(cos[j] * de + sin[j] * dn) - half[j, 0], 0.0)
-            qy = max(abs(cos[j] * dn - sin[j] * de) - half[j, 1], 0.0)
-            qz = max(points[i, 2] - top[j], 0.0)
-            d = qx * qx + qy * qy + qz * qz
+        for q in range(sizes[k]):
+            d = _clearance(points, i, centre, cos, sin, half, top)
             if d < best:
                 best = d
-        out[i] = math.sqrt(best)
-    return out
+            if d <= 0.0 and firsts[k] < 0:
+                firsts[k] = q
+            i += 1
+        mins[k] = best
+    return mins, firsts
 
 
 @nb.njit(cache=True, nogil=True)

@@ -68,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.params import Params
-from planner._predict_numba import CODES, box_clearance, conservative_boxes, predict_kernel
+from planner._predict_numba import CODES, box_clearance, clearance_minima, conservative_boxes, predict_kernel
 from planner.obstacles import Box
 
 FloatArray = NDArray[np.float64]
@@ -278,6 +278,24 @@ class BoxArrays:
             return np.full(len(points), math.inf)
         return box_clearance(np.ascontiguousarray(points, dtype=float), self.centre, self.cos, self.sin, self.half,
                              self.top)
+
+    def minima(self, points: FloatArray, sizes: NDArray[np.int64]) -> tuple[FloatArray, NDArray[np.int64]]:
+        """For trajectories one after another in ``points`` (``sizes`` points
+        each): each one's smallest `clearance` and the index in it of its first
+        point inside a box (-1: none). Compiled
+        (`planner._predict_numba.clearance_minima`): the monitor scores every
+        escape by these at every guidance step; `minima_numpy` is the reference."""
+        return clearance_minima(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(sizes, dtype=np.int64),
+                                self.centre, self.cos, self.sin, self.half, self.top)
+
+    def minima_numpy(self, trajectories: Sequence[FloatArray]) -> tuple[FloatArray, NDArray[np.int64]]:
+        """`minima` of each trajectory given as its own (n, 3) array, from `clearance_numpy`."""
+        mins, firsts = [], []
+        for points in trajectories:
+            d = self.clearance_numpy(np.asarray(points, dtype=float).reshape(-1, 3))
+            mins.append(float(d.min()) if len(d) else math.inf)
+            firsts.append(int(np.argmax(d <= 0.0)) if np.any(d <= 0.0) else -1)
+        return np.array(mins, dtype=float), np.array(firsts, dtype=np.int64)
 
     def clearance_numpy(self, points: FloatArray) -> FloatArray:
         """`clearance` in numpy (the reference for the compiled one)."""
@@ -710,30 +728,24 @@ class SafetyMonitor:
                                                                          hold, climb_outs)
             names = [self.predictor.names[c] for c in codes]
             n0 = len(prefix)
-            d = self._arrays.clearance(points)
-            d0 = self._arrays.clearance(prefix) if n0 else d[:0]
+            mins, firsts = self._arrays.minima(points, sizes)
+            prefix_min, prefix_first = self._arrays.minima(prefix, np.array([n0], dtype=np.int64))
         else:
             pred = self.predictor.predict(snap, self._wind, nominal, climb_left_s, only, hold, climb_outs)
-            names, sizes = pred.names, [len(p) for p in pred.points]
+            names = pred.names
             n0 = len(pred.prefix)
-            both = self._arrays.clearance(np.concatenate([pred.prefix, *pred.points]))
-            d0, d = both[:n0], both[n0:]
-        prefix_clear = float(d0.min()) if n0 else float(self._arrays.clearance(
+            mins, firsts = self._arrays.minima_numpy(pred.points)
+            prefix_min, prefix_first = self._arrays.minima_numpy([pred.prefix])
+        prefix_clear = float(prefix_min[0]) if n0 else float(self._arrays.clearance(
             np.asarray(snap.position_m, dtype=float)[None])[0])
         sample_s = self.params.sample_s
         prefix_s = self.params.nominal_horizon_s if n0 else 0.0
         if prefix_clear <= 0.0:  # the prefix (or the aircraft now) is in a box: every escape enters as early
-            entry_s = (int(np.argmax(d0 <= 0.0)) + 1) * min(sample_s, prefix_s) if n0 else 0.0
+            entry_s = (int(prefix_first[0]) + 1) * min(sample_s, prefix_s) if n0 else 0.0
             return prefix_clear, dict.fromkeys(names, entry_s - ENTRY_SCORE_S)
-        starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
-        mins = np.minimum.reduceat(d, starts) if len(d) else np.zeros(0)
         out: dict[str, float] = {}
-        for name, c, start, size in zip(names, mins.tolist(), starts.tolist(), sizes, strict=True):
-            if c <= 0.0:
-                first = int(np.argmax(d[start:start + size] <= 0.0))
-                score = prefix_s + (first + 1) * sample_s - ENTRY_SCORE_S
-            else:
-                score = min(c, prefix_clear)
+        for name, c, first in zip(names, mins.tolist(), firsts.tolist(), strict=True):
+            score = prefix_s + (first + 1) * sample_s - ENTRY_SCORE_S if c <= 0.0 else min(c, prefix_clear)
             out[name] = max(out.get(name, -math.inf), score)
         return prefix_clear, out
 

@@ -102,3 +102,20 @@ def dryden_advance(ad, chol_q, c, x, z):
     ``np.dot`` here does (measured, and tested)."""
     x_new = _matvec_in_order(ad, x) + np.dot(chol_q, z)
     return x_new, _matvec_in_order(c, x_new)[0]
+
+
+@nb.njit(cache=True, nogil=True)
+def dryden_advance_all(ad_u, q_u, c_u, ad_v, q_v, c_v, ad_w, q_w, c_w, sigmas, x_u, x_v, x_w, z):
+    """`dryden_advance` for the u, v and w filters in one call, from one draw
+    ``z`` of their five normals (u's one, then v's two, then w's two: the order
+    of three separate draws): the new states and the gusts sigma * C x. Why one
+    call: three calls and the split of the draw cost more than the arithmetic
+    (a third of the simulation step)."""
+    xu, gu = dryden_advance(ad_u, q_u, c_u, x_u, z[0:1].copy())
+    xv, gv = dryden_advance(ad_v, q_v, c_v, x_v, z[1:3].copy())
+    xw, gw = dryden_advance(ad_w, q_w, c_w, x_w, z[3:5].copy())
+    out = np.empty(3)
+    out[0] = sigmas[0] * gu
+    out[1] = sigmas[1] * gv
+    out[2] = sigmas[2] * gw
+    return xu, xv, xw, out

@@ -27,7 +27,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from sim_vehicle._dynamics_numba import dryden_advance
+from sim_vehicle._dynamics_numba import dryden_advance_all
 
 FT = 0.3048
 
@@ -73,8 +73,19 @@ def _discrete(kind: str, T: float, dt: float) -> tuple[NDArray[np.float64], ...]
     return Ad, chol_q, C, chol_p
 
 
-_STATES_SPLIT = [1, 3]  # u has one state, v and w two each (`_shaping_filter`)
-_STATES_TOTAL = 5
+_STATES_TOTAL = 5  # u has one state, v and w two each (`_shaping_filter`)
+
+
+@lru_cache(maxsize=8192)
+def _filters(altitude_m: float, airspeed_mps: float, dt: float, w20_mps: float) -> tuple[Any, ...]:
+    """The three filters of one altitude and airspeed bin, as `dryden_advance_all`
+    takes them: (Ad, chol Q, C) of u, v and w, then the intensities; and the
+    stationary starts' chol P. Cached across flights (an eval worker flies the
+    same bins again)."""
+    lengths, sigmas = dryden_parameters(altitude_m, w20_mps)
+    parts = [_discrete(kind, float(lengths[i] / airspeed_mps), float(dt)) for i, kind in enumerate(("u", "v", "w"))]
+    coefficients = tuple(a for ad, chol_q, c, _ in parts for a in (ad, chol_q, c))
+    return (*coefficients, np.array([float(x) for x in sigmas])), tuple(p[3] for p in parts)
 
 
 class DrydenTurbulence:
@@ -87,7 +98,6 @@ class DrydenTurbulence:
         self._rng = np.random.default_rng(seed)
         self._bin = altitude_bin_m
         self._states: list[NDArray[np.float64]] | None = None
-        self._filters: dict[tuple[float, float, float], list[tuple[Any, ...]]] = {}
 
     def step(self, dt: float, altitude_m: float, airspeed_mps: float) -> NDArray[np.float64]:
         """Advance by ``dt`` and return (u, v, w). Parameters follow the
@@ -96,22 +106,15 @@ class DrydenTurbulence:
             return np.zeros(3)
         h = max(self._bin, round(altitude_m / self._bin) * self._bin)
         v = max(1.0, round(airspeed_mps * 2.0) / 2.0)
-        key = (h, v, dt)
-        filters = self._filters.get(key)
-        if filters is None:  # the parameters of this altitude and airspeed bin, once (the step runs at 10 Hz)
-            lengths, sigmas = dryden_parameters(h, self.w20_mps)
-            filters = [(float(sigmas[i]), *_discrete(kind, float(lengths[i] / v), float(dt)))
-                       for i, kind in enumerate(("u", "v", "w"))]
-            self._filters[key] = filters
+        coefficients, chol_p = _filters(h, v, dt, self.w20_mps)
         if self._states is None:  # the stationary start: each filter's start draw, then its first noise draw
-            self._states, noise = [], []
-            for _, Ad, _, _, chol_p in filters:
-                self._states.append(chol_p @ self._rng.standard_normal(Ad.shape[0]))
-                noise.append(self._rng.standard_normal(Ad.shape[0]))
+            states, noise = [], []
+            for c in chol_p:
+                states.append(c @ self._rng.standard_normal(c.shape[0]))
+                noise.append(self._rng.standard_normal(c.shape[0]))
+            z = np.concatenate(noise)
         else:  # one draw for the three filters: the same numbers in the same order as one draw per filter
-            noise = np.split(self._rng.standard_normal(_STATES_TOTAL), _STATES_SPLIT)
-        out = np.empty(3)
-        for i, (sigma, Ad, chol_q, C, _) in enumerate(filters):  # compiled: the same products as numpy's @
-            self._states[i], unit = dryden_advance(Ad, chol_q, C, self._states[i], noise[i])
-            out[i] = sigma * unit
+            states, z = self._states, self._rng.standard_normal(_STATES_TOTAL)
+        x_u, x_v, x_w, out = dryden_advance_all(*coefficients, *states, z)
+        self._states = [x_u, x_v, x_w]
         return out

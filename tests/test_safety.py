@@ -315,6 +315,30 @@ def test_compiled_box_clearance_equals_the_numpy_formula(rng):
     np.testing.assert_allclose(arrays.clearance(points), arrays.clearance_numpy(points), rtol=0, atol=1e-9)
 
 
+def test_compiled_trajectory_minima_equal_the_numpy_ones_exactly(rng):
+    """Each trajectory's smallest clearance and its first point inside a box,
+    read in one compiled pass, are those of the numpy distances exactly, for
+    trajectories that stay out, graze and enter boxes, one point long or
+    empty-handed (no boxes at all)."""
+    from planner.safety import BoxArrays
+
+    boxes = [Box((rng.uniform(-200, 200), rng.uniform(-200, 200)), (rng.uniform(10, 80), rng.uniform(10, 80)),
+                 rng.uniform(20, 300), rng.uniform(-90, 90)) for _ in range(7)]
+    sizes = rng.integers(1, 60, 30)
+    sizes[3] = 1
+    points = np.column_stack((rng.uniform(-300, 300, sizes.sum()), rng.uniform(-300, 300, sizes.sum()),
+                              rng.uniform(1, 400, sizes.sum())))
+    pieces = np.split(points, np.cumsum(sizes)[:-1])
+    entered = []
+    for arrays in (BoxArrays(boxes).conservative(np.array([0.0, 0.0, 100.0]), 100.0, 20.0, 2.4), BoxArrays([])):
+        mins, firsts = arrays.minima(points, sizes)
+        ref_mins, ref_firsts = arrays.minima_numpy(pieces)
+        assert np.array_equal(mins, ref_mins) and np.array_equal(firsts, ref_firsts)
+        entered.append(firsts >= 0)
+    assert np.any(entered[0]) and not np.all(entered[0])  # with boxes some enter one, some stay out
+    assert not np.any(entered[1])
+
+
 def test_the_compiled_conservative_boxes_are_the_numpy_ones_bit_for_bit(rng):
     """The boxes as the monitor takes them (shadow depth away from the viewer,
     bridged ends, wingspan), compiled for every guidance step, equal the numpy
@@ -352,7 +376,6 @@ def test_escape_clearances_from_the_compiled_path_equal_the_python_paths(rng):
         nominal = None if k % 3 == 0 else (rng.uniform(0, 2 * math.pi), rng.uniform(-3, 3))
         only = (None, "climb", "hard_right")[k % 3]
         a_prefix, a = compiled.escape_clearances(snap, nominal, None if k % 2 else 2.5, only)
-        python._arrays.clearance = python._arrays.clearance_numpy
         b_prefix, b = python.escape_clearances(snap, nominal, None if k % 2 else 2.5, only)
         assert a_prefix == pytest.approx(b_prefix, abs=1e-9)
         assert a.keys() == b.keys()
