@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from planner.errors import SingularPanelMatrixError
 from planner.obstacles import Box, box_faces, expanded_mirrored_vertices
-from planner.panel_geometry import FaceGrid, FloatArray, PanelGeometry
+from planner.panel_geometry import FACE_FIRST, FaceGrid, FloatArray, PanelGeometry
 from planner.panel_integrals import default_backend, normal_derivative_matrix
 from planner.panels import Panels, panels_from_faces
 
@@ -222,6 +222,77 @@ def _panel_index(boxes: NDArray[np.int64], size: int) -> NDArray[np.int64]:
     return (boxes[:, None] * size + np.arange(size)[None, :]).reshape(-1)
 
 
+def _kept_boxes(keys: tuple[bytes, ...], previous: PanelSystem | None, tag: tuple) -> tuple[list[int], list[int]]:
+    """(indices in ``keys``, indices in ``previous``) of the boxes both share,
+    each previous box matched at most once; none unless ``previous`` has a face
+    grid built with the same ``tag``."""
+    kept_new: list[int] = []
+    kept_old: list[int] = []
+    if previous is not None and previous.tag == tag and previous.faces is not None:
+        old_at: dict[bytes, list[int]] = {}
+        for index, key in enumerate(previous.keys):
+            old_at.setdefault(key, []).append(index)
+        for index, key in enumerate(keys):
+            if old_at.get(key):
+                kept_new.append(index)
+                kept_old.append(old_at[key].pop(0))
+    return kept_new, kept_old
+
+
+def _geometry(vertices: FloatArray, subdivide: tuple[int, int], grid: bool) -> tuple[Panels, FaceGrid | None]:
+    """The panels of the expanded, mirrored box prisms ``vertices`` and (with
+    ``grid``, when every face is a rectangle) their face grid."""
+    k, l = subdivide
+    faces = box_faces(vertices)
+    panels = panels_from_faces(faces, subdivide)
+    if not grid:
+        return panels, None
+    try:
+        return panels, FaceGrid.from_faces(faces.reshape(-1, 4, 3), k, l)
+    except ValueError:
+        return panels, None
+
+
+def _geometry_reusing(vertices: FloatArray, subdivide: tuple[int, int], previous: PanelSystem, kept_new: list[int],
+                      kept_old: list[int]) -> tuple[Panels, FaceGrid] | None:
+    """`_geometry` with the rows of the boxes ``previous`` already has copied
+    from it, and only the other boxes' computed; None when one of those has a
+    face that is not a rectangle. Why: in flight a map update changes one box
+    of several, and the panels and face grid of all of them cost more than that
+    box's rows of P. A box's rows depend on its own vertices only, so the copy
+    is the same numbers (tested against a build from scratch)."""
+    assert previous.faces is not None
+    k, l = subdivide
+    n = vertices.shape[0]
+    size = 6 * k * l
+    kept = set(kept_new)
+    fresh = np.array([b for b in range(n) if b not in kept], dtype=np.int64)
+    new_idx = _panel_index(np.asarray(kept_new, dtype=np.int64), size)
+    old_idx = _panel_index(np.asarray(kept_old, dtype=np.int64), size)
+    old_p, old_g = previous.panels, previous.faces
+    m = n * size
+    arrays = (np.empty((m, 4, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty(m))
+    table = np.empty((6 * n, old_g.table.shape[1]))
+    cells = np.empty((old_g.cells.shape[0], m))
+    for out, src in zip(arrays, (old_p.vertices, old_p.centres, old_p.normals, old_p.areas), strict=True):
+        out[new_idx] = src[old_idx]
+    table[_panel_index(np.asarray(kept_new, dtype=np.int64), 6)] = old_g.table[
+        _panel_index(np.asarray(kept_old, dtype=np.int64), 6)]
+    cells[:, new_idx] = old_g.cells[:, old_idx]
+    if fresh.size:
+        panels_f, grid_f = _geometry(vertices[fresh], subdivide, True)
+        if grid_f is None:
+            return None
+        fresh_idx = _panel_index(fresh, size)
+        for out, src in zip(arrays, (panels_f.vertices, panels_f.centres, panels_f.normals, panels_f.areas),
+                            strict=True):
+            out[fresh_idx] = src
+        table[_panel_index(fresh, 6)] = grid_f.table
+        cells[:, fresh_idx] = grid_f.cells
+    table[:, FACE_FIRST] = np.arange(6 * n, dtype=float) * (k * l)  # each face's first panel, in the new order
+    return Panels(*arrays, np.repeat(np.arange(n), size)), FaceGrid(table, int(k), int(l), cells)
+
+
 def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, int],
                  previous: PanelSystem | None = None) -> tuple[PanelSystem, str]:
     """The `PanelSystem` of ``boxes``, reusing what ``previous`` has in common.
@@ -238,17 +309,15 @@ def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, in
         return previous, "reused"
     if not boxes:
         return PanelSystem(tag, keys, Panels.empty(), None, np.zeros((0, 0))), "built"
-    faces = box_faces(vertices)
-    panels = panels_from_faces(faces, (k, l))
-    grid: FaceGrid | None = None
-    if backend == "numba":
-        try:
-            grid = FaceGrid.from_faces(faces.reshape(-1, 4, 3), k, l)
-        except ValueError:
-            grid = None
+    kept_new, kept_old = _kept_boxes(keys, previous, tag)
+    geometry = None
+    if backend == "numba" and kept_new:
+        assert previous is not None
+        geometry = _geometry_reusing(vertices, (k, l), previous, kept_new, kept_old)
+    panels, grid = geometry if geometry is not None else _geometry(vertices, (k, l), backend == "numba")
     if grid is None:
-        geometry = PanelGeometry.from_panels(panels.vertices, panels.normals)
-        return PanelSystem(tag, keys, panels, None, normal_derivative_matrix(geometry, panels.centres)), "built"
+        per_panel = PanelGeometry.from_panels(panels.vertices, panels.normals)
+        return PanelSystem(tag, keys, panels, None, normal_derivative_matrix(per_panel, panels.centres)), "built"
 
     from planner import _kernels_numba as kn
 
@@ -256,16 +325,6 @@ def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, in
     m = len(panels)
     P = np.empty((m, m))
     how = "built"
-    kept_new: list[int] = []
-    kept_old: list[int] = []
-    if previous is not None and previous.tag == tag and previous.faces is not None:
-        old_at: dict[bytes, list[int]] = {}
-        for index, key in enumerate(previous.keys):
-            old_at.setdefault(key, []).append(index)
-        for index, key in enumerate(keys):
-            if old_at.get(key):
-                kept_new.append(index)
-                kept_old.append(old_at[key].pop(0))
     kept = set(kept_new)  # the boxes whose P blocks are copied; the rest are computed, in box order
     fresh = np.array([b for b in range(len(keys)) if b not in kept], dtype=np.int64)
     centres = np.ascontiguousarray(panels.centres)

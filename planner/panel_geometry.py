@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CELL_FIELDS", "FACE_COLUMNS", "FAR_FACTOR", "FaceGrid", "FloatArray", "PanelGeometry", "face_cells"]
+__all__ = ["CELL_FIELDS", "FACE_COLUMNS", "FACE_FIRST", "FAR_FACTOR", "FaceGrid", "FloatArray", "PanelGeometry",
+           "face_cells"]
 
 FloatArray = NDArray[np.float64]
 
@@ -88,6 +89,7 @@ class PanelGeometry:
 
 
 FACE_COLUMNS = 18  # origin, e1, e2, normal, du, dv, k, l, first panel, far2
+FACE_FIRST = 16  # the column of the face's first panel
 CELL_FIELDS = 15  # origin (3), e1 (3), e2 (3), normal (3), du, dv, far2
 
 

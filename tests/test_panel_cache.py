@@ -96,7 +96,11 @@ def test_incremental_panel_matrix_equals_one_built_from_scratch(sub):
         assert cache.counts["incremental"] == 1
         scratch, _ = build_system(after, 2.415, sub)
         np.testing.assert_allclose(incremental.P, scratch.P, rtol=1e-13, atol=0)
-        np.testing.assert_array_equal(incremental.panels.centres, scratch.panels.centres)
+        # the kept boxes' panels and face grid are copied, the others computed: the same numbers
+        for name in ("vertices", "centres", "normals", "areas", "owner"):
+            np.testing.assert_array_equal(getattr(incremental.panels, name), getattr(scratch.panels, name), name)
+        np.testing.assert_array_equal(incremental.faces.table, scratch.faces.table)
+        np.testing.assert_array_equal(incremental.faces.cells, scratch.faces.cells)
 
 
 def test_a_solve_for_the_same_boxes_reuses_the_factorisation_and_gives_the_same_field():
