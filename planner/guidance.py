@@ -32,7 +32,8 @@ def reference(
             point has no direction to follow).
     """
     vec = np.asarray(u, dtype=float).reshape(-1)
-    if vec.shape != (3,) or not np.all(np.isfinite(vec)):
+    # scalar finiteness test: this runs at every guidance step, and np.all(np.isfinite()) costs more than the rest
+    if vec.shape != (3,) or not (math.isfinite(vec[0]) and math.isfinite(vec[1]) and math.isfinite(vec[2])):
         raise ValueError(f"u must be three finite numbers, got {u!r}")
     norm = math.sqrt(float(vec @ vec))
     if norm == 0.0:

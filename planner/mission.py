@@ -344,7 +344,7 @@ class AvoidancePlanner:
         passed once the aircraft is 1 m farther than that or has left the disc."""
         d = x - self.goal
         radius = self.mission.goal_radius_m
-        if np.linalg.norm(d) <= radius:
+        if math.sqrt(float(d.dot(d))) <= radius:  # np.linalg.norm's own arithmetic, without its call overhead
             return True
         if self.mission.goal_pass_radius_m <= radius:
             return False
@@ -430,7 +430,8 @@ class AvoidancePlanner:
 
     def _ensure_field(self, x: FloatArray) -> None:
         start = self._leg_start if self._leg_start is not None else x
-        if np.linalg.norm(self.goal - start) < 1e-6:  # the leg has no direction: any will do
+        leg = self.goal - start
+        if math.sqrt(float(leg.dot(leg))) < 1e-6:  # the leg has no direction: any will do
             start = self.goal + np.array([0.0, 1.0, 0.0])
         layered = self.mission.climb_aware or self.mission.unseen_tops_round  # the field's boxes differ from the map's
         boxes = self._field_boxes if layered else self._boxes
