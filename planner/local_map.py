@@ -125,6 +125,7 @@ class LocalMap:
         self._clustered: tuple[tuple[int, int], FloatArray, list[Box]] | None = None
         self._unseen_tops: frozenset[Box] = frozenset()  # boxes of the last clustering whose top was not seen
         self._continued: dict[tuple[Box, float, float], Box] = {}  # the last `continued_into_unswept`'s boxes
+        self._continued_axes: tuple | None = None  # and the arrays it read them from
 
     # -- window ---------------------------------------------------------------
     def world_cell(self, east: FloatArray, north: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -245,11 +246,15 @@ class LocalMap:
         if max_m <= 0.0 or not boxes:
             return list(boxes)
         c = self.params.cell_m
-        steps = np.arange(0.5 * c, max_m + 1e-9, 0.5 * c)
-        centre = np.array([b.center for b in boxes], dtype=float)
-        yaw = np.radians([b.yaw_deg for b in boxes])
-        u = np.column_stack((np.cos(yaw), np.sin(yaw)))
-        half = np.array([b.size[0] for b in boxes], dtype=float) / 2
+        axes = self._continued_axes  # kept while the boxes are the last call's objects (the map did not change)
+        if not (axes is not None and axes[0] == max_m and len(axes[1]) == len(boxes)
+                and all(a is b for a, b in zip(axes[1], boxes, strict=True))):
+            yaw = np.radians([b.yaw_deg for b in boxes])
+            axes = (max_m, tuple(boxes), np.arange(0.5 * c, max_m + 1e-9, 0.5 * c),
+                    np.array([b.center for b in boxes], dtype=float), np.column_stack((np.cos(yaw), np.sin(yaw))),
+                    np.array([b.size[0] for b in boxes], dtype=float) / 2)
+            self._continued_axes = axes
+        _, _, steps, centre, u, half = axes
         (anchor_i, anchor_j), swept = self._swept_view  # one pair: see `swept_at`
         # compiled, every guidance step: the same points and cells as `swept_at` along each end's axis
         ahead, behind = (unswept_run(swept, anchor_i, anchor_j, float(c), centre, u, half, steps, sign)
