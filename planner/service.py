@@ -13,7 +13,8 @@ autopilot) scans are folded in and the field re-solved on a thread of its own
 (`_map_worker`), and guidance is answered at once from the freshest complete
 field: the kernels release the GIL and the interpreter switches threads every
 `SWITCH_INTERVAL_S`, so a re-solve never stands between a state and its
-answer. (The core modules of `planner` never import the bus; only this one
+answer. Every compiled kernel is loaded before the first message is taken
+(`planner.warmup`). (The core modules of `planner` never import the bus; only this one
 does.)
 """
 
@@ -34,6 +35,7 @@ from bridge.service import Service
 from planner.mission import AvoidancePlanner
 from planner.obstacles import box_spec
 from planner.safety import Snapshot
+from planner.warmup import warm_up
 
 SCAN_WAIT_S = 0.5
 SCAN_QUEUE = 64
@@ -104,6 +106,10 @@ class PlannerService(Service):
         self._log_summary(force=True)
 
     def setup(self, session: zenoh.Session) -> None:
+        try:  # before anything is subscribed: the first answers then cost what the others do (`planner.warmup`)
+            self.log.info("compiled kernels loaded in %.2f s (warm-up)", warm_up(self.planner))
+        except Exception:  # a warm-up that fails costs only the first answers' speed
+            self.log.exception("warm-up failed: the first answers may be slow")
         self.pub_guidance = Publisher(session, self.keys.guidance, reliable=True)
         self.pub_map = Publisher(session, self.keys.map, reliable=True)
         self.pub_events = Publisher(session, self.keys.events, reliable=True)
