@@ -29,6 +29,7 @@ import numpy as np
 from bridge.bus import BusConfig, Publisher, Subscriber, open_session
 from bridge.keys import Keys
 from bridge.messages import Command, Guidance, KnownBoxes, State
+from bridge.service import freeze_startup_heap
 from panelnav.supervisor import ChainProcesses, stop_process, wait_port
 from sim_vehicle.simulation import DT_S
 
@@ -105,6 +106,7 @@ def run_chain_bench(duration_s: float | None = None, scenario: str | None = None
                 boxes_seen[0] = key
                 counts["map_changes"] += 1
 
+    freeze_startup_heap()  # the tap's own collections must not show as the chain's latency
     started = time.monotonic()
     wall_sampling = 0.0
     while not done.is_set() and time.monotonic() - started < budget and flights < MAX_FLIGHTS:

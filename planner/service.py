@@ -105,11 +105,14 @@ class PlannerService(Service):
             self._worker.join(timeout=5.0)
         self._log_summary(force=True)
 
-    def setup(self, session: zenoh.Session) -> None:
-        try:  # before anything is subscribed: the first answers then cost what the others do (`planner.warmup`)
+    def prepare(self) -> None:
+        """The warm-up (`planner.warmup`), before anything is subscribed: the first answers cost what the others do."""
+        try:
             self.log.info("compiled kernels loaded in %.2f s (warm-up)", warm_up(self.planner))
         except Exception:  # a warm-up that fails costs only the first answers' speed
             self.log.exception("warm-up failed: the first answers may be slow")
+
+    def setup(self, session: zenoh.Session) -> None:
         self.pub_guidance = Publisher(session, self.keys.guidance, reliable=True)
         self.pub_map = Publisher(session, self.keys.map, reliable=True)
         self.pub_events = Publisher(session, self.keys.events, reliable=True)
