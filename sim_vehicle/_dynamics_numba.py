@@ -109,8 +109,8 @@ def dryden_advance_all(ad_u, q_u, c_u, ad_v, q_v, c_v, ad_w, q_w, c_w, sigmas, x
     """`dryden_advance` for the u, v and w filters in one call, from one draw
     ``z`` of their five normals (u's one, then v's two, then w's two: the order
     of three separate draws): the new states and the gusts sigma * C x. Why one
-    call: three calls and the split of the draw cost more than the arithmetic
-    (a third of the simulation step)."""
+    call: in a profile of 20 evaluation flights the turbulence step took 5.6 %
+    of the time, 1.3 % of it splitting the draw for three calls."""
     xu, gu = dryden_advance(ad_u, q_u, c_u, x_u, z[0:1].copy())
     xv, gv = dryden_advance(ad_v, q_v, c_v, x_v, z[1:3].copy())
     xw, gw = dryden_advance(ad_w, q_w, c_w, x_w, z[3:5].copy())
