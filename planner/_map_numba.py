@@ -674,7 +674,8 @@ def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
             for k in range(m):
                 if (along[k] < cut) == below:
                     grid[seg[k, 0] - i_lo, seg[k, 1] - j_lo] = 1.0
-            _, labels, count = close_and_label(grid, 0)
+            # the grid is the part's bounding box, so the region is all of it: its labels need no copy
+            _, labels, count, _, _ = close_and_label_region(grid, 0)
             for lab in range(1, count + 1):  # each component: its cells in the cluster's order
                 start = used
                 for k in range(m):
@@ -701,7 +702,7 @@ def split_pieces(cells, ai, aj, c, min_fill, max_depth, tie):
 
 
 @nb.njit(cache=True, nogil=True)
-def piece_top(h, seen_top, hit_max, cells, a0, a1, h0=0, h1=0):
+def piece_top(h, seen_top, hit_max, cells, a0, a1, h0, h1):
     """(height, seen) of a piece's world ``cells`` in the window anchored at (a0, a1):
     its tallest column of ``h`` (a region of the window starting at its cell
     (h0, h1), as `close_and_label_region` gives it) and the highest seen top

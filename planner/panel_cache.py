@@ -253,11 +253,12 @@ def _geometry(vertices: FloatArray, subdivide: tuple[int, int], grid: bool) -> t
         return panels, None
 
 
-def _geometry_reusing(vertices: FloatArray, subdivide: tuple[int, int], previous: PanelSystem, kept_new: list[int],
-                      kept_old: list[int]) -> tuple[Panels, FaceGrid] | None:
+def _geometry_reusing(vertices: FloatArray, subdivide: tuple[int, int], previous: PanelSystem,
+                      kept: tuple[list[int], list[int]], fresh: NDArray[np.int64]) -> tuple[Panels, FaceGrid] | None:
     """`_geometry` with the rows of the boxes ``previous`` already has copied
-    from it, and only the other boxes' computed; None when one of those has a
-    face that is not a rectangle. Why: in flight a map update changes one box
+    from it (``kept``: their indices now and there, `_kept_boxes`), and only
+    the ``fresh`` boxes' computed; None when one of those has a face that is
+    not a rectangle. Why: in flight a map update changes one box
     of several, and the panels and face grid of all of them cost more than that
     box's rows of P. A box's rows depend on its own vertices only, so the copy
     is the same numbers (tested against a build from scratch)."""
@@ -265,10 +266,8 @@ def _geometry_reusing(vertices: FloatArray, subdivide: tuple[int, int], previous
     k, l = subdivide
     n = vertices.shape[0]
     size = 6 * k * l
-    kept = set(kept_new)
-    fresh = np.array([b for b in range(n) if b not in kept], dtype=np.int64)
-    new_idx = _panel_index(np.asarray(kept_new, dtype=np.int64), size)
-    old_idx = _panel_index(np.asarray(kept_old, dtype=np.int64), size)
+    kept_new, kept_old = (np.asarray(b, dtype=np.int64) for b in kept)
+    new_idx, old_idx = _panel_index(kept_new, size), _panel_index(kept_old, size)
     old_p, old_g = previous.panels, previous.faces
     m = n * size
     arrays = (np.empty((m, 4, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty(m))
@@ -276,8 +275,7 @@ def _geometry_reusing(vertices: FloatArray, subdivide: tuple[int, int], previous
     cells = np.empty((old_g.cells.shape[0], m))
     for out, src in zip(arrays, (old_p.vertices, old_p.centres, old_p.normals, old_p.areas), strict=True):
         out[new_idx] = src[old_idx]
-    table[_panel_index(np.asarray(kept_new, dtype=np.int64), 6)] = old_g.table[
-        _panel_index(np.asarray(kept_old, dtype=np.int64), 6)]
+    table[_panel_index(kept_new, 6)] = old_g.table[_panel_index(kept_old, 6)]
     cells[:, new_idx] = old_g.cells[:, old_idx]
     if fresh.size:
         panels_f, grid_f = _geometry(vertices[fresh], subdivide, True)
@@ -310,10 +308,12 @@ def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, in
     if not boxes:
         return PanelSystem(tag, keys, Panels.empty(), None, np.zeros((0, 0))), "built"
     kept_new, kept_old = _kept_boxes(keys, previous, tag)
+    kept = set(kept_new)  # the boxes whose geometry and P blocks are copied; the rest are computed, in box order
+    fresh = np.array([b for b in range(len(keys)) if b not in kept], dtype=np.int64)
     geometry = None
     if backend == "numba" and kept_new:
         assert previous is not None
-        geometry = _geometry_reusing(vertices, (k, l), previous, kept_new, kept_old)
+        geometry = _geometry_reusing(vertices, (k, l), previous, (kept_new, kept_old), fresh)
     panels, grid = geometry if geometry is not None else _geometry(vertices, (k, l), backend == "numba")
     if grid is None:
         per_panel = PanelGeometry.from_panels(panels.vertices, panels.normals)
@@ -325,8 +325,6 @@ def build_system(boxes: Sequence[Box], wingspan: float, subdivide: tuple[int, in
     m = len(panels)
     P = np.empty((m, m))
     how = "built"
-    kept = set(kept_new)  # the boxes whose P blocks are copied; the rest are computed, in box order
-    fresh = np.array([b for b in range(len(keys)) if b not in kept], dtype=np.int64)
     centres = np.ascontiguousarray(panels.centres)
     normals = np.ascontiguousarray(panels.normals)
     if kept_new:

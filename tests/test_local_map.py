@@ -675,7 +675,7 @@ def test_compiled_piece_tops_and_held_bounds_equal_their_numpy_forms(rng):
             continue
         idx = local[:, 0], local[:, 1]
         seen = np.where(seen_top[idx] > 0.0, np.maximum(seen_top[idx], hit_max[idx]), 0.0)
-        assert piece_top(h, seen_top, hit_max, local + np.array([a0, a1]), a0, a1) == (h[idx].max(), seen.max())
+        assert piece_top(h, seen_top, hit_max, local + np.array([a0, a1]), a0, a1, 0, 0) == (h[idx].max(), seen.max())
 
 
 def test_the_closing_region_is_the_occupied_bounding_box_grown_by_k_and_holds_all_of_it(rng):
