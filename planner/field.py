@@ -41,11 +41,11 @@ from planner.panel_geometry import FaceGrid
 from planner.panel_integrals import (
     Backend,
     PanelGeometry,
-    default_backend,
     flow_velocity,
     normal_derivative_matrix,
     weighted_potential,
 )
+from planner.panel_integrals import _kernels_numba as _kn  # None without numba: no field then has a face grid
 from planner.panels import Panels
 
 FloatArray = NDArray[np.float64]
@@ -88,8 +88,13 @@ def _points(points: object) -> FloatArray:
         raise ValueError(f"points must have shape (N, 3), got {np.shape(points)}")
     # A few points (the guidance's one-point query) are checked in Python: the
     # ufunc call costs ~2 µs, more than the compiled kernel's work for a small map.
-    finite = (all(math.isfinite(v) for row in pts.tolist() for v in row) if pts.shape[0] <= 4
-              else bool(np.isfinite(pts).all()))
+    if pts.shape[0] == 1:
+        x, y, z = pts[0].tolist()
+        finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+    elif pts.shape[0] <= 4:
+        finite = all(math.isfinite(v) for row in pts.tolist() for v in row)
+    else:
+        finite = bool(np.isfinite(pts).all())
     if not finite:
         raise ValueError("points must be finite")
     return pts
@@ -150,7 +155,12 @@ class PotentialField:
         return self.params.U * self.flow_direction
 
     def _cell_kernels(self, backend: Backend | None) -> bool:
-        return self.faces is not None and (backend or default_backend()) == "numba"
+        """Whether the compiled cell kernels evaluate this field: it has a face grid
+        (only a solve with the compiled kernels builds one, `planner.panel_cache`)
+        and no other backend is asked for. The backend is the one the field was
+        solved with, not re-read from the environment at every call: that read
+        cost 1.6 µs of the guidance's 22 µs one-point query (measured)."""
+        return self.faces is not None and (backend is None or backend == "numba")
 
     @classmethod
     def solve(
@@ -216,25 +226,21 @@ class PotentialField:
 
     def velocity(self, points: object, backend: Backend | None = None) -> FloatArray:
         """u = -grad phi at each point, shape (N, 3). Infinite at the goal itself.
-        ``backend`` picks the kernel ("numba" or "numpy"; default
-        `planner.panel_integrals.default_backend`)."""
+        ``backend`` picks the kernel ("numba" or "numpy"); by default the one the
+        field was solved with (`planner.panel_integrals.default_backend` then)."""
         if self._cell_kernels(backend):
-            from planner import _kernels_numba as kn
-
-            assert self.faces is not None
-            return kn.cell_flow_velocity(_points(points), self.strengths, self.faces.cells, self._uniform,
-                                         self.goal, self.lambda_g)
+            assert self.faces is not None and _kn is not None
+            return _kn.cell_flow_velocity(_points(points), self.strengths, self.faces.cells, self._uniform,
+                                          self.goal, self.lambda_g)
         return flow_velocity(_points(points), self.geometry, self.strengths, self._uniform, self.goal,
                              self.lambda_g, backend)
 
     def panel_matrix(self, backend: Backend | None = None) -> FloatArray:
         """P_ij = n_i · grad phi'_j(c_i) at the panel centres, shape (m, m) (Eq. 14)."""
         if self._cell_kernels(backend):
-            from planner import _kernels_numba as kn
-
-            assert self.faces is not None
+            assert self.faces is not None and _kn is not None
             m = len(self.panels)
-            return kn.cell_normal_matrix(np.empty((m, m)), np.arange(m), self.panels.centres,
+            return _kn.cell_normal_matrix(np.empty((m, m)), np.arange(m), self.panels.centres,
                                          self.panels.normals, self.faces.cells, np.arange(m))
         return normal_derivative_matrix(self.geometry, self.panels.centres, backend)
 
