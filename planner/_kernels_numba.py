@@ -815,6 +815,32 @@ _cell_velocity_serial = _make_cell_velocity(False)
 _cell_velocity_parallel = _make_cell_velocity(True)
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _pair_times_transpose(V, A):
+    n, k = A.shape
+    out = np.empty((2, n))
+    for i in nb.prange(n):
+        s0 = 0.0
+        s1 = 0.0
+        for j in range(k):
+            a = A[i, j]
+            s0 += a * V[0, j]
+            s1 += a * V[1, j]
+        out[0, i] = s0
+        out[1, i] = s1
+    return out
+
+
+def pair_times_transpose(V: FloatArray, A: FloatArray) -> FloatArray:
+    """``V @ A.T`` for two rows V (2, k) and A (n, k), both cores over A's rows,
+    each element of A read once for both rows. Why: GMRES's products at 2,700
+    unknowns are memory-bound; BLAS on one thread took 7.5 ms a product, on two
+    3.1 ms on a quiet machine but 6x slower than one when the cores are shared
+    (its threads spin); numba's threads wait passively: 3.7 ms (measured).
+    Summed in A's row order, so it agrees with BLAS to rounding, not bit for bit."""
+    return _pair_times_transpose(V, A)
+
+
 def cell_normal_matrix(out: FloatArray, rows: NDArray[np.int64], centres: FloatArray, normals: FloatArray,
                        cells: FloatArray, cols: NDArray[np.int64]) -> FloatArray:
     """Fill ``out[rows][:, cols]`` with P_ij (the panel columns of ``cells``,

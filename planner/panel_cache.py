@@ -149,24 +149,36 @@ class PanelSystem:
         def precondition(v: FloatArray) -> FloatArray:  # rows are vectors: (q, m)
             return np.einsum("bst,qbt->qbs", inv, v.reshape(v.shape[0], nb, size)).reshape(v.shape)
 
-        y, iterations, rcond_h = _gmres(self.P, precondition, np.ascontiguousarray(rhs.T), ITERATIVE_RTOL,
+        product = _row_product(self.P, rhs.shape[1])
+        y, iterations, rcond_h = _gmres(product, precondition, np.ascontiguousarray(rhs.T), ITERATIVE_RTOL,
                                         _MAX_ITERATIONS)
-        if y is not None:
-            y = y.T
         if y is None or not rcond_h >= min_rcond:
             return None
-        residual = np.linalg.norm(rhs - self.P @ y, axis=0) / np.linalg.norm(rhs, axis=0)
+        residual = np.linalg.norm(rhs.T - product(y), axis=1) / np.linalg.norm(rhs, axis=0)
+        y = y.T
         if not np.all(residual <= _ACCEPT_RTOL):
             return None
         self.iterations = iterations
         return y
 
 
-def _gmres(A: FloatArray, precondition: Callable[[FloatArray], FloatArray], B: FloatArray, rtol: float,
-           max_iterations: int) -> tuple[FloatArray | None, int, float]:
+def _row_product(A: FloatArray, q: int) -> Callable[[FloatArray], FloatArray]:
+    """``V -> V @ A.T`` for q rows V: the compiled two-row product where it
+    serves (`planner._kernels_numba.pair_times_transpose`), else BLAS (measured
+    2-3x faster than ``A @ V`` with V (n, 2), which OpenBLAS runs as a narrow GEMM)."""
+    if q == 2 and default_backend() == "numba":
+        from planner import _kernels_numba as kn
+
+        A = np.ascontiguousarray(A)
+        return lambda V: kn.pair_times_transpose(np.ascontiguousarray(V), A)
+    AT = A.T
+    return lambda V: V @ AT
+
+
+def _gmres(product: Callable[[FloatArray], FloatArray], precondition: Callable[[FloatArray], FloatArray],
+           B: FloatArray, rtol: float, max_iterations: int) -> tuple[FloatArray | None, int, float]:
     """GMRES on A M⁻¹ u = b, x = M⁻¹ u, for every row b of B (q, n) at once:
-    one product with A serves them all, as ``V @ A.T`` (measured 2-3x faster
-    than ``A @ V`` with V (n, 2), which OpenBLAS runs as a narrow GEMM);
+    one product with A serves them all (``product(V)`` = V @ A.T, `_row_product`);
     classical Gram-Schmidt twice. Returns (X (q, n), iterations, the smallest
     reciprocal 2-norm condition number of the Hessenberg matrices), or X None
     if the estimated residual of some row is still above ``rtol``."""
@@ -177,9 +189,8 @@ def _gmres(A: FloatArray, precondition: Callable[[FloatArray], FloatArray], B: F
     V = np.zeros((max_iterations + 1, q, n))
     H = np.zeros((q, max_iterations + 1, max_iterations))
     V[0] = B / beta[:, None]
-    AT = A.T
     for j in range(max_iterations):
-        w = precondition(V[j]) @ AT
+        w = product(precondition(V[j]))
         for _ in range(2):
             h = np.einsum("kqn,qn->qk", V[: j + 1], w)
             w -= np.einsum("kqn,qk->qn", V[: j + 1], h)

@@ -150,6 +150,14 @@ def test_iterative_solve_gives_the_strengths_of_the_lu():
     assert np.all(residual <= 1e-12)
 
 
+def test_the_compiled_two_row_product_equals_blas_to_rounding(rng):
+    A = rng.normal(size=(301, 257))
+    V = rng.normal(size=(2, 257))
+    out = kn.pair_times_transpose(V, A)
+    np.testing.assert_allclose(out, V @ A.T, rtol=0, atol=1e-12 * np.abs(V).max() * np.abs(A).sum(axis=1).max())
+    assert out.shape == (2, 301)
+
+
 def test_coincident_boxes_raise_the_singular_matrix_error_on_the_iterative_path_too():
     boxes = _many_boxes(23)
     boxes.append(boxes[5])
