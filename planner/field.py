@@ -241,7 +241,7 @@ class PotentialField:
             assert self.faces is not None and _kn is not None
             m = len(self.panels)
             return _kn.cell_normal_matrix(np.empty((m, m)), np.arange(m), self.panels.centres,
-                                         self.panels.normals, self.faces.cells, np.arange(m))
+                                          self.panels.normals, self.faces.cells, np.arange(m))
         return normal_derivative_matrix(self.geometry, self.panels.centres, backend)
 
     def potential(self, points: object) -> FloatArray:

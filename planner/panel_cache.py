@@ -113,7 +113,7 @@ class PanelSystem:
         m = self.P.shape[0]
         if (self.lu is None and m >= ITERATIVE_MIN_PANELS and self.faces is not None
                 and not _coincident_panels(self.panels)):
-            with _one_blas_thread(m, force=True):  # memory-bound products: a 2nd thread only waits (measured 6x)
+            with _one_blas_thread(m, force=True):  # the products are `_row_product`'s; BLAS's two threads waited
                 y = self._iterative(rhs, min_rcond)
             if y is not None:
                 return y
