@@ -88,6 +88,8 @@ PLANE_MODES = mavutil.mode_mapping_bynumber(mav.MAV_TYPE_FIXED_WING)
 PLANE_GUIDED = mav.PLANE_MODE_GUIDED
 MIN_WALL_S = 0.02
 PX4_HOLD = (4 << 16) | (3 << 24)  # AUTO main mode, LOITER sub mode
+STREAM_CHECK_S = 2.0  # autopilot seconds over which the position's rate is judged
+STREAM_RETRIES = 10  # streams asked for again at most this many times a connection
 STREAMS_HZ = {mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 20.0, mav.MAVLINK_MSG_ID_ATTITUDE: 20.0,
               mav.MAVLINK_MSG_ID_VFR_HUD: 10.0, mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
 CURRENT_MODE_HZ = 10.0  # PX4's CURRENT_MODE: a pilot's mode change seen within 0.1 s, not a HEARTBEAT's 1 s
@@ -122,6 +124,7 @@ class Counters:
     bad_frames: int = 0
     received: int = 0
     reconnects: int = 0
+    stream_requests: int = 0  # streams asked for again because the position came slower than asked
 
 
 def send_own_heartbeat(link: mavutil.mavfile) -> None:
@@ -198,6 +201,8 @@ class BridgeService(Service):
         self._seq = 0
         self._ramp = AltitudeRamp(params.ramp_lookahead_s)
         self._rate_check = RateCheck()
+        self._stream_window: tuple[float, int] | None = None  # (autopilot boot s at its start, positions since)
+        self._stream_retries = 0
         self._sent: dict[int, tuple[float, float, tuple[float, ...]]] = {}  # command → (wall, vehicle t, values)
         self._commanded = False  # it has sent the autopilot a command since it last engaged
         self._lost: int | None = None  # the loiter mode it chose when commands were lost
@@ -351,6 +356,7 @@ class BridgeService(Service):
             if self._ever_connected:
                 self._event("link_restored", f"HEARTBEAT from {self.identity.autopilot} again")
             self._ever_connected = True
+            self._stream_retries, self._stream_window = 0, None
             self._request_streams()
         self.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         self._set_mode(int(msg.custom_mode))
@@ -396,6 +402,7 @@ class BridgeService(Service):
 
     def _on_position(self, msg: Any) -> None:
         boot_s = msg.time_boot_ms / 1000.0
+        self._check_stream_rate(boot_s)
         if boot_s + 1.0 < self._last_boot_s:  # the autopilot rebooted: keep our time monotonic
             self._t_offset += self._last_boot_s
         self._last_boot_s = boot_s
@@ -613,6 +620,30 @@ class BridgeService(Service):
                 self.counters.ack_timeouts += 1
                 self._event("ack_timeout", f"{name}: no COMMAND_ACK within {self.params.ack_timeout_s:g} s", "warning")
 
+    def _check_stream_rate(self, boot_s: float) -> None:
+        """Ask for the streams again while the position comes at less than half
+        the rate asked, over `STREAM_CHECK_S` of the autopilot's own clock (so a
+        SITL at any speed-up is judged alike), at most `STREAM_RETRIES` times a
+        connection. Why: the requests go once, unacknowledged; over a radio that
+        loses one frame in five both of the position's requests were lost in
+        about 4 % of connections, and the state then came at the autopilot's
+        default 4 Hz for the whole flight (the planner answering at 3 Hz, the
+        ground station's guidance going stale)."""
+        window = self._stream_window
+        if window is None or boot_s < window[0]:
+            self._stream_window = (boot_s, 0)
+            return
+        start, count = window[0], window[1] + 1
+        if boot_s - start < STREAM_CHECK_S:
+            self._stream_window = (start, count)
+            return
+        self._stream_window = (boot_s, 0)
+        asked = STREAMS_HZ[mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+        if count / (boot_s - start) < 0.5 * asked and self._stream_retries < STREAM_RETRIES and self.connected:
+            self._stream_retries += 1
+            self.counters.stream_requests += 1
+            self._request_streams()
+
     def _request_streams(self) -> None:
         assert self.identity is not None
         for msg_id, hz in STREAMS_HZ.items():
@@ -643,7 +674,7 @@ class BridgeService(Service):
                 "signed": self.params.signing_key is not None,
                 "counters": {"sent": c.sent, "accepted": c.accepted, "rejected": c.rejected,
                              "ack_timeouts": c.ack_timeouts, "bad_frames": c.bad_frames, "received": c.received,
-                             "reconnects": c.reconnects,
+                             "reconnects": c.reconnects, "stream_requests": c.stream_requests,
                              "signature_rejects": signature_rejects(self.link) if self.link is not None else 0}}
 
     def _q_engage(self) -> dict[str, Any]:

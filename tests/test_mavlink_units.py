@@ -536,3 +536,38 @@ def test_the_bridge_sees_a_px4_mode_change_in_current_mode_without_waiting_for_a
     finally:
         px4.close()
         link.close()
+
+
+def _bridge_for_rate_check():
+    from bridge.bus import BusConfig
+    from bridge.mavlink_bridge import BridgeParams, BridgeService
+    from bridge.mavlink_link import Identity
+
+    bridge = BridgeService(BusConfig.embedded_connector(free_udp_port()), "uav1", LinkSpec.parse("udpin:127.0.0.1:1"),
+                           BridgeParams(LocalFrame(*DEFAULT_HOME)), identity=Identity(1, 1, "ardupilot", True, 1))
+    bridge.connected = True
+    asked: list[float] = []
+    bridge._request_streams = lambda: asked.append(1.0)  # type: ignore[method-assign]
+    return bridge, asked
+
+
+def test_a_position_stream_slower_than_asked_is_asked_for_again_a_bounded_number_of_times():
+    from bridge.mavlink_bridge import STREAM_CHECK_S, STREAM_RETRIES
+
+    bridge, asked = _bridge_for_rate_check()
+    t = 0.0
+    while t < STREAM_CHECK_S * (STREAM_RETRIES + 5):  # 4 Hz on the autopilot's clock: its default, not the 20 asked
+        bridge._check_stream_rate(t)
+        t += 0.25
+    assert len(asked) == STREAM_RETRIES == bridge.counters.stream_requests  # each window once, then no more
+
+
+def test_a_position_stream_at_the_rate_asked_is_not_asked_for_again():
+    from bridge.mavlink_bridge import STREAM_CHECK_S
+
+    bridge, asked = _bridge_for_rate_check()
+    t = 0.0
+    while t < STREAM_CHECK_S * 10:
+        bridge._check_stream_rate(t)
+        t += 0.05
+    assert asked == [] and bridge.counters.stream_requests == 0
