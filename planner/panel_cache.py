@@ -164,9 +164,11 @@ class PanelSystem:
 
 def _row_product(A: FloatArray, q: int) -> Callable[[FloatArray], FloatArray]:
     """``V -> V @ A.T`` for q rows V: the compiled two-row product where it
-    serves (`planner._kernels_numba.pair_times_transpose`), else BLAS (measured
-    2-3x faster than ``A @ V`` with V (n, 2), which OpenBLAS runs as a narrow GEMM)."""
-    if q == 2 and default_backend() == "numba":
+    serves (`planner._kernels_numba.pair_times_transpose`; the iterative path
+    runs only for a system with a face grid, which only the compiled kernels
+    build), else BLAS (measured 2-3x faster than ``A @ V`` with V (n, 2), which
+    OpenBLAS runs as a narrow GEMM)."""
+    if q == 2:
         from planner import _kernels_numba as kn
 
         A = np.ascontiguousarray(A)
