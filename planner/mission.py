@@ -45,6 +45,7 @@ from planner.guidance import approach_reference, glide_excess_m, glide_limited_v
 from planner.local_map import LocalMap, MapParams
 from planner.obstacles import Box
 from planner.panel_cache import PanelMatrixCache
+from planner.reversal import ReversalTurn
 from planner.safety import SafetyEvent, SafetyMonitor, SafetyParams, Snapshot
 
 FloatArray = NDArray[np.float64]
@@ -136,6 +137,15 @@ class MissionParams(Params, frozen=True):
     glide_until_m: Annotated[float, msgspec.Meta(ge=0.0)] = 300.0
     """the glide stops this far (horizontally) from the goal: the sink's own pull brings the aircraft in
     (gliding to the end, ArduPlane SITL passed beside paper-1's goal and circled it for 2,000 s)"""
+    reversal_deg: Annotated[float, msgspec.Meta(ge=0.0, lt=180.0)] = 135.0
+    """a reference this far off the heading, with a wall ahead, is a reversal: the turn goes round the wall's
+    nearer end and is held through it (`planner.reversal`), not left to the autopilot's short way, which at
+    180° is round-off; 0 = off"""
+    reversal_reach_m: Annotated[float, msgspec.Meta(gt=0.0)] = 500.0  # how far ahead a wall counts for it
+    reversal_tie_m: Annotated[float, msgspec.Meta(ge=0.0)] = 30.0  # ends this near alike are a tie
+    reversal_tie: Literal["left", "right"] = "left"
+    """the side a tie turns to: a convention (nothing the aircraft knows tells the sides apart), so that every
+    aircraft near the line turns alike; measured on paper-3 (README, "The turn through a reversal")"""
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
@@ -203,6 +213,8 @@ class AvoidancePlanner:
         self._blend_new: PotentialField | None = None
         self._blend_t = 0.0
         self.safety = SafetyMonitor(self.mission.safety, seen=self.map.swept_at)
+        self.reversal = ReversalTurn(math.radians(self.mission.reversal_deg), self.mission.reversal_tie_m,
+                                     -1 if self.mission.reversal_tie == "left" else 1)
         self._approach = None if start is None else (np.asarray(start[0], dtype=float), float(start[1]))
         self.field_valid = True
         self.field_adaptations = 0
@@ -221,6 +233,7 @@ class AvoidancePlanner:
         self.complete = False
         self._leg_start = None
         self._pass_closest_m = None
+        self.reversal.rearm()
 
     @property
     def goal(self) -> FloatArray:
@@ -266,6 +279,9 @@ class AvoidancePlanner:
         u = self._blended(t, probe, u)
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
         vrate = self._glide(x, vrate, boxes)
+        if aircraft is not None:
+            heading = self.reversal.heading(heading, aircraft.heading_rad, boxes, x, self.field_params.wingspan,
+                                            self.mission.reversal_reach_m)
         return self._monitored(t, heading, vrate, u, boxes, aircraft, self.field_valid or not boxes)
 
     def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],
@@ -423,6 +439,7 @@ class AvoidancePlanner:
         self._pass_closest_m = None
         self.goal_index += 1
         self._leg_start = x.copy()
+        self.reversal.rearm()
         if self.goal_index >= len(self.goals):
             self.complete = True
             self.goal_index = len(self.goals) - 1
