@@ -5,10 +5,14 @@ to nearly behind the aircraft, and an autopilot turns the short way, which at
 180° is decided by round-off. Two aircraft that differ a little (a
 simulator, ArduPlane SITL) then turn to opposite sides and take different
 ways round (paper set 3: one through the gap, one into the closed end and a
-loop back). The turn direction is a decision, so it is made once, from the
-geometry: round the nearer end of the wall ahead, the one the flow will take
-the aircraft round, and held until the reference is within a quarter turn on
-that side.
+loop back). Where the reference jumps to behind the aircraft, the turn
+direction is a decision, so it is made once, from the geometry: round the
+nearer end of the wall ahead, a tie (a wall seen as far to either side) to
+the convention's side, and held until the reference is within a quarter turn
+on that side. Where the reference swung round on one side (the aircraft is
+off the stagnation line, and the flow knows which way round), that side is
+held: a tie turned against such a swing took a start 3 m east of paper-3's
+line into the west wall, which the map did not hold yet.
 
 Only a leg's first reversal is decided so. That is the knife edge: a wall
 first met dead ahead, seen as far to either side. Later reversals come from
@@ -73,11 +77,17 @@ def nearer_end(boxes: Sequence[Box], position: FloatArray, heading_rad: float, m
     return tie_side
 
 
+SWUNG_RAD = math.radians(30.0)
+"""a reference this far off the heading the step before a reversal, on the same side, swung round: the
+flow's side stands (a start 3 m east of paper-3's line swung east, and a tie turned right hit the west wall)"""
+
+
 class ReversalTurn:
     """The latched turn direction through a reversal of the reference.
 
     Latched when the reference is more than ``onset_rad`` off the heading and
-    a wall is ahead (`nearer_end`); while latched, the commanded heading is at
+    a wall is ahead: on the side it swung round on (``SWUNG_RAD`` off the step
+    before, the same way), else by `nearer_end`; while latched, the commanded heading is at
     most a quarter turn ahead on the latched side, so any autopilot turns that
     way; released once the reference is within a quarter turn on that side
     (or on the other side: the field has changed its mind). At most once a
@@ -91,11 +101,13 @@ class ReversalTurn:
         self.tie_side = tie_side
         self.used = False  # a leg's first reversal only: see the module docstring
         self.sign = 0
+        self._last_error: float | None = None  # the reference's offset from the heading at the step before
 
     def rearm(self) -> None:
         """A new leg: its first reversal is decided again."""
         self.used = False
         self.sign = 0
+        self._last_error = None
 
     def heading(self, reference_rad: float, heading_rad: float, boxes: Sequence[Box], position: FloatArray,
                 margin_m: float, reach_m: float) -> float:
@@ -103,8 +115,13 @@ class ReversalTurn:
         if self.onset_rad <= 0.0:
             return reference_rad
         error = _wrap(reference_rad - heading_rad)
+        last, self._last_error = self._last_error, error
         if not self.sign and abs(error) > self.onset_rad and not self.used:
-            self.sign = nearer_end(boxes, position, heading_rad, margin_m, reach_m, self.tie_m, self.tie_side)
+            if last is not None and abs(last) >= SWUNG_RAD and last * error > 0.0:
+                # the reference came round on one side: the flow has a side, and it is kept
+                self.sign = 1 if error > 0.0 else -1
+            else:  # it jumped to behind the aircraft: the side is a decision
+                self.sign = nearer_end(boxes, position, heading_rad, margin_m, reach_m, self.tie_m, self.tie_side)
             self.used = bool(self.sign)
         if not self.sign:
             return reference_rad

@@ -152,19 +152,21 @@ def test_an_aircraft_that_turns_wider_than_its_bank_says_is_learned_and_still_fl
     assert summary["safety"]["turn_factor"] == pytest.approx(0.70, abs=0.03)
 
 
-def test_a_wall_met_dead_ahead_is_gone_round_the_same_way_from_either_side_of_the_line():
+def test_an_aircraft_on_the_stagnation_line_of_a_wall_met_dead_ahead_turns_the_tie_s_way():
     """Issue 14: set 3's cross wall is first seen as far to either side of the
-    track, so the flow reverses on a stagnation line. Aircraft a few metres
-    either side of it (ArduPlane SITL met it 6 m east) turn the same way, the
-    reversal's tie side (`planner.reversal`), not the way round-off or a metre
-    of cross-track error says: the same way round, the same path to within 5 %.
-    With the reversal rule off (``mission.reversal_deg: 0``) the start 1 m west
-    loops in the closed end (3,470 m) where the one 3 m east takes the gap (2,235 m)."""
+    track, so the flow reverses on a stagnation line, and an aircraft flying
+    exactly on it (the simulator's, on the start's track) turned the way
+    round-off said: west, into the closed end and a loop back (3,491 m). It
+    now turns the reversal's tie side (`planner.reversal`, left), the way the
+    flow swings an aircraft a metre or three east of the line (ArduPlane SITL
+    met it 6 m east), through the gap: the same path to within 5 %. With the
+    rule off (``mission.reversal_deg: 0``) the start on the line loops
+    (3,491 m) where the ones 1 m and 3 m east take the gap (2,244 / 2,235 m)."""
     import msgspec
 
     sc = load_scenario(str(SCENARIOS / "paper-3.yaml"))
     paths = []
-    for east in (-1.0, 0.0, 3.0):
+    for east in (0.0, 1.0, 3.0):
         start = msgspec.structs.replace(sc.start, position_m=[east, 0.0, sc.start.position_m[2]])
         summary = fly(msgspec.structs.replace(sc, start=start)).summary
         assert summary["outcome"] == "reached" and summary["collisions"] == 0

@@ -101,3 +101,18 @@ def test_only_a_leg_s_first_reversal_is_latched_until_rearmed():
     assert turn.heading(north, SOUTH, wall, HERE, 2.4, 500.0) == north
     turn.rearm()  # the next leg
     assert turn.heading(north, SOUTH, wall, HERE, 2.4, 500.0) == pytest.approx(0.5 * math.pi)
+
+
+def test_a_reference_that_swung_round_on_one_side_keeps_that_side_at_a_tie():
+    """The tie decides only a jump to behind the aircraft: a reference that came
+    round on the left (the flow has a side) is turned left even where the
+    tie side is right (a tie turned against such a swing hit an unmapped wall)."""
+    wall = [_wall(-150.0, 150.0)]
+    turn = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1)
+    assert turn.heading(SOUTH - math.radians(60.0), SOUTH, wall, HERE, 2.4, 500.0) == SOUTH - math.radians(60.0)
+    turn.heading(SOUTH - math.radians(170.0), SOUTH, wall, HERE, 2.4, 500.0)
+    assert turn.sign == -1
+    jumped = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1)
+    jumped.heading(SOUTH, SOUTH, wall, HERE, 2.4, 500.0)  # straight on, then the reference behind
+    jumped.heading(SOUTH - math.radians(170.0), SOUTH, wall, HERE, 2.4, 500.0)
+    assert jumped.sign == 1
