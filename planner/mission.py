@@ -138,9 +138,9 @@ class MissionParams(Params, frozen=True):
     """the glide stops this far (horizontally) from the goal: the sink's own pull brings the aircraft in
     (gliding to the end, ArduPlane SITL passed beside paper-1's goal and circled it for 2,000 s)"""
     reversal_deg: Annotated[float, msgspec.Meta(ge=0.0, lt=180.0)] = 135.0
-    """a reference this far off the heading, with a wall ahead, is a reversal: the turn goes round the wall's
-    nearer end and is held through it (`planner.reversal`), not left to the autopilot's short way, which at
-    180° is round-off; 0 = off"""
+    """a reference this far off the heading is a reversal; a leg's first is held through on one side
+    (`planner.reversal`): the side the reference swung round on or, after a jump to behind the aircraft, round
+    the nearer end of the wall ahead, not the autopilot's short way, which at 180° is round-off; 0 = off"""
     reversal_reach_m: Annotated[float, msgspec.Meta(gt=0.0)] = 500.0  # how far ahead a wall counts for it
     reversal_tie_m: Annotated[float, msgspec.Meta(ge=0.0)] = 30.0  # ends this near alike are a tie
     reversal_tie: Literal["left", "right"] = "left"

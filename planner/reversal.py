@@ -85,13 +85,16 @@ flow's side stands (a start 3 m east of paper-3's line swung east, and a tie tur
 class ReversalTurn:
     """The latched turn direction through a reversal of the reference.
 
-    Latched when the reference is more than ``onset_rad`` off the heading and
-    a wall is ahead: on the side it swung round on (``SWUNG_RAD`` off the step
-    before, the same way), else by `nearer_end`; while latched, the commanded heading is at
-    most a quarter turn ahead on the latched side, so any autopilot turns that
-    way; released once the reference is within a quarter turn on that side
-    (or on the other side: the field has changed its mind). At most once a
-    leg (`rearm` starts the next)."""
+    Latched when the reference is more than ``onset_rad`` off the heading: on
+    the side it swung round on (``SWUNG_RAD`` off the step before, the same
+    way), else, after a jump, by `nearer_end` when a wall is ahead (none
+    ahead: not latched, the field's reference flies). While latched, the
+    commanded heading is at most a quarter turn ahead on the latched side, so
+    any autopilot turns that way; released once the reference is within a
+    quarter turn on that side (or on the other side: the field has changed
+    its mind). At most once a leg (`rearm` starts the next): a swing latches
+    the leg's turn too, with or without a wall ahead, and then holds the side
+    the field chose anyway."""
 
     def __init__(self, onset_rad: float, tie_m: float = 0.0, tie_side: int = -1) -> None:
         if tie_side not in (-1, 1):
