@@ -66,6 +66,8 @@ class _TimedFace(ArduPlaneFace):
 
 
 def run_mavlink_bench(duration_s: float = 20.0) -> dict[str, Any]:
+    """Time both directions through a real bridge process for ``duration_s``
+    from the first state it relays (at most 60 s more waiting for it)."""
     sc = load_scenario(DEFAULT_SCENARIO)
     sim = simulated_vehicle(sc, 0)
     udp, bus_port = free_udp_port(), free_port()
@@ -92,8 +94,15 @@ def run_mavlink_bench(duration_s: float = 20.0) -> dict[str, Any]:
             next_step = start
             next_cmd = start + 1.0
             k = 0
-            while time.monotonic() - start < duration_s + 5.0:
+            # the window opens at the first state through the bridge: a bridge process slow to start (a loaded
+            # machine) must not eat the samples; one that never connects ends the run at the bound
+            connected: float | None = None
+            while True:
                 now = time.monotonic()
+                if connected is None and telemetry:
+                    connected = now
+                if (connected is not None and now - connected >= duration_s) or now - start >= duration_s + 60.0:
+                    break
                 face.poll()
                 while next_step <= now:  # vehicle time at real time
                     sim.submit(face.command(DT_S))
