@@ -214,7 +214,8 @@ class AvoidancePlanner:
         self._blend_t = 0.0
         self.safety = SafetyMonitor(self.mission.safety, seen=self.map.swept_at)
         self.reversal = ReversalTurn(math.radians(self.mission.reversal_deg), self.mission.reversal_tie_m,
-                                     -1 if self.mission.reversal_tie == "left" else 1)
+                                     -1 if self.mission.reversal_tie == "left" else 1, self.field_params.wingspan,
+                                     self.mission.reversal_reach_m)
         self._approach = None if start is None else (np.asarray(start[0], dtype=float), float(start[1]))
         self.field_valid = True
         self.field_adaptations = 0
@@ -280,8 +281,7 @@ class AvoidancePlanner:
         heading, vrate = reference(u, self.airspeed_mps, self.vrate_limit_mps)
         vrate = self._glide(x, vrate, boxes)
         if aircraft is not None:
-            heading = self.reversal.heading(heading, aircraft.heading_rad, boxes, x, self.field_params.wingspan,
-                                            self.mission.reversal_reach_m)
+            heading = self.reversal.heading(heading, aircraft.heading_rad, boxes, x)
         return self._monitored(t, heading, vrate, u, boxes, aircraft, self.field_valid or not boxes)
 
     def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],

@@ -35,11 +35,6 @@ from planner.obstacles import Box
 FloatArray = NDArray[np.float64]
 
 
-def _wrap(angle: float) -> float:
-    """``angle`` in (-π, π]."""
-    return math.pi - (math.pi - angle) % (2.0 * math.pi)
-
-
 def nearer_end(boxes: Sequence[Box], position: FloatArray, heading_rad: float, margin_m: float,
                reach_m: float, tie_m: float = 0.0, tie_side: int = -1) -> int:
     """+1 (turn right) or -1 (turn left): the side on which the wall ahead ends
@@ -96,12 +91,17 @@ class ReversalTurn:
     the leg's turn too, with or without a wall ahead, and then holds the side
     the field chose anyway."""
 
-    def __init__(self, onset_rad: float, tie_m: float = 0.0, tie_side: int = -1) -> None:
+    def __init__(self, onset_rad: float, tie_m: float = 0.0, tie_side: int = -1, margin_m: float = 0.0,
+                 reach_m: float = 500.0) -> None:
+        """``margin_m``: how much the boxes are grown to find the wall ahead (the
+        wingspan); ``reach_m``: how far ahead a wall counts (`nearer_end`)."""
         if tie_side not in (-1, 1):
             raise ValueError(f"tie_side must be -1 (left) or +1 (right), got {tie_side!r}")
         self.onset_rad = onset_rad
         self.tie_m = tie_m
         self.tie_side = tie_side
+        self.margin_m = margin_m
+        self.reach_m = reach_m
         self.used = False  # a leg's first reversal only: see the module docstring
         self.sign = 0
         self._last_error: float | None = None  # the reference's offset from the heading at the step before
@@ -112,19 +112,19 @@ class ReversalTurn:
         self.sign = 0
         self._last_error = None
 
-    def heading(self, reference_rad: float, heading_rad: float, boxes: Sequence[Box], position: FloatArray,
-                margin_m: float, reach_m: float) -> float:
+    def heading(self, reference_rad: float, heading_rad: float, boxes: Sequence[Box], position: FloatArray) -> float:
         """The heading to command for the field's ``reference_rad``."""
         if self.onset_rad <= 0.0:
             return reference_rad
-        error = _wrap(reference_rad - heading_rad)
+        error = math.remainder(reference_rad - heading_rad, 2.0 * math.pi)
         last, self._last_error = self._last_error, error
         if not self.sign and abs(error) > self.onset_rad and not self.used:
             if last is not None and abs(last) >= SWUNG_RAD and last * error > 0.0:
                 # the reference came round on one side: the flow has a side, and it is kept
                 self.sign = 1 if error > 0.0 else -1
             else:  # it jumped to behind the aircraft: the side is a decision
-                self.sign = nearer_end(boxes, position, heading_rad, margin_m, reach_m, self.tie_m, self.tie_side)
+                self.sign = nearer_end(boxes, position, heading_rad, self.margin_m, self.reach_m, self.tie_m,
+                                       self.tie_side)
             self.used = bool(self.sign)
         if not self.sign:
             return reference_rad

@@ -57,8 +57,8 @@ def test_two_aircraft_either_side_of_the_reversal_by_round_off_are_turned_the_sa
     wall = [_wall(-150.0, 150.0)]
     commands = []
     for reference in (math.radians(-0.1) % (2 * math.pi), math.radians(0.1)):
-        turn = ReversalTurn(math.radians(135.0), tie_m=30.0)
-        commanded = turn.heading(reference, SOUTH, wall, HERE, 2.4, 500.0)
+        turn = ReversalTurn(math.radians(135.0), tie_m=30.0, margin_m=2.4)
+        commanded = turn.heading(reference, SOUTH, wall, HERE)
         commands.append(commanded)
         assert turn.sign == -1
     # both commanded a quarter turn to the left of south (the default tie): east
@@ -66,24 +66,24 @@ def test_two_aircraft_either_side_of_the_reversal_by_round_off_are_turned_the_sa
 
 
 def test_the_turn_is_held_through_the_reversal_and_released_within_a_quarter_turn():
-    turn = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1)
+    turn = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1, margin_m=2.4)
     wall = [_wall(-150.0, 150.0)]
     north = 0.0
-    assert turn.heading(north, SOUTH, wall, HERE, 2.4, 500.0) == pytest.approx(1.5 * math.pi)
+    assert turn.heading(north, SOUTH, wall, HERE) == pytest.approx(1.5 * math.pi)
     # half way round to the right (heading west), the reference drifts to the other side of north: still right
     west = 1.5 * math.pi
     drifted = math.radians(-20.0) % (2 * math.pi)
-    assert turn.heading(drifted, west + math.radians(-30.0), wall, HERE, 2.4, 500.0) == pytest.approx(
+    assert turn.heading(drifted, west + math.radians(-30.0), wall, HERE) == pytest.approx(
         west + math.radians(60.0))
     # within a quarter turn on the latched side: the field's reference again, and the latch is gone
-    assert turn.heading(north, math.radians(300.0), wall, HERE, 2.4, 500.0) == north
+    assert turn.heading(north, math.radians(300.0), wall, HERE) == north
     assert turn.sign == 0
 
 
 def test_without_a_wall_ahead_or_switched_off_the_field_s_reference_is_flown():
     north = 0.0
-    assert ReversalTurn(math.radians(135.0)).heading(north, SOUTH, [], HERE, 2.4, 500.0) == north
-    assert ReversalTurn(0.0).heading(north, SOUTH, [_wall(-150.0, 150.0)], HERE, 2.4, 500.0) == north
+    assert ReversalTurn(math.radians(135.0), margin_m=2.4).heading(north, SOUTH, [], HERE) == north
+    assert ReversalTurn(0.0, margin_m=2.4).heading(north, SOUTH, [_wall(-150.0, 150.0)], HERE) == north
 
 
 def test_a_tie_side_other_than_left_or_right_is_refused():
@@ -92,15 +92,15 @@ def test_a_tie_side_other_than_left_or_right_is_refused():
 
 
 def test_only_a_leg_s_first_reversal_is_latched_until_rearmed():
-    turn = ReversalTurn(math.radians(135.0), tie_m=30.0)
+    turn = ReversalTurn(math.radians(135.0), tie_m=30.0, margin_m=2.4)
     wall = [_wall(-150.0, 150.0)]
     north = 0.0
-    assert turn.heading(north, SOUTH, wall, HERE, 2.4, 500.0) == pytest.approx(0.5 * math.pi)  # latched left
-    assert turn.heading(math.radians(10.0), math.radians(80.0), wall, HERE, 2.4, 500.0) == math.radians(10.0)
+    assert turn.heading(north, SOUTH, wall, HERE) == pytest.approx(0.5 * math.pi)  # latched left
+    assert turn.heading(math.radians(10.0), math.radians(80.0), wall, HERE) == math.radians(10.0)
     # a second reversal on the same leg: the field's own reference (the autopilot's short way)
-    assert turn.heading(north, SOUTH, wall, HERE, 2.4, 500.0) == north
+    assert turn.heading(north, SOUTH, wall, HERE) == north
     turn.rearm()  # the next leg
-    assert turn.heading(north, SOUTH, wall, HERE, 2.4, 500.0) == pytest.approx(0.5 * math.pi)
+    assert turn.heading(north, SOUTH, wall, HERE) == pytest.approx(0.5 * math.pi)
 
 
 def test_a_reference_that_swung_round_on_one_side_keeps_that_side_at_a_tie():
@@ -108,11 +108,11 @@ def test_a_reference_that_swung_round_on_one_side_keeps_that_side_at_a_tie():
     round on the left (the flow has a side) is turned left even where the
     tie side is right (a tie turned against such a swing hit an unmapped wall)."""
     wall = [_wall(-150.0, 150.0)]
-    turn = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1)
-    assert turn.heading(SOUTH - math.radians(60.0), SOUTH, wall, HERE, 2.4, 500.0) == SOUTH - math.radians(60.0)
-    turn.heading(SOUTH - math.radians(170.0), SOUTH, wall, HERE, 2.4, 500.0)
+    turn = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1, margin_m=2.4)
+    assert turn.heading(SOUTH - math.radians(60.0), SOUTH, wall, HERE) == SOUTH - math.radians(60.0)
+    turn.heading(SOUTH - math.radians(170.0), SOUTH, wall, HERE)
     assert turn.sign == -1
-    jumped = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1)
-    jumped.heading(SOUTH, SOUTH, wall, HERE, 2.4, 500.0)  # straight on, then the reference behind
-    jumped.heading(SOUTH - math.radians(170.0), SOUTH, wall, HERE, 2.4, 500.0)
+    jumped = ReversalTurn(math.radians(135.0), tie_m=30.0, tie_side=1, margin_m=2.4)
+    jumped.heading(SOUTH, SOUTH, wall, HERE)  # straight on, then the reference behind
+    jumped.heading(SOUTH - math.radians(170.0), SOUTH, wall, HERE)
     assert jumped.sign == 1
