@@ -101,6 +101,7 @@ class MapBox:
     box: Box
     cells: int
     top_seen: bool = True  # its height is a top the range finder saw, not the top of the sensor's view
+    seen_top_m: float = 0.0  # the highest top seen over its cells (0: none), whatever its height is held at
 
 
 class LocalMap:
@@ -124,6 +125,7 @@ class LocalMap:
         # the last clustering: (anchor, heights, boxes), so a map update that changes no height costs nothing
         self._clustered: tuple[tuple[int, int], FloatArray, list[Box]] | None = None
         self._unseen_tops: frozenset[Box] = frozenset()  # boxes of the last clustering whose top was not seen
+        self._seen_tops: dict[Box, float] = {}  # the highest top seen over each box of the last clustering
         self._continued: dict[tuple[Box, float, float], Box] = {}  # the last `continued_into_unswept`'s boxes
         self._continued_axes: tuple | None = None  # and the arrays it read them from
 
@@ -298,6 +300,7 @@ class LocalMap:
                 clustered = self._cluster_boxes(h)
                 self._boxes = [mb.box for mb in clustered]
                 self._unseen_tops = frozenset(mb.box for mb in clustered if not mb.top_seen)
+                self._seen_tops = {mb.box: mb.seen_top_m for mb in clustered if mb.seen_top_m > 0.0}
                 self._clustered = (self.anchor, h, self._boxes)
         return list(self._boxes)
 
@@ -306,6 +309,15 @@ class LocalMap:
         beam has passed over them yet): how tall they are is not known."""
         self.boxes()
         return self._unseen_tops
+
+    def seen_tops(self) -> dict[Box, float]:
+        """The highest top seen over each box of `boxes` that has one. A box held
+        at the top of the sensor's view may still have cells whose top a beam
+        passed over: a wall first seen from afar is held at the fan's top along
+        most of its length and shows its top only where the aircraft came close
+        (paper-2's cross wall: held 466 m, seen 312 m)."""
+        self.boxes()
+        return self._seen_tops
 
     def _cluster_boxes(self, heights: FloatArray | None = None) -> list[MapBox]:
         # Close one-cell gaps first: a yawed face seen at a grazing angle leaves
@@ -336,7 +348,7 @@ class LocalMap:
             cache[key] = pieces
             for piece, b in pieces:  # the seen top: where one was seen, it or the highest hit above it
                 height, seen = piece_top(h, self.seen_top, self.hit_max, piece, anchor[0], anchor[1], h0, h1)
-                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), seen >= height - 1e-6))
+                out.append(MapBox(Box(b.center, b.size, height, b.yaw_deg), len(piece), seen >= height - 1e-6, seen))
         self._piece_cache = cache  # only the clusters of this map: memory stays O(clusters)
         return out
 

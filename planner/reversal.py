@@ -35,16 +35,13 @@ from planner.obstacles import Box
 FloatArray = NDArray[np.float64]
 
 
-def nearer_end(boxes: Sequence[Box], position: FloatArray, heading_rad: float, margin_m: float,
-               reach_m: float, tie_m: float = 0.0, tie_side: int = -1) -> int:
-    """+1 (turn right) or -1 (turn left): the side on which the wall ahead ends
-    sooner, the wall being the nearest box (grown by ``margin_m``) that the
-    track ahead meets within ``reach_m``, together with the boxes that continue
-    it sideways (map pieces of one face); 0 if the track meets none. Ends
-    within ``tie_m`` of each other are a tie, and a tie turns to ``tie_side``
-    (+1 right, -1 left): the range finder sees a wall it flies straight at as
-    far to either side, so a wall first seen ahead is nearly always a tie,
-    and round-off must not decide it."""
+def wall_ahead(boxes: Sequence[Box], position: FloatArray, heading_rad: float, margin_m: float,
+               reach_m: float) -> tuple[list[int], float, float]:
+    """The wall the track ahead meets: the indices of the nearest box (grown by
+    ``margin_m``) that the track meets within ``reach_m``, together with the
+    boxes that continue it sideways (map pieces of one face), and the wall's
+    lateral extent (left and right of the track, metres, right positive);
+    ``([], 0, 0)`` if the track meets none."""
     fwd = np.array([math.sin(heading_rad), math.cos(heading_rad)])
     right = np.array([fwd[1], -fwd[0]])
     spans = []  # (distance ahead of the nearest corner, lateral min, lateral max) per box
@@ -55,16 +52,33 @@ def nearer_end(boxes: Sequence[Box], position: FloatArray, heading_rad: float, m
                       float(side.min()) - margin_m, float(side.max()) + margin_m))
     hit = [k for k, (a0, a1, s0, s1) in enumerate(spans) if s0 <= 0.0 <= s1 and a1 >= 0.0 and a0 <= reach_m]
     if not hit:
-        return 0
+        return [], 0.0, 0.0
     first = min(hit, key=lambda k: max(spans[k][0], 0.0))
     near, far = spans[first][0], spans[first][1]
     lo, hi = spans[first][2], spans[first][3]
+    wall = {first}
     grown = True
     while grown:  # pieces that overlap the wall sideways and stand at about its distance
         grown = False
-        for a0, a1, s0, s1 in spans:
+        for k, (a0, a1, s0, s1) in enumerate(spans):
             if a0 <= far and a1 >= near and s0 <= hi and s1 >= lo and (s0 < lo or s1 > hi):
                 lo, hi, grown = min(lo, s0), max(hi, s1), True
+            if a0 <= far and a1 >= near and s0 <= hi and s1 >= lo:
+                wall.add(k)
+    return sorted(wall), lo, hi
+
+
+def nearer_end(boxes: Sequence[Box], position: FloatArray, heading_rad: float, margin_m: float,
+               reach_m: float, tie_m: float = 0.0, tie_side: int = -1) -> int:
+    """+1 (turn right) or -1 (turn left): the side on which the wall ahead
+    (`wall_ahead`) ends sooner; 0 if the track meets none. Ends within
+    ``tie_m`` of each other are a tie, and a tie turns to ``tie_side`` (+1
+    right, -1 left): the range finder sees a wall it flies straight at as far
+    to either side, so a wall first seen ahead is nearly always a tie, and
+    round-off must not decide it."""
+    wall, lo, hi = wall_ahead(boxes, position, heading_rad, margin_m, reach_m)
+    if not wall:
+        return 0
     if hi < -lo - tie_m:
         return 1
     if -lo < hi - tie_m:

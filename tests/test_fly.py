@@ -172,3 +172,27 @@ def test_an_aircraft_on_the_stagnation_line_of_a_wall_met_dead_ahead_turns_the_t
         assert summary["outcome"] == "reached" and summary["collisions"] == 0
         paths.append(summary["path_length_m"])
     assert max(paths) / min(paths) < 1.05, paths
+
+
+def test_set_two_s_dead_end_is_left_over_the_cross_wall_from_starts_that_used_to_leave_it_every_way():
+    """Issue 14: in set 2's pocket the field climbs in turns and leaves over whichever
+    wall it faces when high enough, so starts 30 m and 6° apart, and an airframe
+    turning at 0.70 of its bank's rate (ArduPlane SITL's), left it over box 0, box
+    1, round or over box 2 (measured with ``mission.climb_out_ceiling_m: 0``, in
+    this order). The climb out (`planner.climb_out`) circles climbing until above the
+    wall facing the goal and crosses it there: box 2, the cross wall, from each,
+    as the paper's aircraft (Figs. 15-16)."""
+    import msgspec
+
+    from tests.sitl import choices
+
+    sc = load_scenario(str(SCENARIOS / "paper-2.yaml"))
+    assert sc.aircraft_params is not None
+    for east, turn, efficiency in ((0.0, 0.0, 1.0), (-30.0, 0.0, 1.0), (0.0, 6.0, 0.70), (0.0, 0.0, 0.70)):
+        start = msgspec.structs.replace(sc.start, position_m=[east, 0.0, sc.start.position_m[2]],
+                                        heading_deg=sc.start.heading_deg + turn)
+        aircraft = msgspec.structs.replace(sc.aircraft_params, turn_efficiency=efficiency)
+        result = fly(msgspec.structs.replace(sc, start=start, aircraft_params=aircraft))
+        assert result.summary["outcome"] == "reached" and result.summary["collisions"] == 0
+        track = np.column_stack([result.column(k) for k in ("east_m", "north_m", "up_m")])
+        assert choices(result.scenario, track) == {2}, (east, turn, efficiency)

@@ -703,3 +703,16 @@ def test_the_closing_region_is_the_occupied_bounding_box_grown_by_k_and_holds_al
         np.testing.assert_array_equal(full_labels[i0:i0 + region.shape[0], j0:j0 + region.shape[1]], labels)
         assert not full_h[~inside].any() and not full_labels[~inside].any()
         _assert_closing_equals_scipys(h, k)
+
+
+def test_a_wall_held_at_the_top_of_the_view_keeps_the_top_seen_where_the_fan_passed_over_it():
+    """Paper-2's cross wall, flown at from afar: its ends were hit only from where the
+    fan could not see their top, so the wall is held at the view's top, yet near the
+    track the beams above passed over it: `seen_tops` keeps that top (300-312 m)."""
+    m = approach([Box((0.0, -500.0), (600.0, 60.0), 300.0)], "sensor_top", 300.0)
+    (box,) = m.boxes()
+    assert box in m.unseen_tops() and box.height > 450.0
+    assert 300.0 <= m.seen_tops()[box] <= 300.0 + 300.0 * math.tan(math.radians(2.0)) + 1e-6
+    low = approach([Box((0.0, -250.0), (200.0, 40.0), 120.0)], "sensor_top", 100.0)
+    (box,) = low.boxes()
+    assert low.seen_tops()[box] == pytest.approx(box.height)

@@ -1,0 +1,174 @@
+"""Climbing out of a dead end (paper Sec. 4.1, set 2, Figs. 15–16).
+
+Where the field reverses the reference in front of a wall the aircraft can
+climb over but not in the distance left, the paper's aircraft "needs to turn
+back, always ascending, before facing the obstacle again, now at a
+convenient altitude". The field alone does that too, but which way out it
+takes is decided by where in its climbing turns it happens to be when it is
+high enough: paper-2's pocket was left over the west wall, the east wall or
+the cross wall from starts 30 m and 6° apart, and ArduPlane SITL (which
+turns at 0.72 of its bank's rate) took yet another. So the way out is made a
+decision: at the leg's first reversal, if the wall ahead shows a top the
+range finder has seen, and that top is within ``ceiling_m``, the aircraft
+circles climbing at the vertical-rate limit, on the reversal's side, round
+the centre whose circle keeps farthest from the known boxes, until it is
+above every box between it and the goal and faces the goal; then the field
+flies again, from above the wall.
+
+A wall whose top has not been seen (paper-3's 1,000 m walls, taller than
+the range finder's view) is not climbed: the field goes round or back, as
+before. The safety monitor still checks every command of the circle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+
+from planner.obstacles import Box
+
+FloatArray = NDArray[np.float64]
+
+FACING_RAD = math.radians(30.0)
+"""the circle is left within this of the bearing to the goal: the field then starts from above the wall,
+facing the way over it"""
+MAX_CORRECTION_RAD = math.radians(60.0)  # the circle's tracking law turns at most this far off its tangent
+CENTRES_AHEAD = (0.0, -0.5, -1.0, -1.5)  # candidate centres: along the heading, in radii
+CENTRES_SIDE = (-1.0, -0.5, 0.0, 0.5, 1.0)  # and across it (right positive)
+
+
+def _footprint(box: Box) -> shapely.Polygon:
+    return shapely.Polygon(box.vertices()[:4, :2])
+
+
+def loiter_heading(position: FloatArray, centre: FloatArray, radius_m: float, sign: int) -> float:
+    """The heading that flies the circle of ``radius_m`` round ``centre``,
+    clockwise seen from above for ``sign`` +1 (turning right), anticlockwise
+    for -1: the tangent, turned towards the circle by the radial error
+    (at most `MAX_CORRECTION_RAD`)."""
+    d = np.asarray(position[:2], dtype=float) - np.asarray(centre[:2], dtype=float)
+    distance = math.hypot(float(d[0]), float(d[1]))
+    radial = math.atan2(float(d[0]), float(d[1]))  # the bearing from the centre to the aircraft
+    correction = max(-MAX_CORRECTION_RAD, min(MAX_CORRECTION_RAD, math.atan(2.0 * (distance - radius_m) / radius_m)))
+    return (radial + sign * (0.5 * math.pi + correction)) % (2.0 * math.pi)
+
+
+def loiter_centre(boxes: Sequence[Box], position: FloatArray, heading_rad: float, radius_m: float,
+                  clear_m: float) -> FloatArray:
+    """The centre, of a few beside and behind the aircraft (`CENTRES_AHEAD`,
+    `CENTRES_SIDE`, in radii), nearest the aircraft whose circle keeps
+    ``clear_m`` from the boxes' footprints (near the wall, whose top the range
+    finder then sees as the aircraft climbs); if none does, the one that keeps
+    farthest."""
+    fwd = np.array([math.sin(heading_rad), math.cos(heading_rad)])
+    right = np.array([fwd[1], -fwd[0]])
+    here = np.asarray(position[:2], dtype=float)
+    shapes = [_footprint(b) for b in boxes]
+    best: tuple[float, float, FloatArray] | None = None
+    for a in CENTRES_AHEAD:
+        for s in CENTRES_SIDE:
+            centre = here + radius_m * (a * fwd + s * right)
+            point = shapely.Point(centre)
+            clearance = min((p.distance(point) for p in shapes), default=math.inf) - radius_m
+            score = (1.0, -math.hypot(a, s)) if clearance >= clear_m else (0.0, clearance)
+            if best is None or score > best[:2]:
+                best = (*score, centre)
+    assert best is not None
+    return best[2]
+
+
+def in_the_way(boxes: Sequence[Box], position: FloatArray, goal: FloatArray, half_width_m: float,
+               reach_m: float) -> tuple[float, float]:
+    """(tallest, farthest): of ``boxes`` whose footprint comes within ``half_width_m``
+    of the straight way from ``position`` towards ``goal`` (its first ``reach_m``),
+    the tallest height and how far along the way the last of them ends; (0, 0) if none."""
+    here = np.asarray(position[:2], dtype=float)
+    way = np.asarray(goal[:2], dtype=float) - here
+    length = math.hypot(float(way[0]), float(way[1]))
+    if length <= 0.0:
+        return 0.0, 0.0
+    along = way / length
+    line = shapely.LineString([here, here + along * min(length, reach_m)])
+    tallest = farthest = 0.0
+    for b in boxes:
+        if _footprint(b).distance(line) <= half_width_m:
+            tallest = max(tallest, b.height)
+            farthest = max(farthest, float(((b.vertices()[:4, :2] - here) @ along).max()))
+    return tallest, farthest
+
+
+class ClimbOut:
+    """The climbing circle out of a dead end (see the module docstring)."""
+
+    def __init__(self, ceiling_m: float, margin_m: float, max_s: float, reach_m: float) -> None:
+        """``ceiling_m``: the highest wall top (plus ``margin_m``) worth climbing
+        over; ``margin_m``: over the tops in the way when the circle is left;
+        ``max_s``: the longest the circle is flown; ``reach_m``: how far along the
+        way to the goal a box counts as in the way."""
+        self.ceiling_m = ceiling_m
+        self.margin_m = margin_m
+        self.max_s = max_s
+        self.reach_m = reach_m
+        self.used = False  # once a leg, at its first reversal
+        self.active = False
+        self.centre = np.zeros(2)
+        self.radius_m = 0.0
+        self.sign = 0
+        self.t0 = 0.0
+        self.crossing: tuple[FloatArray, float] | None = None  # (where the circle was left, how far to fly on)
+
+    def rearm(self) -> None:
+        """A new leg: its first reversal may start a climb out again."""
+        self.used = False
+        self.active = False
+        self.crossing = None
+
+    def consider(self, t: float, wall: Sequence[Box], boxes: Sequence[Box], seen_tops: Mapping[Box, float],
+                 position: FloatArray, heading_rad: float, sign: int, radius_m: float) -> bool:
+        """At a leg's first reversal (turning to ``sign``): start the circle if the
+        ``wall`` ahead shows a seen top within reach of the ceiling. True if started."""
+        if self.used or not sign or self.ceiling_m <= 0.0:
+            return False
+        self.used = True
+        seen = max((seen_tops.get(b, 0.0) for b in wall), default=0.0)
+        if seen <= 0.0 or seen + self.margin_m > self.ceiling_m:
+            return False
+        self.active, self.sign, self.t0, self.radius_m = True, sign, t, radius_m
+        self.centre = loiter_centre(boxes, position, heading_rad, radius_m, self.margin_m)
+        return True
+
+    def step(self, t: float, position: FloatArray, heading_rad: float, goal: FloatArray, boxes: Sequence[Box],
+             vrate_limit_mps: float, field: tuple[float, float]) -> tuple[float, float] | None:
+        """(heading, vertical rate) to command while circling, and then straight at
+        the goal (not descending) until past the boxes that were in the way, and
+        on at the field's vertical rate until the ``field``'s (heading, vertical
+        rate) points within a quarter turn of the goal; None once done (or
+        after ``max_s`` of circling)."""
+        to_goal = math.atan2(float(goal[0] - position[0]), float(goal[1] - position[1]))
+        if self.crossing is not None:
+            start, until = self.crossing
+            if math.hypot(float(position[0] - start[0]), float(position[1] - start[1])) < until:
+                return to_goal % (2.0 * math.pi), max(field[1], 0.0)
+            if abs(math.remainder(field[0] - to_goal, 2.0 * math.pi)) > 0.5 * math.pi:
+                # past the wall, the flow still turns back over it (its lee panels draw it in): on to the goal
+                return to_goal % (2.0 * math.pi), field[1]
+            self.crossing = None
+            return None
+        if not self.active:
+            return None
+        tallest, farthest = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
+        facing = abs(math.remainder(heading_rad - to_goal, 2.0 * math.pi)) <= FACING_RAD
+        if (position[2] >= tallest + self.margin_m and facing) or t - self.t0 > self.max_s:
+            self.active = False
+            if t - self.t0 <= self.max_s:
+                self.crossing = (np.asarray(position[:2], dtype=float).copy(), farthest + self.margin_m)
+                return to_goal % (2.0 * math.pi), max(field[1], 0.0)
+            return None
+        heading = loiter_heading(position, self.centre, self.radius_m, self.sign)
+        if self.sign * math.remainder(heading - heading_rad, 2.0 * math.pi) < -FACING_RAD:
+            heading = (heading_rad + self.sign * 0.5 * math.pi) % (2.0 * math.pi)  # keep turning the circle's way
+        return heading, vrate_limit_mps

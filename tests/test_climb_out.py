@@ -1,0 +1,118 @@
+"""The climb out of a dead end (`planner.climb_out`): the circle's tracking law,
+where it is flown, what is in the way, and when it starts and ends."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner import Box
+from planner.climb_out import FACING_RAD, ClimbOut, in_the_way, loiter_centre, loiter_heading
+
+SOUTH = math.pi
+WALL = Box((0.0, -1280.0), (600.0, 60.0), 300.0)  # paper-2's cross wall, met heading south
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+@pytest.mark.parametrize("start", [(0.0, 0.0), (400.0, 0.0), (60.0, -30.0)])
+def test_an_aircraft_steered_by_the_loiter_heading_settles_on_the_circle_turning_its_way(sign, start):
+    """A point flown at 22 m/s, turning at most 15°/s towards the commanded heading,
+    ends on the circle (within 5 m of its radius) and goes round it the commanded way."""
+    centre, radius, v, dt = np.array([100.0, -100.0]), 150.0, 22.0, 0.1
+    x, heading = np.array(start, dtype=float), 0.0
+    turned = 0.0
+    for k in range(4000):
+        error = math.remainder(loiter_heading(x, centre, radius, sign) - heading, 2.0 * math.pi)
+        step = max(-math.radians(15.0) * dt, min(math.radians(15.0) * dt, error))
+        heading += step
+        if k >= 2000:
+            turned += step
+        x = x + v * dt * np.array([math.sin(heading), math.cos(heading)])
+    assert np.linalg.norm(x - centre) == pytest.approx(radius, abs=5.0)
+    assert sign * turned > 2.0 * math.pi  # 200 s on the circle: more than a turn, the right way
+
+
+def test_the_circle_is_flown_beside_the_aircraft_where_it_clears_the_walls():
+    """Heading south at a wall 200 m ahead, with nothing else near, the nearest
+    centre whose circle keeps clear is the aircraft's own position; with a wall
+    close on its right, the centre moves left of it."""
+    here = np.array([0.0, -1000.0])
+    centre = loiter_centre([WALL], here, SOUTH, 100.0, 30.0)
+    assert centre == pytest.approx(here)
+    side = Box((-110.0, -900.0), (700.0, 40.0), 300.0, 90.0)  # a wall along the track, 110 m to the west (right)
+    centre = loiter_centre([WALL, side], here, SOUTH, 100.0, 30.0)
+    assert centre[0] > here[0] + 40.0  # moved east, away from it
+    assert min(abs(centre[0] - (-110.0)) - 20.0, abs(centre[1] - (-1250.0))) - 100.0 >= 30.0
+
+
+def test_what_is_in_the_way_is_what_the_straight_way_to_the_goal_crosses():
+    """The cross wall on the way is in it (its height, its far side 310 m on); a box
+    200 m beside the way is not, nor one beyond the reach."""
+    here, goal = np.array([0.0, -1000.0, 300.0]), np.array([0.0, -2000.0, 150.0])
+    beside = Box((250.0, -1500.0), (100.0, 100.0), 600.0)
+    far = Box((0.0, -1800.0), (100.0, 100.0), 700.0)
+    tallest, farthest = in_the_way([WALL, beside, far], here, goal, 30.0, 500.0)
+    assert tallest == 300.0
+    assert farthest == pytest.approx(310.0)
+    assert in_the_way([beside], here, goal, 30.0, 500.0) == (0.0, 0.0)
+
+
+def _climb_out() -> ClimbOut:
+    return ClimbOut(ceiling_m=450.0, margin_m=32.0, max_s=300.0, reach_m=500.0)
+
+
+def test_a_wall_whose_top_was_seen_is_climbed_and_one_whose_top_was_not_is_not():
+    here = np.array([0.0, -1050.0, 175.0])
+    seen = _climb_out()
+    assert seen.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
+    assert seen.active and seen.sign == 1
+    unseen = _climb_out()  # paper-3: a 1,000 m wall taller than the fan sees
+    assert not unseen.consider(50.0, [WALL], [WALL], {}, here, SOUTH, 1, 100.0)
+    assert not unseen.active and unseen.used
+    too_tall = _climb_out()  # a top seen, but above the ceiling
+    assert not too_tall.consider(50.0, [WALL], [WALL], {WALL: 430.0}, here, SOUTH, 1, 100.0)
+
+
+def test_only_a_leg_s_first_reversal_starts_a_climb_and_a_new_leg_rearms_it():
+    here = np.array([0.0, -1050.0, 175.0])
+    c = _climb_out()
+    assert not c.consider(50.0, [WALL], [WALL], {}, here, SOUTH, 1, 100.0)  # its top not seen yet: not climbed
+    assert c.used and not c.consider(51.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)  # later: no
+    c.rearm()
+    assert c.consider(52.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
+
+
+def test_the_circle_climbs_at_the_limit_until_above_the_wall_facing_the_goal_then_crosses_it():
+    goal = np.array([0.0, -2000.0, 150.0])
+    c = _climb_out()
+    here = np.array([0.0, -1050.0, 175.0])
+    assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
+    field = (0.0, -1.0)  # the field turning back north and descending: overridden while circling
+    heading, vrate = c.step(51.0, here, SOUTH, goal, [WALL], 3.3, field)
+    assert vrate == 3.3
+    # high enough but facing away: still circling
+    high = np.array([0.0, -1050.0, 340.0])
+    assert c.step(60.0, high, 0.0, goal, [WALL], 3.3, field)[1] == 3.3
+    # high enough and facing the goal: the circle is left, straight at the goal, not descending
+    heading, vrate = c.step(61.0, high, SOUTH + 0.5 * FACING_RAD, goal, [WALL], 3.3, field)
+    assert not c.active
+    assert heading == pytest.approx(SOUTH) and vrate == 0.0
+    # still over the wall: on straight
+    assert c.step(70.0, np.array([0.0, -1280.0, 340.0]), SOUTH, goal, [WALL], 3.3, field)[0] == pytest.approx(SOUTH)
+    # past it, the field still pointing back: on to the goal at the field's vertical rate
+    past = np.array([0.0, -1420.0, 340.0])
+    assert c.step(75.0, past, SOUTH, goal, [WALL], 3.3, field) == (pytest.approx(SOUTH), -1.0)
+    # past it and the field pointing on: handed back
+    assert c.step(76.0, past, SOUTH, goal, [WALL], 3.3, (SOUTH + 0.3, -1.0)) is None
+    assert c.step(77.0, past, SOUTH, goal, [WALL], 3.3, field) is None
+
+
+def test_the_circle_is_left_after_its_longest_time_even_below_the_wall():
+    goal = np.array([0.0, -2000.0, 150.0])
+    c = _climb_out()
+    here = np.array([0.0, -1050.0, 175.0])
+    assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
+    assert c.step(349.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0)) is not None
+    assert c.step(351.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0)) is None and not c.active
