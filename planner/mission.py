@@ -215,6 +215,7 @@ class AvoidancePlanner:
         self._leg_start: FloatArray | None = None
         self._solved_key: tuple | None = None
         self._boxes: list[Box] = []
+        self._seen_tops: dict[Box, float] = {}  # the map's seen tops of ``_boxes`` (`LocalMap.seen_tops`)
         self._field_boxes: list[Box] = []  # what the field is solved for (climb-limited boxes taller)
         self._monitor_boxes: list[Box] = []  # what the safety monitor checks against (`_continued`)
         self._blend_old: PotentialField | None = None
@@ -311,7 +312,7 @@ class AvoidancePlanner:
         model = self.safety.model
         turn = G * self.safety.predictor.turn_factor * math.tan(math.radians(model.max_bank_deg))
         radius = self.mission.climb_out_radius * max(aircraft.airspeed_mps, self.airspeed_mps) ** 2 / turn
-        self.climb_out.consider(t, [boxes[k] for k in wall], boxes, self.map.seen_tops(), x, aircraft.heading_rad,
+        self.climb_out.consider(t, [boxes[k] for k in wall], boxes, self._seen_tops, x, aircraft.heading_rad,
                                 self.reversal.sign, radius)
 
     def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],
@@ -426,6 +427,7 @@ class AvoidancePlanner:
         self._advance_goal(x)
         self.map.recentre(x)
         boxes = self.map.boxes()
+        self._seen_tops = self.map.seen_tops()  # read here, under the lock: guidance takes it without
         avoidance_switches_on = bool(boxes) and not self._boxes
         if (self._leg_start is None or self.mission.flow_anchor == "current" or not boxes
                 or avoidance_switches_on):
