@@ -20,6 +20,8 @@ import numpy as np
 
 from bridge.scan import Scan
 from planner.mission import AvoidancePlanner
+from planner.obstacles import Box
+from planner.panel_cache import PanelMatrixCache
 from planner.safety import BoxArrays, Snapshot
 
 __all__ = ["warm_up"]
@@ -30,6 +32,8 @@ _WALL_TOP_M = 300.0
 _ALTITUDE_M = 150.0
 _FAN = {"max_range_m": 300.0, "azimuth_min_rad": math.radians(-30.0), "elevation_min_rad": math.radians(-45.0),
         "elevation_max_rad": math.radians(30.0), "resolution_rad": math.radians(2.0)}
+_MANY_BOXES = 16  # at least 64 panel rows at once (`planner._kernels_numba._PARALLEL_MIN_POINTS`): the P matrix's
+# parallel kernel, which a box set built from scratch calls (paper-2 after its climb out) and the wall never does
 
 
 def _wall_scan(t: float, origin: np.ndarray, first: int | None = None) -> Scan:
@@ -55,7 +59,8 @@ def warm_up(template: AvoidancePlanner) -> float:
     nothing in range (the empty field), then steps 180 m to 147 m before the
     wall (the map scrolled, its cluster cut, the field solved and re-solved,
     the monitor's check), then the monitor's clearance of the aircraft alone
-    (an escape's start reads it). Returns the seconds it took."""
+    (an escape's start reads it), and a panel matrix of many boxes at once
+    (its rows in parallel). Returns the seconds it took."""
     t0 = time.monotonic()
     planner = AvoidancePlanner([(0.0, 2000.0, _ALTITUDE_M)], template.field_params, template.map.params,
                                template.mission, template.airspeed_mps, template.vrate_limit_mps)
@@ -67,4 +72,6 @@ def warm_up(template: AvoidancePlanner) -> float:
         planner.on_scan(_wall_scan(t, position, first))
         planner.guidance(t, position, velocity, refresh=True, aircraft=Snapshot(position, 0.0, 0.0, v, 0.0, velocity))
     BoxArrays(planner.known_boxes).clearance(np.array([[0.0, 0.0, _ALTITUDE_M]]))
+    many = [Box((400.0 * k, 3000.0), (40.0, 40.0), 100.0) for k in range(_MANY_BOXES)]
+    PanelMatrixCache().system(many, template.field_params.wingspan, template.field_params.subdivide)
     return time.monotonic() - t0
