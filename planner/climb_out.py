@@ -150,14 +150,7 @@ class ClimbOut:
         after ``max_s`` of circling)."""
         to_goal = math.atan2(float(goal[0] - position[0]), float(goal[1] - position[1]))
         if self.crossing is not None:
-            start, until = self.crossing
-            if math.hypot(float(position[0] - start[0]), float(position[1] - start[1])) < until:
-                return to_goal % (2.0 * math.pi), max(field[1], 0.0)
-            if abs(math.remainder(field[0] - to_goal, 2.0 * math.pi)) > 0.5 * math.pi:
-                # past the wall, the flow still turns back over it (its lee panels draw it in): on to the goal
-                return to_goal % (2.0 * math.pi), field[1]
-            self.crossing = None
-            return None
+            return self._cross(position, to_goal, boxes, goal, field)
         if not self.active:
             return None
         tallest, farthest = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
@@ -172,3 +165,19 @@ class ClimbOut:
         if self.sign * math.remainder(heading - heading_rad, 2.0 * math.pi) < -FACING_RAD:
             heading = (heading_rad + self.sign * 0.5 * math.pi) % (2.0 * math.pi)  # keep turning the circle's way
         return heading, vrate_limit_mps
+
+    def _cross(self, position: FloatArray, to_goal: float, boxes: Sequence[Box], goal: FloatArray,
+               field: tuple[float, float]) -> tuple[float, float] | None:
+        """The straight part after the circle (see `step`); at most ``reach_m`` past the boxes."""
+        assert self.crossing is not None
+        start, until = self.crossing
+        flown = math.hypot(float(position[0] - start[0]), float(position[1] - start[1]))
+        tallest, _ = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
+        if tallest + self.margin_m <= position[2] and flown < until:
+            return to_goal % (2.0 * math.pi), max(field[1], 0.0)
+        if (tallest + self.margin_m <= position[2] and flown < until + self.reach_m
+                and abs(math.remainder(field[0] - to_goal, 2.0 * math.pi)) > 0.5 * math.pi):
+            # past the wall, the flow still turns back over it (its lee panels draw it in): on to the goal
+            return to_goal % (2.0 * math.pi), field[1]
+        self.crossing = None
+        return None

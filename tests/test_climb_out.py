@@ -116,3 +116,28 @@ def test_the_circle_is_left_after_its_longest_time_even_below_the_wall():
     assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
     assert c.step(349.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0)) is not None
     assert c.step(351.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0)) is None and not c.active
+
+
+def _crossing(c: ClimbOut, goal: np.ndarray) -> None:
+    here = np.array([0.0, -1050.0, 340.0])
+    assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
+    c.step(61.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0))
+    assert c.crossing is not None
+
+
+def test_the_straight_part_hands_back_to_the_field_where_a_box_taller_than_the_aircraft_is_in_the_way():
+    goal = np.array([0.0, -2000.0, 150.0])
+    c = _climb_out()
+    _crossing(c, goal)
+    tower = Box((0.0, -1600.0), (80.0, 80.0), 600.0)  # found beyond the wall, taller than the aircraft
+    assert c.step(65.0, np.array([0.0, -1200.0, 340.0]), SOUTH, goal, [WALL, tower], 3.3, (0.0, 0.0)) is None
+    assert c.crossing is None
+
+
+def test_the_straight_part_ends_at_most_its_reach_past_the_wall_whatever_the_field_says():
+    goal = np.array([0.0, -3000.0, 150.0])
+    c = _climb_out()
+    _crossing(c, goal)
+    back = (0.0, -1.0)  # the field pointing north all along
+    assert c.step(70.0, np.array([0.0, -1500.0, 340.0]), SOUTH, goal, [WALL], 3.3, back) is not None
+    assert c.step(80.0, np.array([0.0, -1950.0, 340.0]), SOUTH, goal, [WALL], 3.3, back) is None
