@@ -10,10 +10,11 @@ the cross wall from starts 30 m and 6° apart, and ArduPlane SITL (which
 turns at 0.72 of its bank's rate) took yet another. So the way out is made a
 decision: at the leg's first reversal, if the wall ahead shows a top the
 range finder has seen, and that top is within ``ceiling_m``, the aircraft
-circles climbing at the vertical-rate limit, on the reversal's side, round
-the centre whose circle keeps farthest from the known boxes, until it is
-above every box between it and the goal and faces the goal; then the field
-flies again, from above the wall.
+circles climbing at the vertical-rate limit, on the reversal's side, on a
+circle sized for a slow-turning airframe and laid over ground the range
+finder has swept, clear of the known boxes (`loiter_centre`), until it is
+above every box between it and the goal and faces the goal; then it flies
+straight over the wall, and the field flies again beyond it.
 
 A wall whose top has not been seen (paper-3's 1,000 m walls, taller than
 the range finder's view) is not climbed: the field goes round or back, as
@@ -23,7 +24,7 @@ before. The safety monitor still checks every command of the circle.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import shapely
@@ -37,8 +38,12 @@ FACING_RAD = math.radians(30.0)
 """the circle is left within this of the bearing to the goal: the field then starts from above the wall,
 facing the way over it"""
 MAX_CORRECTION_RAD = math.radians(60.0)  # the circle's tracking law turns at most this far off its tangent
-CENTRES_AHEAD = (0.0, -0.5, -1.0, -1.5)  # candidate centres: along the heading, in radii
-CENTRES_SIDE = (-1.0, -0.5, 0.0, 0.5, 1.0)  # and across it (right positive)
+TRACKING_GAIN = 6.0
+"""the tangent is turned by atan(gain · radial error / radius): at 2, ArduPlane SITL's heading loop settled 43 m
+outside a 147 m circle, and paper-2's east wall was then near enough for the monitor's escape to climb over it"""
+CENTRES_AHEAD = (0.0, -0.25, -0.5, -0.75, -1.0, -1.5)  # candidate centres: along the heading, in radii
+CENTRES_SIDE = (-1.0, -0.5, -0.25, 0.0, 0.25, 0.5, 1.0)  # and across it (right positive)
+CIRCLE_POINTS = 36  # where a candidate circle is checked against the swept ground
 
 
 def _footprint(box: Box) -> shapely.Polygon:
@@ -53,32 +58,41 @@ def loiter_heading(position: FloatArray, centre: FloatArray, radius_m: float, si
     d = np.asarray(position[:2], dtype=float) - np.asarray(centre[:2], dtype=float)
     distance = math.hypot(float(d[0]), float(d[1]))
     radial = math.atan2(float(d[0]), float(d[1]))  # the bearing from the centre to the aircraft
-    correction = max(-MAX_CORRECTION_RAD, min(MAX_CORRECTION_RAD, math.atan(2.0 * (distance - radius_m) / radius_m)))
+    error = TRACKING_GAIN * (distance - radius_m) / radius_m
+    correction = max(-MAX_CORRECTION_RAD, min(MAX_CORRECTION_RAD, math.atan(error)))
     return (radial + sign * (0.5 * math.pi + correction)) % (2.0 * math.pi)
 
 
 def loiter_centre(boxes: Sequence[Box], position: FloatArray, heading_rad: float, radius_m: float,
-                  clear_m: float) -> FloatArray:
+                  clear_m: float, swept: Callable[[FloatArray], NDArray[np.bool_]] | None = None) -> FloatArray:
     """The centre, of a few beside and behind the aircraft (`CENTRES_AHEAD`,
-    `CENTRES_SIDE`, in radii), nearest the aircraft whose circle keeps
-    ``clear_m`` from the boxes' footprints (near the wall, whose top the range
-    finder then sees as the aircraft climbs); if none does, the one that keeps
-    farthest."""
+    `CENTRES_SIDE`, in radii), whose circle keeps ``clear_m`` from the boxes'
+    footprints and lies most over ground the range finder has ``swept`` (in
+    tenths of the circle): what it has not looked at may hold a wall, and at
+    a wall first met the map knows only that one (paper-2's side walls were
+    not mapped yet, and a circle beside the track reached over the west
+    one). Of those alike, the nearest the aircraft, so near the wall, whose
+    top the fan then sees as the aircraft climbs. If none keeps clear, the
+    one that keeps farthest."""
     fwd = np.array([math.sin(heading_rad), math.cos(heading_rad)])
     right = np.array([fwd[1], -fwd[0]])
     here = np.asarray(position[:2], dtype=float)
     shapes = [_footprint(b) for b in boxes]
-    best: tuple[float, float, FloatArray] | None = None
+    around = np.linspace(0.0, 2.0 * math.pi, CIRCLE_POINTS, endpoint=False)
+    ring = radius_m * np.column_stack((np.sin(around), np.cos(around)))
+    best: tuple[float, float, float, FloatArray] | None = None
     for a in CENTRES_AHEAD:
         for s in CENTRES_SIDE:
             centre = here + radius_m * (a * fwd + s * right)
             point = shapely.Point(centre)
             clearance = min((p.distance(point) for p in shapes), default=math.inf) - radius_m
-            score = (1.0, -math.hypot(a, s)) if clearance >= clear_m else (0.0, clearance)
-            if best is None or score > best[:2]:
+            looked = float(np.mean(swept(centre + ring))) if swept is not None else 1.0
+            score = ((1.0, round(10.0 * looked), -math.hypot(a, s)) if clearance >= clear_m
+                     else (0.0, 0.0, clearance))
+            if best is None or score > best[:3]:
                 best = (*score, centre)
     assert best is not None
-    return best[2]
+    return best[3]
 
 
 def in_the_way(boxes: Sequence[Box], position: FloatArray, goal: FloatArray, half_width_m: float,
@@ -128,9 +142,11 @@ class ClimbOut:
         self.crossing = None
 
     def consider(self, t: float, wall: Sequence[Box], boxes: Sequence[Box], seen_tops: Mapping[Box, float],
-                 position: FloatArray, heading_rad: float, sign: int, radius_m: float) -> bool:
+                 position: FloatArray, heading_rad: float, sign: int, radius_m: float,
+                 swept: Callable[[FloatArray], NDArray[np.bool_]] | None = None) -> bool:
         """At a leg's first reversal (turning to ``sign``): start the circle if the
-        ``wall`` ahead shows a seen top within reach of the ceiling. True if started."""
+        ``wall`` ahead shows a seen top within reach of the ceiling (placed by
+        `loiter_centre`, ``swept`` the map's). True if started."""
         if self.used or not sign or self.ceiling_m <= 0.0:
             return False
         self.used = True
@@ -138,7 +154,7 @@ class ClimbOut:
         if seen <= 0.0 or seen + self.margin_m > self.ceiling_m:
             return False
         self.active, self.sign, self.t0, self.radius_m = True, sign, t, radius_m
-        self.centre = loiter_centre(boxes, position, heading_rad, radius_m, self.margin_m)
+        self.centre = loiter_centre(boxes, position, heading_rad, radius_m, 2.0 * self.margin_m, swept)
         return True
 
     def step(self, t: float, position: FloatArray, heading_rad: float, goal: FloatArray, boxes: Sequence[Box],

@@ -153,6 +153,10 @@ class MissionParams(Params, frozen=True):
     turned back "always ascending"); 0 = off"""
     climb_out_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 30.0  # over the tops in the way, to leave it
     climb_out_radius: Annotated[float, msgspec.Meta(ge=1.0, le=3.0)] = 1.2  # the circle, in turn radii
+    climb_out_turn_factor: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.7
+    """the circle's turn radius is the one at this fraction of the bank's turn rate, or at the slower one the
+    safety monitor has measured: at a leg's first reversal it has rarely seen the airframe turn, and ArduPlane
+    SITL (0.72) flew a circle sized for the model's own turn 3 m into paper-2's west wall"""
     climb_out_max_s: Annotated[float, msgspec.Meta(gt=0.0)] = 300.0  # the longest the circle is flown
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
@@ -310,10 +314,11 @@ class AvoidancePlanner:
         wall, _, _ = wall_ahead(boxes, x, aircraft.heading_rad, self.field_params.wingspan,
                                 self.mission.reversal_reach_m)
         model = self.safety.model
-        turn = G * self.safety.predictor.turn_factor * math.tan(math.radians(model.max_bank_deg))
+        factor = min(self.safety.predictor.turn_factor, self.mission.climb_out_turn_factor)
+        turn = G * factor * math.tan(math.radians(model.max_bank_deg))
         radius = self.mission.climb_out_radius * max(aircraft.airspeed_mps, self.airspeed_mps) ** 2 / turn
         self.climb_out.consider(t, [boxes[k] for k in wall], boxes, self._seen_tops, x, aircraft.heading_rad,
-                                self.reversal.sign, radius)
+                                self.reversal.sign, radius, self.map.swept_at)
 
     def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],
                    aircraft: Snapshot | None, nominal_valid: bool) -> Guidance:
