@@ -47,6 +47,27 @@ def test_the_circle_is_flown_beside_the_aircraft_where_it_clears_the_walls():
     assert min(abs(centre[0] - (-110.0)) - 20.0, abs(centre[1] - (-1250.0))) - 100.0 >= 30.0
 
 
+def test_the_circle_is_laid_over_ground_the_range_finder_has_swept_not_beside_it():
+    """At a wall first met the map knows that wall only: the fan has swept the
+    ground it looked at (here a band east of the aircraft's track), and what
+    lies beyond is unknown (paper-2's side walls were not mapped yet). The
+    circle goes where it lies all over swept ground, where the nearest clear
+    centre alone reaches a quarter of its way over unknown ground."""
+    here = np.array([2.0, -1071.0])
+
+    def swept(points):
+        return (points[..., 0] > -40.0) & (points[..., 0] < 300.0) & (points[..., 1] > -1200.0) \
+            & (points[..., 1] < -700.0)
+
+    around = np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False)
+    ring = 147.0 * np.column_stack((np.sin(around), np.cos(around)))
+    centre = loiter_centre([WALL], here, SOUTH, 147.0, 64.0, swept)
+    assert swept(centre + ring).all()
+    assert centre[0] > here[0] + 100.0  # east, over the band
+    nearest = loiter_centre([WALL], here, SOUTH, 147.0, 64.0)
+    assert swept(nearest + ring).mean() < 0.8
+
+
 def test_what_is_in_the_way_is_what_the_straight_way_to_the_goal_crosses():
     """The cross wall on the way is in it (its height, its far side 310 m on); a box
     200 m beside the way is not, nor one beyond the reach."""
