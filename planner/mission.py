@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner.climb_out import ClimbOut
+from planner.dead_end import DeadEndClimb
 from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
 from planner.guidance import approach_reference, glide_excess_m, glide_limited_vrate, reference, start_line_distance
@@ -147,17 +147,17 @@ class MissionParams(Params, frozen=True):
     reversal_tie: Literal["left", "right"] = "left"
     """the side a tie turns to: a convention (nothing the aircraft knows tells the sides apart), so that every
     aircraft near the line turns alike; measured on paper-3 (README, "The turn through a reversal")"""
-    climb_out_ceiling_m: Annotated[float, msgspec.Meta(ge=0.0)] = 450.0
-    """at a leg's first reversal before a wall whose seen top (plus ``climb_out_margin_m``) is at most this,
-    circle climbing until above the boxes in the way and facing the goal (`planner.climb_out`: the paper's set 2,
+    dead_end_ceiling_m: Annotated[float, msgspec.Meta(ge=0.0)] = 450.0
+    """at a leg's first reversal before a wall whose seen top (plus ``dead_end_margin_m``) is at most this,
+    circle climbing until above the boxes in the way and facing the goal (`planner.dead_end`: the paper's set 2,
     turned back "always ascending"); 0 = off"""
-    climb_out_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 30.0  # over the tops in the way, to leave it
-    climb_out_radius: Annotated[float, msgspec.Meta(ge=1.0, le=3.0)] = 1.2  # the circle, in turn radii
-    climb_out_turn_factor: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.7
+    dead_end_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 30.0  # over the tops in the way, to leave it
+    dead_end_radius: Annotated[float, msgspec.Meta(ge=1.0, le=3.0)] = 1.2  # the circle, in turn radii
+    dead_end_turn_factor: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.7
     """the circle's turn radius is the one at this fraction of the bank's turn rate, or at the slower one the
     safety monitor has measured: at a leg's first reversal it has rarely seen the airframe turn, and ArduPlane
     SITL (0.72) flew a circle sized for the model's own turn 3 m into paper-2's west wall"""
-    climb_out_max_s: Annotated[float, msgspec.Meta(gt=0.0)] = 300.0  # the longest the circle is flown
+    dead_end_max_s: Annotated[float, msgspec.Meta(gt=0.0)] = 300.0  # the longest the circle is flown
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
@@ -229,9 +229,9 @@ class AvoidancePlanner:
         self.reversal = ReversalTurn(math.radians(self.mission.reversal_deg), self.mission.reversal_tie_m,
                                      -1 if self.mission.reversal_tie == "left" else 1, self.field_params.wingspan,
                                      self.mission.reversal_reach_m)
-        self.climb_out = ClimbOut(self.mission.climb_out_ceiling_m,
-                                  self.mission.climb_out_margin_m + self.field_params.wingspan,
-                                  self.mission.climb_out_max_s, self.mission.reversal_reach_m)
+        self.dead_end = DeadEndClimb(self.mission.dead_end_ceiling_m,
+                                     self.mission.dead_end_margin_m + self.field_params.wingspan,
+                                     self.mission.dead_end_max_s, self.mission.reversal_reach_m)
         self._approach = None if start is None else (np.asarray(start[0], dtype=float), float(start[1]))
         self.field_valid = True
         self.field_adaptations = 0
@@ -251,7 +251,7 @@ class AvoidancePlanner:
         self._leg_start = None
         self._pass_closest_m = None
         self.reversal.rearm()
-        self.climb_out.rearm()
+        self.dead_end.rearm()
 
     @property
     def goal(self) -> FloatArray:
@@ -301,23 +301,23 @@ class AvoidancePlanner:
             first_reversal = not self.reversal.used
             heading = self.reversal.heading(heading, aircraft.heading_rad, boxes, x)
             if first_reversal and self.reversal.used:
-                self._consider_climb_out(t, boxes, x, aircraft)
-            circling = self.climb_out.step(t, x, aircraft.heading_rad, self.goal, boxes, self.vrate_limit_mps,
+                self._consider_dead_end(t, boxes, x, aircraft)
+            circling = self.dead_end.step(t, x, aircraft.heading_rad, self.goal, boxes, self.vrate_limit_mps,
                                            (heading, vrate))
             if circling is not None:
                 heading, vrate = circling
         return self._monitored(t, heading, vrate, u, boxes, aircraft, self.field_valid or not boxes)
 
-    def _consider_climb_out(self, t: float, boxes: list[Box], x: FloatArray, aircraft: Snapshot) -> None:
+    def _consider_dead_end(self, t: float, boxes: list[Box], x: FloatArray, aircraft: Snapshot) -> None:
         """The leg's first reversal latched just now: climb out of the pocket if the
-        wall ahead can be climbed (`planner.climb_out`)."""
+        wall ahead can be climbed (`planner.dead_end`)."""
         wall, _, _ = wall_ahead(boxes, x, aircraft.heading_rad, self.field_params.wingspan,
                                 self.mission.reversal_reach_m)
         model = self.safety.model
-        factor = min(self.safety.predictor.turn_factor, self.mission.climb_out_turn_factor)
+        factor = min(self.safety.predictor.turn_factor, self.mission.dead_end_turn_factor)
         turn = G * factor * math.tan(math.radians(model.max_bank_deg))
-        radius = self.mission.climb_out_radius * max(aircraft.airspeed_mps, self.airspeed_mps) ** 2 / turn
-        self.climb_out.consider(t, [boxes[k] for k in wall], boxes, self._seen_tops, x, aircraft.heading_rad,
+        radius = self.mission.dead_end_radius * max(aircraft.airspeed_mps, self.airspeed_mps) ** 2 / turn
+        self.dead_end.consider(t, [boxes[k] for k in wall], boxes, self._seen_tops, x, aircraft.heading_rad,
                                 self.reversal.sign, radius, self.map.swept_at)
 
     def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],
@@ -477,7 +477,7 @@ class AvoidancePlanner:
         self.goal_index += 1
         self._leg_start = x.copy()
         self.reversal.rearm()
-        self.climb_out.rearm()
+        self.dead_end.rearm()
         if self.goal_index >= len(self.goals):
             self.complete = True
             self.goal_index = len(self.goals) - 1

@@ -178,8 +178,8 @@ def test_set_two_s_dead_end_is_left_over_the_cross_wall_from_starts_that_used_to
     """Issue 14: in set 2's pocket the field climbs in turns and leaves over whichever
     wall it faces when high enough, so starts 30 m and 6° apart, and an airframe
     turning at 0.70 of its bank's rate (ArduPlane SITL's), left it over box 0, box
-    1, round or over box 2 (measured with ``mission.climb_out_ceiling_m: 0``, in
-    this order). The climb out (`planner.climb_out`) circles climbing until above the
+    1, round or over box 2 (measured with ``mission.dead_end_ceiling_m: 0``, in
+    this order). The climb out (`planner.dead_end`) circles climbing until above the
     wall facing the goal and crosses it there: box 2, the cross wall, from each,
     as the paper's aircraft (Figs. 15-16)."""
     import msgspec

@@ -1,4 +1,4 @@
-"""The climb out of a dead end (`planner.climb_out`): the circle's tracking law,
+"""The climb out of a dead end (`planner.dead_end`): the circle's tracking law,
 where it is flown, what is in the way, and when it starts and ends."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner import Box
-from planner.climb_out import FACING_RAD, ClimbOut, in_the_way, loiter_centre, loiter_heading
+from planner.dead_end import FACING_RAD, DeadEndClimb, in_the_way, loiter_centre, loiter_heading
 
 SOUTH = math.pi
 WALL = Box((0.0, -1280.0), (600.0, 60.0), 300.0)  # paper-2's cross wall, met heading south
@@ -80,25 +80,25 @@ def test_what_is_in_the_way_is_what_the_straight_way_to_the_goal_crosses():
     assert in_the_way([beside], here, goal, 30.0, 500.0) == (0.0, 0.0)
 
 
-def _climb_out() -> ClimbOut:
-    return ClimbOut(ceiling_m=450.0, margin_m=32.0, max_s=300.0, reach_m=500.0)
+def _dead_end_climb() -> DeadEndClimb:
+    return DeadEndClimb(ceiling_m=450.0, margin_m=32.0, max_s=300.0, reach_m=500.0)
 
 
 def test_a_wall_whose_top_was_seen_is_climbed_and_one_whose_top_was_not_is_not():
     here = np.array([0.0, -1050.0, 175.0])
-    seen = _climb_out()
+    seen = _dead_end_climb()
     assert seen.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
     assert seen.active and seen.sign == 1
-    unseen = _climb_out()  # paper-3: a 1,000 m wall taller than the fan sees
+    unseen = _dead_end_climb()  # paper-3: a 1,000 m wall taller than the fan sees
     assert not unseen.consider(50.0, [WALL], [WALL], {}, here, SOUTH, 1, 100.0)
     assert not unseen.active and unseen.used
-    too_tall = _climb_out()  # a top seen, but above the ceiling
+    too_tall = _dead_end_climb()  # a top seen, but above the ceiling
     assert not too_tall.consider(50.0, [WALL], [WALL], {WALL: 430.0}, here, SOUTH, 1, 100.0)
 
 
 def test_only_a_leg_s_first_reversal_starts_a_climb_and_a_new_leg_rearms_it():
     here = np.array([0.0, -1050.0, 175.0])
-    c = _climb_out()
+    c = _dead_end_climb()
     assert not c.consider(50.0, [WALL], [WALL], {}, here, SOUTH, 1, 100.0)  # its top not seen yet: not climbed
     assert c.used and not c.consider(51.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)  # later: no
     c.rearm()
@@ -107,7 +107,7 @@ def test_only_a_leg_s_first_reversal_starts_a_climb_and_a_new_leg_rearms_it():
 
 def test_the_circle_climbs_at_the_limit_until_above_the_wall_facing_the_goal_then_crosses_it():
     goal = np.array([0.0, -2000.0, 150.0])
-    c = _climb_out()
+    c = _dead_end_climb()
     here = np.array([0.0, -1050.0, 175.0])
     assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
     field = (0.0, -1.0)  # the field turning back north and descending: overridden while circling
@@ -132,14 +132,14 @@ def test_the_circle_climbs_at_the_limit_until_above_the_wall_facing_the_goal_the
 
 def test_the_circle_is_left_after_its_longest_time_even_below_the_wall():
     goal = np.array([0.0, -2000.0, 150.0])
-    c = _climb_out()
+    c = _dead_end_climb()
     here = np.array([0.0, -1050.0, 175.0])
     assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
     assert c.step(349.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0)) is not None
     assert c.step(351.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0)) is None and not c.active
 
 
-def _crossing(c: ClimbOut, goal: np.ndarray) -> None:
+def _crossing(c: DeadEndClimb, goal: np.ndarray) -> None:
     here = np.array([0.0, -1050.0, 340.0])
     assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
     c.step(61.0, here, SOUTH, goal, [WALL], 3.3, (0.0, 0.0))
@@ -148,7 +148,7 @@ def _crossing(c: ClimbOut, goal: np.ndarray) -> None:
 
 def test_the_straight_part_hands_back_to_the_field_where_a_box_taller_than_the_aircraft_is_in_the_way():
     goal = np.array([0.0, -2000.0, 150.0])
-    c = _climb_out()
+    c = _dead_end_climb()
     _crossing(c, goal)
     tower = Box((0.0, -1600.0), (80.0, 80.0), 600.0)  # found beyond the wall, taller than the aircraft
     assert c.step(65.0, np.array([0.0, -1200.0, 340.0]), SOUTH, goal, [WALL, tower], 3.3, (0.0, 0.0)) is None
@@ -157,7 +157,7 @@ def test_the_straight_part_hands_back_to_the_field_where_a_box_taller_than_the_a
 
 def test_the_straight_part_ends_at_most_its_reach_past_the_wall_whatever_the_field_says():
     goal = np.array([0.0, -3000.0, 150.0])
-    c = _climb_out()
+    c = _dead_end_climb()
     _crossing(c, goal)
     back = (0.0, -1.0)  # the field pointing north all along
     assert c.step(70.0, np.array([0.0, -1500.0, 340.0]), SOUTH, goal, [WALL], 3.3, back) is not None

@@ -115,7 +115,7 @@ def in_the_way(boxes: Sequence[Box], position: FloatArray, goal: FloatArray, hal
     return tallest, farthest
 
 
-class ClimbOut:
+class DeadEndClimb:
     """The climbing circle out of a dead end (see the module docstring)."""
 
     def __init__(self, ceiling_m: float, margin_m: float, max_s: float, reach_m: float) -> None:
