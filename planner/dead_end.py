@@ -164,11 +164,11 @@ class DeadEndClimb:
         on at the field's vertical rate until the ``field``'s (heading, vertical
         rate) points within a quarter turn of the goal; None once done (or
         after ``max_s`` of circling)."""
+        if self.crossing is None and not self.active:
+            return None  # nearly every step: no work on the guidance path
         to_goal = math.atan2(float(goal[0] - position[0]), float(goal[1] - position[1]))
         if self.crossing is not None:
             return self._cross(position, to_goal, boxes, goal, field)
-        if not self.active:
-            return None
         tallest, farthest = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
         facing = abs(math.remainder(heading_rad - to_goal, 2.0 * math.pi)) <= FACING_RAD
         if (position[2] >= tallest + self.margin_m and facing) or t - self.t0 > self.max_s:
