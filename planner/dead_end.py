@@ -9,7 +9,8 @@ high enough: paper-2's pocket was left over the west wall, the east wall or
 the cross wall from starts 30 m and 6° apart, and ArduPlane SITL (which
 turns at 0.72 of its bank's rate) took yet another. So the way out is made a
 decision: at the leg's first reversal, if the wall ahead shows a top the
-range finder has seen, and that top is within ``ceiling_m``, the aircraft
+range finder has seen on each of its pieces, and that top is within
+``ceiling_m``, the aircraft
 circles climbing at the vertical-rate limit, on the reversal's side, on a
 circle sized for a slow-turning airframe and laid over ground the range
 finder has swept, clear of the known boxes (`loiter_centre`), until it is
@@ -96,23 +97,27 @@ def loiter_centre(boxes: Sequence[Box], position: FloatArray, heading_rad: float
 
 
 def in_the_way(boxes: Sequence[Box], position: FloatArray, goal: FloatArray, half_width_m: float,
-               reach_m: float) -> tuple[float, float]:
-    """(tallest, farthest): of ``boxes`` whose footprint comes within ``half_width_m``
-    of the straight way from ``position`` towards ``goal`` (its first ``reach_m``),
-    the tallest height and how far along the way the last of them ends; (0, 0) if none."""
+               reach_m: float, seen_tops: Mapping[Box, float] | None = None) -> tuple[float, float, float]:
+    """(tallest, farthest, highest seen): of ``boxes`` whose footprint comes within
+    ``half_width_m`` of the straight way from ``position`` towards ``goal`` (its
+    first ``reach_m``), the tallest height, how far along the way the last of
+    them ends, and the tallest by its seen top where ``seen_tops`` has one (a
+    piece held at the top of the fan's view whose top was seen elsewhere on
+    it); (0, 0, 0) if none."""
     here = np.asarray(position[:2], dtype=float)
     way = np.asarray(goal[:2], dtype=float) - here
     length = math.hypot(float(way[0]), float(way[1]))
     if length <= 0.0:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0
     along = way / length
     line = shapely.LineString([here, here + along * min(length, reach_m)])
-    tallest = farthest = 0.0
+    tallest = farthest = seen = 0.0
     for b in boxes:
         if _footprint(b).distance(line) <= half_width_m:
             tallest = max(tallest, b.height)
+            seen = max(seen, (seen_tops or {}).get(b, b.height))
             farthest = max(farthest, float(((b.vertices()[:4, :2] - here) @ along).max()))
-    return tallest, farthest
+    return tallest, farthest, seen
 
 
 class DeadEndClimb:
@@ -144,32 +149,43 @@ class DeadEndClimb:
     def consider(self, t: float, wall: Sequence[Box], boxes: Sequence[Box], seen_tops: Mapping[Box, float],
                  position: FloatArray, heading_rad: float, sign: int, radius_m: float,
                  swept: Callable[[FloatArray], NDArray[np.bool_]] | None = None) -> bool:
-        """At a leg's first reversal (turning to ``sign``): start the circle if the
-        ``wall`` ahead shows a seen top within reach of the ceiling (placed by
-        `loiter_centre`, ``swept`` the map's). True if started."""
+        """At a leg's first reversal (turning to ``sign``): start the circle if every
+        piece of the ``wall`` ahead shows a seen top, the highest within reach of
+        the ceiling (placed by `loiter_centre`, ``swept`` the map's). True if
+        started. (Measured: with any piece's seen top enough, `panelnav eval`
+        seed 24 climbed a wall one low box of which was seen, round and round
+        to 874 m after pieces held at 500-770 m, and timed out.)"""
         if self.used or not sign or self.ceiling_m <= 0.0:
             return False
         self.used = True
-        seen = max((seen_tops.get(b, 0.0) for b in wall), default=0.0)
-        if seen <= 0.0 or seen + self.margin_m > self.ceiling_m:
-            return False
+        seen = [seen_tops.get(b, 0.0) for b in wall]
+        if not seen or min(seen) <= 0.0 or max(seen) + self.margin_m > self.ceiling_m:
+            return False  # a piece of it whose top no beam has passed over may be any height
+        if max(seen) + self.margin_m <= position[2]:
+            return False  # a wall the aircraft is above already is not what turned it back
         self.active, self.sign, self.t0, self.radius_m = True, sign, t, radius_m
         self.centre = loiter_centre(boxes, position, heading_rad, radius_m, 2.0 * self.margin_m, swept)
         return True
 
     def step(self, t: float, position: FloatArray, heading_rad: float, goal: FloatArray, boxes: Sequence[Box],
-             vrate_limit_mps: float, field: tuple[float, float]) -> tuple[float, float] | None:
+             vrate_limit_mps: float, field: tuple[float, float],
+             seen_tops: Mapping[Box, float] | None = None) -> tuple[float, float] | None:
         """(heading, vertical rate) to command while circling, and then straight at
         the goal (not descending) until past the boxes that were in the way, and
         on at the field's vertical rate until the ``field``'s (heading, vertical
         rate) points within a quarter turn of the goal; None once done (or
-        after ``max_s`` of circling)."""
+        after ``max_s`` of circling, or at once where a box in the way stands
+        above the ceiling by its seen top, or by its height where none was
+        seen)."""
         if self.crossing is None and not self.active:
             return None  # nearly every step: no work on the guidance path
         to_goal = math.atan2(float(goal[0] - position[0]), float(goal[1] - position[1]))
         if self.crossing is not None:
             return self._cross(position, to_goal, boxes, goal, field)
-        tallest, farthest = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
+        tallest, farthest, seen = in_the_way(boxes, position, goal, self.margin_m, self.reach_m, seen_tops)
+        if seen + self.margin_m > self.ceiling_m:  # something in the way is taller than worth climbing
+            self.active = False
+            return None
         facing = abs(math.remainder(heading_rad - to_goal, 2.0 * math.pi)) <= FACING_RAD
         if (position[2] >= tallest + self.margin_m and facing) or t - self.t0 > self.max_s:
             self.active = False
@@ -188,7 +204,7 @@ class DeadEndClimb:
         assert self.crossing is not None
         start, until = self.crossing
         flown = math.hypot(float(position[0] - start[0]), float(position[1] - start[1]))
-        tallest, _ = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
+        tallest, _, _ = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
         if tallest + self.margin_m <= position[2] and flown < until:
             return to_goal % (2.0 * math.pi), max(field[1], 0.0)
         if (tallest + self.margin_m <= position[2] and flown < until + self.reach_m

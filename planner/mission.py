@@ -157,7 +157,9 @@ class MissionParams(Params, frozen=True):
     """the circle's turn radius is the one at this fraction of the bank's turn rate, or at the slower one the
     safety monitor has measured: at a leg's first reversal it has rarely seen the airframe turn, and ArduPlane
     SITL (0.72) flew a circle sized for the model's own turn 3 m into paper-2's west wall"""
-    dead_end_max_s: Annotated[float, msgspec.Meta(gt=0.0)] = 300.0  # the longest the circle is flown
+    dead_end_max_s: Annotated[float, msgspec.Meta(gt=0.0)] = 150.0
+    """the longest the circle is flown (paper-2 circles 50-110 s; 300 s, tried first, let `panelnav eval` seeds
+    circle through their time limit)"""
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
@@ -303,7 +305,7 @@ class AvoidancePlanner:
             if first_reversal and self.reversal.used:
                 self._consider_dead_end(t, boxes, x, aircraft)
             circling = self.dead_end.step(t, x, aircraft.heading_rad, self.goal, boxes, self.vrate_limit_mps,
-                                           (heading, vrate))
+                                          (heading, vrate), self._seen_tops)
             if circling is not None:
                 heading, vrate = circling
         return self._monitored(t, heading, vrate, u, boxes, aircraft, self.field_valid or not boxes)

@@ -74,10 +74,10 @@ def test_what_is_in_the_way_is_what_the_straight_way_to_the_goal_crosses():
     here, goal = np.array([0.0, -1000.0, 300.0]), np.array([0.0, -2000.0, 150.0])
     beside = Box((250.0, -1500.0), (100.0, 100.0), 600.0)
     far = Box((0.0, -1800.0), (100.0, 100.0), 700.0)
-    tallest, farthest = in_the_way([WALL, beside, far], here, goal, 30.0, 500.0)
+    tallest, farthest, _ = in_the_way([WALL, beside, far], here, goal, 30.0, 500.0)
     assert tallest == 300.0
     assert farthest == pytest.approx(310.0)
-    assert in_the_way([beside], here, goal, 30.0, 500.0) == (0.0, 0.0)
+    assert in_the_way([beside], here, goal, 30.0, 500.0) == (0.0, 0.0, 0.0)
 
 
 def _dead_end_climb() -> DeadEndClimb:
