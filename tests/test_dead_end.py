@@ -96,6 +96,35 @@ def test_a_wall_whose_top_was_seen_is_climbed_and_one_whose_top_was_not_is_not()
     assert not too_tall.consider(50.0, [WALL], [WALL], {WALL: 430.0}, here, SOUTH, 1, 100.0)
 
 
+def test_a_wall_with_a_piece_of_unseen_top_or_below_the_aircraft_is_not_climbed():
+    """Every piece of the wall must show a seen top: `panelnav eval` seed 24's
+    wall ahead was one low box seen and three pieces held at the fan's top
+    (500 m and more), and the circle climbed after them to 874 m. And a wall
+    the aircraft is already above did not turn it back (seed 63: a 150 m box
+    met at 219 m, with taller ones beyond)."""
+    here = np.array([0.0, -1050.0, 175.0])
+    piece = Box((400.0, -1280.0), (200.0, 60.0), 500.0)
+    assert not _dead_end_climb().consider(50.0, [WALL, piece], [WALL, piece], {WALL: 312.0}, here, SOUTH, 1,
+                                          100.0)
+    low = Box((0.0, -1280.0), (600.0, 60.0), 150.0)
+    above = np.array([0.0, -1050.0, 219.0])
+    assert not _dead_end_climb().consider(50.0, [low], [low], {low: 150.0}, above, SOUTH, 1, 100.0)
+
+
+def test_the_circle_is_left_at_once_where_something_in_the_way_stands_above_the_ceiling():
+    """By its seen top where it has one (paper-2's pieces held at 466 m show 312
+    m: climbed), by its height where none was seen (a 529 m box: not)."""
+    goal = np.array([0.0, -2000.0, 150.0])
+    here = np.array([0.0, -1050.0, 200.0])
+    held = Box((0.0, -1280.0), (600.0, 60.0), 466.0)
+    c = _dead_end_climb()
+    assert c.consider(50.0, [held], [held], {held: 312.0}, here, SOUTH, 1, 100.0)
+    assert c.step(51.0, here, SOUTH, goal, [held], 3.3, (0.0, 0.0), {held: 312.0}) is not None
+    tall = Box((0.0, -1500.0), (100.0, 100.0), 529.0)
+    assert c.step(52.0, here, SOUTH, goal, [held, tall], 3.3, (0.0, 0.0), {held: 312.0}) is None
+    assert not c.active and c.crossing is None
+
+
 def test_only_a_leg_s_first_reversal_starts_a_climb_and_a_new_leg_rearms_it():
     here = np.array([0.0, -1050.0, 175.0])
     c = _dead_end_climb()
