@@ -205,9 +205,10 @@ class DeadEndClimb:
         start, until = self.crossing
         flown = math.hypot(float(position[0] - start[0]), float(position[1] - start[1]))
         tallest, _, _ = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
-        if tallest + self.margin_m <= position[2] and flown < until:
+        clear = tallest + self.margin_m <= position[2]
+        if clear and flown < until:
             return to_goal % (2.0 * math.pi), max(field[1], 0.0)
-        if (tallest + self.margin_m <= position[2] and flown < until + self.reach_m
+        if (clear and flown < until + self.reach_m
                 and abs(math.remainder(field[0] - to_goal, 2.0 * math.pi)) > 0.5 * math.pi):
             # past the wall, the flow still turns back over it (its lee panels draw it in): on to the goal
             return to_goal % (2.0 * math.pi), field[1]

@@ -61,10 +61,11 @@ def wall_ahead(boxes: Sequence[Box], position: FloatArray, heading_rad: float, m
     while grown:  # pieces that overlap the wall sideways and stand at about its distance
         grown = False
         for k, (a0, a1, s0, s1) in enumerate(spans):
-            if a0 <= far and a1 >= near and s0 <= hi and s1 >= lo and (s0 < lo or s1 > hi):
+            if not (a0 <= far and a1 >= near and s0 <= hi and s1 >= lo):
+                continue
+            wall.add(k)
+            if s0 < lo or s1 > hi:
                 lo, hi, grown = min(lo, s0), max(hi, s1), True
-            if a0 <= far and a1 >= near and s0 <= hi and s1 >= lo:
-                wall.add(k)
     return sorted(wall), lo, hi
 
 
