@@ -14,8 +14,12 @@ range finder has seen on each of its pieces, and that top is within
 circles climbing at the vertical-rate limit, on the reversal's side, on a
 circle sized for a slow-turning airframe and laid over ground the range
 finder has swept, clear of the known boxes (`loiter_centre`), until it is
-above every box between it and the goal and faces the goal; then it flies
-straight over the wall, and the field flies again beyond it.
+above every box between it and the goal, and level from there until it
+faces the goal; then it flies straight over the wall, and on at the goal
+descending at the limit while it is too high to reach it otherwise (the
+paper's "loiter-like maneuver ... to descend", turning about the goal if
+need be); then the field flies again. What it does is noted in ``notes``,
+which the planner publishes as events.
 
 A wall whose top has not been seen (paper-3's 1,000 m walls, taller than
 the range finder's view) is not climbed: the field goes round or back, as
@@ -24,6 +28,7 @@ before. The safety monitor still checks every command of the circle.
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable, Mapping, Sequence
 
@@ -45,6 +50,10 @@ outside a 147 m circle, and paper-2's east wall was then near enough for the mon
 CENTRES_AHEAD = (0.0, -0.25, -0.5, -0.75, -1.0, -1.5)  # candidate centres: along the heading, in radii
 CENTRES_SIDE = (-1.0, -0.5, -0.25, 0.0, 0.25, 0.5, 1.0)  # and across it (right positive)
 CIRCLE_POINTS = 36  # where a candidate circle is checked against the swept ground
+CIRCLE_CLEAR_MARGINS = 3.0
+"""the circle keeps this many margins from the known boxes' footprints: ArduPlane SITL's heading loop flies up to
+45 m outside it, and at twice the margin a circle beside the track came within 30 m of the cross wall while climbing
+to its top, and the monitor's escapes pushed it over the side wall"""
 
 
 def _footprint(box: Box) -> shapely.Polygon:
@@ -123,12 +132,16 @@ def in_the_way(boxes: Sequence[Box], position: FloatArray, goal: FloatArray, hal
 class DeadEndClimb:
     """The climbing circle out of a dead end (see the module docstring)."""
 
-    def __init__(self, ceiling_m: float, margin_m: float, max_s: float, reach_m: float) -> None:
+    def __init__(self, ceiling_m: float, margin_m: float, max_s: float, reach_m: float,
+                 descent_slope: float = 0.0) -> None:
         """``ceiling_m``: the highest wall top (plus ``margin_m``) worth climbing
         over; ``margin_m``: over the tops in the way when the circle is left;
         ``max_s``: the longest the circle is flown; ``reach_m``: how far along the
-        way to the goal a box counts as in the way."""
+        way to the goal a box counts as in the way; ``descent_slope``: the
+        steepest the aircraft descends (vertical-rate limit / airspeed; 0: the
+        field descends after the wall as it will)."""
         self.ceiling_m = ceiling_m
+        self.descent_slope = descent_slope
         self.margin_m = margin_m
         self.max_s = max_s
         self.reach_m = reach_m
@@ -138,7 +151,9 @@ class DeadEndClimb:
         self.radius_m = 0.0
         self.sign = 0
         self.t0 = 0.0
-        self.crossing: tuple[FloatArray, float] | None = None  # (where the circle was left, how far to fly on)
+        self.crossing: tuple[FloatArray, float, float] | None = None
+        """(where the circle was left, how far the boxes in the way reach then, how far the straight may go)"""
+        self.notes: collections.deque[str] = collections.deque()  # what it did, for the planner's events
 
     def rearm(self) -> None:
         """A new leg: its first reversal may start a climb out again."""
@@ -164,16 +179,19 @@ class DeadEndClimb:
         if max(seen) + self.margin_m <= position[2]:
             return False  # a wall the aircraft is above already is not what turned it back
         self.active, self.sign, self.t0, self.radius_m = True, sign, t, radius_m
-        self.centre = loiter_centre(boxes, position, heading_rad, radius_m, 2.0 * self.margin_m, swept)
+        self.centre = loiter_centre(boxes, position, heading_rad, radius_m,
+                                    CIRCLE_CLEAR_MARGINS * self.margin_m, swept)
+        self.notes.append(f"circling {'right' if sign > 0 else 'left'} to climb over the wall ahead (seen top "
+                          f"{max(seen):.0f} m): centre ({self.centre[0]:.0f}, {self.centre[1]:.0f}) m, "
+                          f"radius {radius_m:.0f} m")
         return True
 
     def step(self, t: float, position: FloatArray, heading_rad: float, goal: FloatArray, boxes: Sequence[Box],
              vrate_limit_mps: float, field: tuple[float, float],
              seen_tops: Mapping[Box, float] | None = None) -> tuple[float, float] | None:
-        """(heading, vertical rate) to command while circling, and then straight at
-        the goal (not descending) until past the boxes that were in the way, and
-        on at the field's vertical rate until the ``field``'s (heading, vertical
-        rate) points within a quarter turn of the goal; None once done (or
+        """(heading, vertical rate) to command while circling (climbing at the limit
+        until above the boxes in the way, level after), and then straight at the
+        goal as `_cross` says; None once done (or
         after ``max_s`` of circling, or at once where a box in the way stands
         above the ceiling by its seen top, or by its height where none was
         seen)."""
@@ -181,36 +199,54 @@ class DeadEndClimb:
             return None  # nearly every step: no work on the guidance path
         to_goal = math.atan2(float(goal[0] - position[0]), float(goal[1] - position[1]))
         if self.crossing is not None:
-            return self._cross(position, to_goal, boxes, goal, field)
+            return self._cross(position, to_goal, boxes, goal, vrate_limit_mps, field)
         tallest, farthest, seen = in_the_way(boxes, position, goal, self.margin_m, self.reach_m, seen_tops)
         if seen + self.margin_m > self.ceiling_m:  # something in the way is taller than worth climbing
             self.active = False
+            self.notes.append(f"circle given up at {position[2]:.0f} m: a box in the way stands {seen:.0f} m high")
             return None
         facing = abs(math.remainder(heading_rad - to_goal, 2.0 * math.pi)) <= FACING_RAD
         if (position[2] >= tallest + self.margin_m and facing) or t - self.t0 > self.max_s:
             self.active = False
             if t - self.t0 <= self.max_s:
-                self.crossing = (np.asarray(position[:2], dtype=float).copy(), farthest + self.margin_m)
+                here = np.asarray(position[:2], dtype=float).copy()
+                to_lose = max(float(position[2] - goal[2]), 0.0) / self.descent_slope if self.descent_slope > 0 else 0.0
+                self.crossing = (here, farthest + self.margin_m, farthest + self.margin_m + self.reach_m + to_lose)
+                self.notes.append(f"circle left at {position[2]:.0f} m after {t - self.t0:.0f} s: crossing "
+                                  f"{farthest:.0f} m of boxes up to {tallest:.0f} m, straight at the goal")
                 return to_goal % (2.0 * math.pi), max(field[1], 0.0)
+            self.notes.append(f"circle given up after {self.max_s:.0f} s at {position[2]:.0f} m")
             return None
         heading = loiter_heading(position, self.centre, self.radius_m, self.sign)
         if self.sign * math.remainder(heading - heading_rad, 2.0 * math.pi) < -FACING_RAD:
             heading = (heading_rad + self.sign * 0.5 * math.pi) % (2.0 * math.pi)  # keep turning the circle's way
-        return heading, vrate_limit_mps
+        high_enough = position[2] >= tallest + self.margin_m  # level off: the rest of the lap is only to face the goal
+        return heading, 0.0 if high_enough else vrate_limit_mps
 
     def _cross(self, position: FloatArray, to_goal: float, boxes: Sequence[Box], goal: FloatArray,
-               field: tuple[float, float]) -> tuple[float, float] | None:
-        """The straight part after the circle (see `step`); at most ``reach_m`` past the boxes."""
+               vrate_limit_mps: float, field: tuple[float, float]) -> tuple[float, float] | None:
+        """The straight part after the circle (see `step`). Over the boxes it does
+        not descend. Past them it goes on at the goal while the aircraft is too
+        high to reach it at ``descent_slope`` (descending at the limit: over the
+        goal it turns about it, the paper's "loiter-like manoeuvre ... to
+        descend"), or while the field still points back over the wall (its lee
+        panels draw it in); never while a box in the way stands within the
+        margin of the aircraft, and never farther than the altitude to lose
+        takes (plus ``reach_m``)."""
         assert self.crossing is not None
-        start, until = self.crossing
+        start, until, longest = self.crossing
         flown = math.hypot(float(position[0] - start[0]), float(position[1] - start[1]))
         tallest, _, _ = in_the_way(boxes, position, goal, self.margin_m, self.reach_m)
         clear = tallest + self.margin_m <= position[2]
         if clear and flown < until:
             return to_goal % (2.0 * math.pi), max(field[1], 0.0)
+        distance = math.hypot(float(goal[0] - position[0]), float(goal[1] - position[1]))
+        too_high = self.descent_slope > 0.0 and position[2] - goal[2] > self.descent_slope * distance
+        if clear and too_high and flown < longest:
+            return to_goal % (2.0 * math.pi), -vrate_limit_mps
         if (clear and flown < until + self.reach_m
                 and abs(math.remainder(field[0] - to_goal, 2.0 * math.pi)) > 0.5 * math.pi):
-            # past the wall, the flow still turns back over it (its lee panels draw it in): on to the goal
             return to_goal % (2.0 * math.pi), field[1]
         self.crossing = None
+        self.notes.append(f"crossing done after {flown:.0f} m at {position[2]:.0f} m: the field flies on")
         return None

@@ -233,7 +233,8 @@ class AvoidancePlanner:
                                      self.mission.reversal_reach_m)
         self.dead_end = DeadEndClimb(self.mission.dead_end_ceiling_m,
                                      self.mission.dead_end_margin_m + self.field_params.wingspan,
-                                     self.mission.dead_end_max_s, self.mission.reversal_reach_m)
+                                     self.mission.dead_end_max_s, self.mission.reversal_reach_m,
+                                     self.vrate_limit_mps / max(self.airspeed_mps, 1.0))
         self._approach = None if start is None else (np.asarray(start[0], dtype=float), float(start[1]))
         self.field_valid = True
         self.field_adaptations = 0
@@ -308,6 +309,8 @@ class AvoidancePlanner:
                                           (heading, vrate), self._seen_tops)
             if circling is not None:
                 heading, vrate = circling
+            while self.dead_end.notes:
+                self.events.append(SafetyEvent("dead_end", "", self.dead_end.notes.popleft(), "info"))
         return self._monitored(t, heading, vrate, u, boxes, aircraft, self.field_valid or not boxes)
 
     def _consider_dead_end(self, t: float, boxes: list[Box], x: FloatArray, aircraft: Snapshot) -> None:
@@ -594,7 +597,8 @@ class AvoidancePlanner:
             return None, f"no field for the known boxes: {exc}"
 
     def pop_events(self) -> list[SafetyEvent]:
-        """Field events since the last call (adapted parameters, no valid field)."""
+        """Field and climb-out events since the last call (adapted parameters, no valid
+        field, what `planner.dead_end`'s climb did)."""
         events = []
         while self.events:  # deque: appends on another thread are never lost
             events.append(self.events.popleft())

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner import Box
-from planner.dead_end import FACING_RAD, DeadEndClimb, in_the_way, loiter_centre, loiter_heading
+from planner.dead_end import CIRCLE_CLEAR_MARGINS, FACING_RAD, DeadEndClimb, in_the_way, loiter_centre, loiter_heading
 
 SOUTH = math.pi
 WALL = Box((0.0, -1280.0), (600.0, 60.0), 300.0)  # paper-2's cross wall, met heading south
@@ -134,7 +134,10 @@ def test_only_a_leg_s_first_reversal_starts_a_climb_and_a_new_leg_rearms_it():
     assert c.consider(52.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
 
 
-def test_the_circle_climbs_at_the_limit_until_above_the_wall_facing_the_goal_then_crosses_it():
+def test_the_circle_climbs_at_the_limit_until_above_the_wall_then_levels_off_until_facing_the_goal():
+    """Above the wall by the margin it flies the rest of its lap level: climbing on
+    until it faces the goal took the aircraft 70-150 m higher, as the lap fell
+    (`fly` paper-2 from 17 of 18 starts), and that much more to lose at the goal."""
     goal = np.array([0.0, -2000.0, 150.0])
     c = _dead_end_climb()
     here = np.array([0.0, -1050.0, 175.0])
@@ -142,9 +145,12 @@ def test_the_circle_climbs_at_the_limit_until_above_the_wall_facing_the_goal_the
     field = (0.0, -1.0)  # the field turning back north and descending: overridden while circling
     heading, vrate = c.step(51.0, here, SOUTH, goal, [WALL], 3.3, field)
     assert vrate == 3.3
-    # high enough but facing away: still circling
+    # just below the wall's top plus the margin: climbing
+    assert c.step(59.0, np.array([0.0, -1050.0, 330.0]), 0.0, goal, [WALL], 3.3, field)[1] == 3.3
+    # high enough but facing away: still circling, level
     high = np.array([0.0, -1050.0, 340.0])
-    assert c.step(60.0, high, 0.0, goal, [WALL], 3.3, field)[1] == 3.3
+    assert c.step(60.0, high, 0.0, goal, [WALL], 3.3, field)[1] == 0.0
+    assert c.active
     # high enough and facing the goal: the circle is left, straight at the goal, not descending
     heading, vrate = c.step(61.0, high, SOUTH + 0.5 * FACING_RAD, goal, [WALL], 3.3, field)
     assert not c.active
@@ -191,3 +197,65 @@ def test_the_straight_part_ends_at_most_its_reach_past_the_wall_whatever_the_fie
     back = (0.0, -1.0)  # the field pointing north all along
     assert c.step(70.0, np.array([0.0, -1500.0, 340.0]), SOUTH, goal, [WALL], 3.3, back) is not None
     assert c.step(80.0, np.array([0.0, -1950.0, 340.0]), SOUTH, goal, [WALL], 3.3, back) is None
+
+
+def test_a_taller_box_found_while_circling_level_makes_it_climb_again():
+    goal = np.array([0.0, -2000.0, 150.0])
+    c = _dead_end_climb()
+    high = np.array([0.0, -1050.0, 340.0])
+    assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, np.array([0.0, -1050.0, 175.0]), SOUTH, 1, 100.0)
+    assert c.step(60.0, high, 0.0, goal, [WALL], 3.3, (0.0, 0.0))[1] == 0.0
+    behind = Box((0.0, -1400.0), (300.0, 40.0), 360.0)  # seen beyond the wall, within the ceiling
+    _, vrate = c.step(61.0, high, 0.0, goal, [WALL, behind], 3.3, (0.0, 0.0), {WALL: 312.0, behind: 360.0})
+    assert vrate == 3.3 and c.active
+
+
+def test_past_the_wall_too_high_for_the_goal_it_descends_straight_at_it_at_the_limit():
+    """Crossed at 340 m, 580 m short of a goal at 150 m: at 3.3 m/s and 22 m/s it
+    cannot lose the 190 m on the way, so it flies on at the goal descending at
+    the limit, also where the field already points on (in paper-2 the field,
+    left to lose the height in the wall's lee, wandered back past the walls'
+    ends: 6,659 m from one start, 8 emergencies); once the height can be lost
+    on the way, the field flies again."""
+    goal = np.array([0.0, -2000.0, 150.0])
+    c = DeadEndClimb(ceiling_m=450.0, margin_m=32.0, max_s=300.0, reach_m=500.0, descent_slope=3.3 / 22.0)
+    _crossing(c, goal)
+    on = (SOUTH, -1.0)  # the field pointing at the goal
+    past = np.array([0.0, -1420.0, 340.0])
+    assert c.step(75.0, past, SOUTH, goal, [WALL], 3.3, on) == (pytest.approx(SOUTH), -3.3)
+    # over the goal and beyond it, still too high: it turns back at the goal
+    beyond = np.array([30.0, -2060.0, 200.0])
+    heading, vrate = c.step(120.0, beyond, SOUTH, goal, [WALL], 3.3, on)
+    assert vrate == -3.3 and math.cos(heading - math.atan2(-30.0, 60.0)) == pytest.approx(1.0)
+    # low enough to reach it on the way: the field again
+    assert c.step(121.0, np.array([0.0, -1700.0, 180.0]), SOUTH, goal, [WALL], 3.3, on) is None
+    assert c.crossing is None
+
+
+def test_the_descent_at_the_goal_ends_once_its_height_could_have_been_lost():
+    """The straight part is bounded: at most the boxes' reach, plus ``reach_m``, plus
+    the height to lose at the descent slope (a goal that cannot be reached, or an
+    aircraft that does not descend, does not keep it turning there for ever)."""
+    goal = np.array([0.0, -2000.0, 150.0])
+    c = DeadEndClimb(ceiling_m=450.0, margin_m=32.0, max_s=300.0, reach_m=500.0, descent_slope=3.3 / 22.0)
+    _crossing(c, goal)
+    assert c.crossing is not None
+    _, until, longest = c.crossing
+    assert longest == pytest.approx(until + 500.0 + (340.0 - 150.0) / (3.3 / 22.0))
+    near = np.array([0.0, -1050.0 - longest + 1.0, 340.0])  # nearly that far, still as high, 50 m from the goal
+    goal = np.array([0.0, near[1] - 50.0, 150.0])
+    assert c.step(199.0, near, SOUTH, goal, [WALL], 3.3, (SOUTH, -1.0)) == (pytest.approx(SOUTH), -3.3)
+    stuck = np.array([0.0, -1050.0 - longest - 1.0, 340.0])  # flown that far: the field again
+    assert c.step(200.0, stuck, SOUTH, goal, [WALL], 3.3, (SOUTH, -1.0)) is None
+
+
+def test_the_circle_keeps_three_margins_from_the_known_walls():
+    """ArduPlane SITL's heading loop flies up to 45 m outside the circle: at twice
+    the margin a circle beside the track came within 30 m of the cross wall while
+    climbing to its top, and the monitor's escapes took it over the side wall."""
+    here = np.array([0.0, -1120.0, 175.0])  # 130 m from the wall's face
+    c = _dead_end_climb()
+    assert c.consider(50.0, [WALL], [WALL], {WALL: 312.0}, here, SOUTH, 1, 100.0)
+    clearance = abs(c.centre[1] - (-1250.0)) - c.radius_m
+    assert clearance >= CIRCLE_CLEAR_MARGINS * 32.0 - 1e-9
+    assert c.notes and "circling right" in c.notes[0]

@@ -180,14 +180,18 @@ def test_set_two_s_dead_end_is_left_over_the_cross_wall_from_starts_that_used_to
     turning at 0.70 of its bank's rate (ArduPlane SITL's), left it over box 0, box
     1, round or over box 2 (measured with ``mission.dead_end_ceiling_m: 0``, in
     this order). The climb out (`planner.dead_end`) circles climbing until above the
-    wall facing the goal and crosses it there: box 2, the cross wall, from each,
-    as the paper's aircraft (Figs. 15-16)."""
+    wall, level until it faces the goal, crosses it there and descends at the goal:
+    box 2, the cross wall, from each, as the paper's aircraft (Figs. 15-16); and
+    from the two starts 30 m apart of the same airframe, paths within 5 % of each
+    other (they were 4,566 and 5,089 m when the circle climbed on to the end of
+    its lap and the field lost the height)."""
     import msgspec
 
     from tests.sitl import choices
 
     sc = load_scenario(str(SCENARIOS / "paper-2.yaml"))
     assert sc.aircraft_params is not None
+    paths = []
     for east, turn, efficiency in ((0.0, 0.0, 1.0), (-30.0, 0.0, 1.0), (0.0, 6.0, 0.70), (0.0, 0.0, 0.70)):
         start = msgspec.structs.replace(sc.start, position_m=[east, 0.0, sc.start.position_m[2]],
                                         heading_deg=sc.start.heading_deg + turn)
@@ -196,3 +200,6 @@ def test_set_two_s_dead_end_is_left_over_the_cross_wall_from_starts_that_used_to
         assert result.summary["outcome"] == "reached" and result.summary["collisions"] == 0
         track = np.column_stack([result.column(k) for k in ("east_m", "north_m", "up_m")])
         assert choices(result.scenario, track) == {2}, (east, turn, efficiency)
+        if efficiency == 1.0:
+            paths.append(result.summary["path_length_m"])
+    assert max(paths) / min(paths) < 1.05, paths
