@@ -206,7 +206,8 @@ class DeadEndClimb:
             self.notes.append(f"circle given up at {position[2]:.0f} m: a box in the way stands {seen:.0f} m high")
             return None
         facing = abs(math.remainder(heading_rad - to_goal, 2.0 * math.pi)) <= FACING_RAD
-        if (position[2] >= tallest + self.margin_m and facing) or t - self.t0 > self.max_s:
+        high_enough = position[2] >= tallest + self.margin_m  # then level: the rest of the lap only faces the goal
+        if (high_enough and facing) or t - self.t0 > self.max_s:
             self.active = False
             if t - self.t0 <= self.max_s:
                 here = np.asarray(position[:2], dtype=float).copy()
@@ -220,7 +221,6 @@ class DeadEndClimb:
         heading = loiter_heading(position, self.centre, self.radius_m, self.sign)
         if self.sign * math.remainder(heading - heading_rad, 2.0 * math.pi) < -FACING_RAD:
             heading = (heading_rad + self.sign * 0.5 * math.pi) % (2.0 * math.pi)  # keep turning the circle's way
-        high_enough = position[2] >= tallest + self.margin_m  # level off: the rest of the lap is only to face the goal
         return heading, 0.0 if high_enough else vrate_limit_mps
 
     def _cross(self, position: FloatArray, to_goal: float, boxes: Sequence[Box], goal: FloatArray,
