@@ -105,6 +105,10 @@ class BridgeParams:
     heartbeat_timeout_s: float = 30.0
     link_timeout_s: float = 3.0
     ack_timeout_s: float = 1.5
+    retry_s: float = 0.3
+    """a command not acknowledged this long (vehicle time) is sent again, with the latest value, until
+    ``ack_timeout_s`` (wall time) after its first sending: a lost heading that did not change was otherwise
+    re-sent only 5 s later (`every_s`), and over a link losing one frame in five an escape's turn began late"""
     allow_any_type: bool = False
     source_system: int | None = None  # None: the autopilot's own, learned from its HEARTBEAT
     source_component: int = mav.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -189,7 +193,8 @@ class BridgeService(Service):
         self._requested_mode_wall = -math.inf
         self._mode_accepted = False  # our last mode request was ACCEPTED
         self._in_control = False  # the autopilot has been in the commanding mode since we engaged
-        self._pending: dict[int, tuple[float, str, bool]] = {}  # command → (sent, name, UNSUPPORTED is normal)
+        self._pending: dict[int, tuple[float, str, bool, int]] = {}
+        """command → (first sent while unanswered, name, UNSUPPORTED is normal, times sent)"""
         self._last_hb_rx = -math.inf
         self._next_own_hb = 0.0
         self._next_open = 0.0
@@ -549,8 +554,9 @@ class BridgeService(Service):
 
     def _due(self, command: int, now: float, t: float, min_s: float, every_s: float, changed: Any = None) -> bool:
         """Rate limits in vehicle time (``min_s`` between two, ``every_s`` at
-        the latest, sooner when ``changed``), and never more than 50 Hz of wall
-        time whatever the speed-up."""
+        the latest, sooner when ``changed`` or when it is still unacknowledged
+        after ``retry_s``), and never more than 50 Hz of wall time whatever the
+        speed-up."""
         last = self._sent.get(command)
         if last is None:
             return True
@@ -561,6 +567,8 @@ class BridgeService(Service):
             return True
         if t - vt < min_s:
             return False
+        if command in self._pending and t - vt >= self.params.retry_s:
+            return True
         return t - vt >= every_s or (changed is not None and changed(old))
 
     def _send_int(self, c: CommandInt, t: float, values: tuple[float, ...]) -> None:
@@ -590,7 +598,8 @@ class BridgeService(Service):
         now = time.monotonic()
         self._sent[command] = (now, t, values)
         name = self._name(command)
-        self._pending[command] = (now, name, unsupported_ok)
+        first, _, _, sent = self._pending.get(command, (now, name, unsupported_ok, 0))
+        self._pending[command] = (first, name, unsupported_ok, sent + 1)  # a retry keeps its first time
         self.counters.sent[name] = self.counters.sent.get(name, 0) + 1
         if self.wire_log is not None:
             self.wire_log.append((name, now, t))
@@ -614,11 +623,12 @@ class BridgeService(Service):
         self._event("command_rejected", f"{pending[1]}: {result}", "warning")
 
     def _expire_acks(self, now: float) -> None:
-        for command, (sent, name, _) in list(self._pending.items()):
+        for command, (sent, name, _, times) in list(self._pending.items()):
             if now - sent > self.params.ack_timeout_s:
                 del self._pending[command]
                 self.counters.ack_timeouts += 1
-                self._event("ack_timeout", f"{name}: no COMMAND_ACK within {self.params.ack_timeout_s:g} s", "warning")
+                self._event("ack_timeout", f"{name}: no COMMAND_ACK within {self.params.ack_timeout_s:g} s "
+                            f"(sent {times} time{'s' if times != 1 else ''})", "warning")
 
     def _check_stream_rate(self, boot_s: float) -> None:
         """Ask for the streams again while the position comes at less than half

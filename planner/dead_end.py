@@ -50,6 +50,8 @@ outside a 147 m circle, and paper-2's east wall was then near enough for the mon
 CENTRES_AHEAD = (0.0, -0.25, -0.5, -0.75, -1.0, -1.5)  # candidate centres: along the heading, in radii
 CENTRES_SIDE = (-1.0, -0.5, -0.25, 0.0, 0.25, 0.5, 1.0)  # and across it (right positive)
 CIRCLE_POINTS = 36  # where a candidate circle is checked against the swept ground
+CIRCLE_TURN_RADII = 1.2  # the circle's radius, in the slow airframe's turn radii (`mission.dead_end_radius`)
+ENTRY_STEP_M = 5.0  # the entry's check: a point of the way onto the circle every this far
 CIRCLE_CLEAR_MARGINS = 3.0
 """the circle keeps this many margins from the known boxes' footprints: ArduPlane SITL's heading loop flies up to
 45 m outside it, and at twice the margin a circle beside the track came within 30 m of the cross wall while climbing
@@ -65,16 +67,48 @@ def loiter_heading(position: FloatArray, centre: FloatArray, radius_m: float, si
     clockwise seen from above for ``sign`` +1 (turning right), anticlockwise
     for -1: the tangent, turned towards the circle by the radial error
     (at most `MAX_CORRECTION_RAD`)."""
-    d = np.asarray(position[:2], dtype=float) - np.asarray(centre[:2], dtype=float)
-    distance = math.hypot(float(d[0]), float(d[1]))
-    radial = math.atan2(float(d[0]), float(d[1]))  # the bearing from the centre to the aircraft
-    error = TRACKING_GAIN * (distance - radius_m) / radius_m
+    dx, dy = float(position[0]) - float(centre[0]), float(position[1]) - float(centre[1])
+    radial = math.atan2(dx, dy)  # the bearing from the centre to the aircraft
+    error = TRACKING_GAIN * (math.hypot(dx, dy) - radius_m) / radius_m
     correction = max(-MAX_CORRECTION_RAD, min(MAX_CORRECTION_RAD, math.atan(error)))
     return (radial + sign * (0.5 * math.pi + correction)) % (2.0 * math.pi)
 
 
+def circle_heading(position: FloatArray, heading_rad: float, centre: FloatArray, radius_m: float,
+                   sign: int) -> float:
+    """What the circle commands: `loiter_heading`, but never a turn against the
+    circle's way by more than `FACING_RAD` (from inside the circle, facing
+    away from its way, the law would turn the aircraft back the short way)."""
+    heading = loiter_heading(position, centre, radius_m, sign)
+    if sign * math.remainder(heading - heading_rad, 2.0 * math.pi) < -FACING_RAD:
+        heading = (heading_rad + sign * 0.5 * math.pi) % (2.0 * math.pi)  # keep turning the circle's way
+    return heading
+
+
+def entry_path(position: FloatArray, heading_rad: float, centre: FloatArray, radius_m: float, sign: int,
+               turn_radius_m: float, step_m: float = ENTRY_STEP_M) -> FloatArray:
+    """Where the aircraft goes from ``position`` and ``heading_rad`` while it
+    follows `circle_heading` turning no tighter than ``turn_radius_m``: a lap
+    of the circle and half a turn more (the way onto it), one point every
+    ``step_m``. The circle itself keeping clear says nothing of this way: at
+    `panelnav eval` seed 1593 the aircraft began 0.8 radii from the centre,
+    facing away from the circle's way, and its turn onto the circle took it
+    from 137 m to 76 m of a wall it was flying at, past any escape."""
+    n = math.ceil((2.0 * math.pi * radius_m + math.pi * turn_radius_m) / step_m)
+    most = step_m / turn_radius_m  # the largest heading change in one step
+    x, y, h = float(position[0]), float(position[1]), float(heading_rad)
+    path = np.empty((n, 2))
+    for k in range(n):
+        turn = math.remainder(circle_heading((x, y), h, centre, radius_m, sign) - h, 2.0 * math.pi)
+        h += max(-most, min(most, turn))
+        x, y = x + step_m * math.sin(h), y + step_m * math.cos(h)
+        path[k] = x, y
+    return path
+
+
 def loiter_centre(boxes: Sequence[Box], position: FloatArray, heading_rad: float, radius_m: float,
-                  clear_m: float, swept: Callable[[FloatArray], NDArray[np.bool_]] | None = None) -> FloatArray:
+                  clear_m: float, swept: Callable[[FloatArray], NDArray[np.bool_]] | None = None, *,
+                  sign: int = 0, turn_radius_m: float = 0.0, entry_m: float = 0.0) -> FloatArray | None:
     """The centre, of a few beside and behind the aircraft (`CENTRES_AHEAD`,
     `CENTRES_SIDE`, in radii), whose circle keeps ``clear_m`` from the boxes'
     footprints and lies most over ground the range finder has ``swept`` (in
@@ -82,27 +116,33 @@ def loiter_centre(boxes: Sequence[Box], position: FloatArray, heading_rad: float
     a wall first met the map knows only that one (paper-2's side walls were
     not mapped yet, and a circle beside the track reached over the west
     one). Of those alike, the nearest the aircraft, so near the wall, whose
-    top the fan then sees as the aircraft climbs. If none keeps clear, the
-    one that keeps farthest."""
+    top the fan then sees as the aircraft climbs. With a ``sign`` and a
+    ``turn_radius_m``, only a circle whose `entry_path` (turning ``sign``'s
+    way) keeps ``entry_m`` from the footprints too. None if no circle
+    qualifies: then none is flown."""
     fwd = np.array([math.sin(heading_rad), math.cos(heading_rad)])
     right = np.array([fwd[1], -fwd[0]])
     here = np.asarray(position[:2], dtype=float)
     shapes = [_footprint(b) for b in boxes]
     around = np.linspace(0.0, 2.0 * math.pi, CIRCLE_POINTS, endpoint=False)
     ring = radius_m * np.column_stack((np.sin(around), np.cos(around)))
-    best: tuple[float, float, float, FloatArray] | None = None
+    ranked: list[tuple[float, float, FloatArray]] = []
     for a in CENTRES_AHEAD:
         for s in CENTRES_SIDE:
             centre = here + radius_m * (a * fwd + s * right)
             point = shapely.Point(centre)
-            clearance = min((p.distance(point) for p in shapes), default=math.inf) - radius_m
+            if min((p.distance(point) for p in shapes), default=math.inf) - radius_m < clear_m:
+                continue
             looked = float(np.mean(swept(centre + ring))) if swept is not None else 1.0
-            score = ((1.0, round(10.0 * looked), -math.hypot(a, s)) if clearance >= clear_m
-                     else (0.0, 0.0, clearance))
-            if best is None or score > best[:3]:
-                best = (*score, centre)
-    assert best is not None
-    return best[3]
+            ranked.append((round(10.0 * looked), -math.hypot(a, s), centre))
+    ranked.sort(key=lambda r: r[:2], reverse=True)  # stable: of equals, the first in the candidates' order
+    for _, _, centre in ranked:  # the entry is checked in order of preference: mostly the first is taken
+        if not sign or turn_radius_m <= 0.0 or not shapes:
+            return centre
+        points = shapely.points(entry_path(here, heading_rad, centre, radius_m, sign, turn_radius_m))
+        if min(float(shapely.distance(p, points).min()) for p in shapes) >= entry_m:
+            return centre
+    return None
 
 
 def in_the_way(boxes: Sequence[Box], position: FloatArray, goal: FloatArray, half_width_m: float,
@@ -163,13 +203,17 @@ class DeadEndClimb:
 
     def consider(self, t: float, wall: Sequence[Box], boxes: Sequence[Box], seen_tops: Mapping[Box, float],
                  position: FloatArray, heading_rad: float, sign: int, radius_m: float,
-                 swept: Callable[[FloatArray], NDArray[np.bool_]] | None = None) -> bool:
+                 swept: Callable[[FloatArray], NDArray[np.bool_]] | None = None,
+                 turn_radius_m: float | None = None) -> bool:
         """At a leg's first reversal (turning to ``sign``): start the circle if every
         piece of the ``wall`` ahead shows a seen top, the highest within reach of
-        the ceiling (placed by `loiter_centre`, ``swept`` the map's). True if
-        started. (Measured: with any piece's seen top enough, `panelnav eval`
-        seed 24 climbed a wall one low box of which was seen, round and round
-        to 874 m after pieces held at 500-770 m, and timed out.)"""
+        the ceiling, and a circle can be placed (`loiter_centre`, ``swept`` the
+        map's) that keeps clear and whose way in, turning no tighter than
+        ``turn_radius_m`` (default: ``radius_m`` / `CIRCLE_TURN_RADII`), keeps
+        the margin. True if started. (Measured: with any piece's seen top
+        enough, `panelnav eval` seed 24 climbed a wall one low box of which was
+        seen, round and round to 874 m after pieces held at 500-770 m, and timed
+        out.)"""
         if self.used or not sign or self.ceiling_m <= 0.0:
             return False
         self.used = True
@@ -178,9 +222,15 @@ class DeadEndClimb:
             return False  # a piece of it whose top no beam has passed over may be any height
         if max(seen) + self.margin_m <= position[2]:
             return False  # a wall the aircraft is above already is not what turned it back
-        self.active, self.sign, self.t0, self.radius_m = True, sign, t, radius_m
-        self.centre = loiter_centre(boxes, position, heading_rad, radius_m,
-                                    CIRCLE_CLEAR_MARGINS * self.margin_m, swept)
+        turn = radius_m / CIRCLE_TURN_RADII if turn_radius_m is None else turn_radius_m
+        centre = loiter_centre(boxes, position, heading_rad, radius_m, CIRCLE_CLEAR_MARGINS * self.margin_m, swept,
+                               sign=sign, turn_radius_m=turn, entry_m=self.margin_m)
+        if centre is None:
+            self.notes.append(f"not circling over the wall ahead (seen top {max(seen):.0f} m): no circle of radius "
+                              f"{radius_m:.0f} m keeps {CIRCLE_CLEAR_MARGINS * self.margin_m:.0f} m from the known "
+                              f"boxes with a way in that keeps {self.margin_m:.0f} m: the field flies on")
+            return False
+        self.active, self.sign, self.t0, self.radius_m, self.centre = True, sign, t, radius_m, centre
         self.notes.append(f"circling {'right' if sign > 0 else 'left'} to climb over the wall ahead (seen top "
                           f"{max(seen):.0f} m): centre ({self.centre[0]:.0f}, {self.centre[1]:.0f}) m, "
                           f"radius {radius_m:.0f} m")
@@ -218,9 +268,7 @@ class DeadEndClimb:
                 return to_goal % (2.0 * math.pi), max(field[1], 0.0)
             self.notes.append(f"circle given up after {self.max_s:.0f} s at {position[2]:.0f} m")
             return None
-        heading = loiter_heading(position, self.centre, self.radius_m, self.sign)
-        if self.sign * math.remainder(heading - heading_rad, 2.0 * math.pi) < -FACING_RAD:
-            heading = (heading_rad + self.sign * 0.5 * math.pi) % (2.0 * math.pi)  # keep turning the circle's way
+        heading = circle_heading(position, heading_rad, self.centre, self.radius_m, self.sign)
         return heading, 0.0 if high_enough else vrate_limit_mps
 
     def _cross(self, position: FloatArray, to_goal: float, boxes: Sequence[Box], goal: FloatArray,

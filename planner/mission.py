@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from bridge.params import Params
 from bridge.scan import Scan
-from planner.dead_end import DeadEndClimb
+from planner.dead_end import CIRCLE_TURN_RADII, DeadEndClimb
 from planner.errors import FieldError, GoalInsideObstacleError, InfeasibleFieldError
 from planner.field import FieldParams, PotentialField
 from planner.guidance import approach_reference, glide_excess_m, glide_limited_vrate, reference, start_line_distance
@@ -152,7 +152,7 @@ class MissionParams(Params, frozen=True):
     circle climbing until above the boxes in the way and facing the goal (`planner.dead_end`: the paper's set 2,
     turned back "always ascending"); 0 = off"""
     dead_end_margin_m: Annotated[float, msgspec.Meta(ge=0.0)] = 30.0  # over the tops in the way, to leave it
-    dead_end_radius: Annotated[float, msgspec.Meta(ge=1.0, le=3.0)] = 1.2  # the circle, in turn radii
+    dead_end_radius: Annotated[float, msgspec.Meta(ge=1.0, le=3.0)] = CIRCLE_TURN_RADII  # the circle, in turn radii
     dead_end_turn_factor: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.7
     """the circle's turn radius is the one at this fraction of the bank's turn rate, or at the slower one the
     safety monitor has measured: at a leg's first reversal it has rarely seen the airframe turn, and ArduPlane
@@ -321,9 +321,10 @@ class AvoidancePlanner:
         model = self.safety.model
         factor = min(self.safety.predictor.turn_factor, self.mission.dead_end_turn_factor)
         turn = G * factor * math.tan(math.radians(model.max_bank_deg))
-        radius = self.mission.dead_end_radius * max(aircraft.airspeed_mps, self.airspeed_mps) ** 2 / turn
+        turn_radius = max(aircraft.airspeed_mps, self.airspeed_mps) ** 2 / turn
         self.dead_end.consider(t, [boxes[k] for k in wall], boxes, self._seen_tops, x, aircraft.heading_rad,
-                                self.reversal.sign, radius, self.map.swept_at)
+                               self.reversal.sign, self.mission.dead_end_radius * turn_radius, self.map.swept_at,
+                               turn_radius)
 
     def _monitored(self, t: float, heading: float, vrate: float, u: FloatArray, boxes: list[Box],
                    aircraft: Snapshot | None, nominal_valid: bool) -> Guidance:

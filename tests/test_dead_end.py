@@ -9,7 +9,17 @@ import numpy as np
 import pytest
 
 from planner import Box
-from planner.dead_end import CIRCLE_CLEAR_MARGINS, FACING_RAD, DeadEndClimb, in_the_way, loiter_centre, loiter_heading
+from planner.dead_end import (
+    CIRCLE_CLEAR_MARGINS,
+    CIRCLE_TURN_RADII,
+    ENTRY_STEP_M,
+    FACING_RAD,
+    DeadEndClimb,
+    entry_path,
+    in_the_way,
+    loiter_centre,
+    loiter_heading,
+)
 
 SOUTH = math.pi
 WALL = Box((0.0, -1280.0), (600.0, 60.0), 300.0)  # paper-2's cross wall, met heading south
@@ -259,3 +269,69 @@ def test_the_circle_keeps_three_margins_from_the_known_walls():
     clearance = abs(c.centre[1] - (-1250.0)) - c.radius_m
     assert clearance >= CIRCLE_CLEAR_MARGINS * 32.0 - 1e-9
     assert c.notes and "circling right" in c.notes[0]
+
+
+# `panelnav eval` seed 1593 (clutter) at its first reversal: a thin diagonal wall 137 m ahead
+DIAGONAL = Box((-47.704, -1402.872), (20.312, 364.418), 284.091, 41.645)
+SEED_1593 = np.array([117.62, -1366.4, 215.0]), math.radians(197.1)  # position, heading
+TURN_RADIUS = 22.0 ** 2 / (9.81 * 0.7 * math.tan(math.radians(30.0)))  # the slow airframe's, at 22 m/s
+
+
+def _nearest_distance(box: Box, points: np.ndarray) -> float:
+    """Distance from the nearest of ``points`` to the box's footprint, in the
+    box's own axes (independent of shapely, which the module uses)."""
+    c, s = math.cos(math.radians(box.yaw_deg)), math.sin(math.radians(box.yaw_deg))
+    d = points - np.asarray(box.center, dtype=float)
+    along = np.maximum(np.abs(c * d[:, 0] + s * d[:, 1]) - box.size[0] / 2.0, 0.0)
+    across = np.maximum(np.abs(c * d[:, 1] - s * d[:, 0]) - box.size[1] / 2.0, 0.0)
+    return float(np.hypot(along, across).min())
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_the_way_onto_the_circle_turns_no_tighter_than_the_airframe_and_ends_going_round_it(sign):
+    """From inside the circle facing away from its way, the entry's points are one
+    step apart, its heading changes by at most step / turn radius, and its last
+    lap is on the circle (within 10 m), flown the circle's way."""
+    centre, radius = np.array([100.0, -100.0]), 150.0
+    path = entry_path(np.array([60.0, -30.0]), 0.0, centre, radius, sign, 120.0)
+    steps = np.diff(np.vstack(([60.0, -30.0], path)), axis=0)
+    assert np.hypot(steps[:, 0], steps[:, 1]) == pytest.approx(ENTRY_STEP_M)
+    headings = np.arctan2(steps[:, 0], steps[:, 1])
+    turns = np.remainder(np.diff(headings) + math.pi, 2.0 * math.pi) - math.pi
+    assert np.abs(turns).max() <= ENTRY_STEP_M / 120.0 + 1e-12
+    last = path[-int(2.0 * math.pi * radius / ENTRY_STEP_M) // 2:]
+    assert np.abs(np.hypot(*(last - centre).T) - radius).max() < 10.0
+    assert sign * turns[-len(last):].sum() > math.pi / 2  # the last half lap goes round the sign's way
+
+
+def test_no_circle_is_flown_whose_way_in_passes_near_the_wall_the_aircraft_is_flying_at():
+    """Seed 1593: the circle chosen without looking at the way in (the nearest of
+    those clearing the wall by three margins) lay 0.8 radii behind the aircraft,
+    which, facing away from its way, turned onto it towards the wall: 137 m fell
+    to 76 m, no escape was left, and the monitor's last one hit the wall. Its
+    way in, flown at the slow airframe's turn, passes within the margin; with
+    the entry checked no circle qualifies, so none is flown (the field alone
+    reaches that goal), and the planner is told why."""
+    here, heading = SEED_1593
+    radius = CIRCLE_TURN_RADII * TURN_RADIUS
+    blind = loiter_centre([DIAGONAL], here, heading, radius, CIRCLE_CLEAR_MARGINS * 32.0)
+    assert blind is not None
+    way_in = entry_path(here, heading, blind, radius, 1, TURN_RADIUS)
+    assert _nearest_distance(DIAGONAL, way_in) < 32.0
+    c = _dead_end_climb()
+    assert not c.consider(82.4, [DIAGONAL], [DIAGONAL], {DIAGONAL: 295.0}, here, heading, 1, radius,
+                          turn_radius_m=TURN_RADIUS)
+    assert not c.active and c.used
+    assert c.notes and c.notes[0].startswith("not circling")
+
+
+def test_a_circle_whose_way_in_keeps_the_margin_is_flown():
+    """The same wall met 300 m further back: the circle is flown, and its way in
+    keeps the margin from the wall."""
+    here, heading = SEED_1593
+    back = here - np.array([math.sin(heading), math.cos(heading), 0.0]) * 300.0
+    radius = CIRCLE_TURN_RADII * TURN_RADIUS
+    c = _dead_end_climb()
+    assert c.consider(82.4, [DIAGONAL], [DIAGONAL], {DIAGONAL: 295.0}, back, heading, 1, radius,
+                      turn_radius_m=TURN_RADIUS)
+    assert _nearest_distance(DIAGONAL, entry_path(back, heading, c.centre, radius, 1, TURN_RADIUS)) >= 32.0

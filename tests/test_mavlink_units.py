@@ -4,6 +4,7 @@ ramp against autopilots it does not know, and the face's ArduPlane rules."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import socket
 import time
@@ -571,3 +572,90 @@ def test_a_position_stream_at_the_rate_asked_is_not_asked_for_again():
         bridge._check_stream_rate(t)
         t += 0.05
     assert asked == [] and bridge.counters.stream_requests == 0
+
+
+class _Wire:
+    """A link's `mav` that keeps what the bridge sends (no socket: the test plays
+    the autopilot, answering or not)."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[float, int, float]] = []  # (wall, command, param) of each COMMAND_INT
+        self.clock = 0.0
+
+    def command_int_send(self, system, component, frame, command, current, auto, p1, p2, p3, p4, x, y, z):
+        self.sent.append((self.clock, command, p2 if command == mav.MAV_CMD_GUIDED_CHANGE_HEADING else z))
+
+    def command_long_send(self, *args) -> None:
+        pass
+
+
+def _commanding_bridge(monkeypatch):
+    """A bridge in control of an ArduPilot in GUIDED, on a clock the test moves."""
+    import types
+
+    import bridge.mavlink_bridge as mb
+    from bridge.messages import Command, State
+
+    bridge, _ = _bridge_for_rate_check()
+    wire = _Wire()
+    bridge.link = types.SimpleNamespace(mav=wire)
+    monkeypatch.setattr(mb, "time", types.SimpleNamespace(monotonic=lambda: wire.clock))
+    bridge.mode, bridge.engaged = mb.PLANE_GUIDED, True
+    events: list[str] = []
+    bridge._event = lambda kind, detail, level="info": events.append(f"{kind}: {detail}")
+
+    def fly(until_s: float, heading_rad: float, answer) -> None:
+        """The bridge's loop at 50 Hz on one clock (wall = vehicle time), the command unchanged."""
+        while wire.clock < until_s - 1e-9:
+            wire.clock = round(wire.clock + 0.02, 6)
+            bridge._state = State(vehicle="uav1", seq=1, t=wire.clock, position_m=[0.0, 0.0, 150.0],
+                                  velocity_mps=[0.0, 22.0, 0.0], heading_rad=0.0, airspeed_mps=22.0, vrate_mps=0.0,
+                                  mode="GUIDED")
+            bridge._command = Command(vehicle="uav1", seq=1, t=wire.clock, heading_rad=heading_rad, vrate_mps=0.0,
+                                      airspeed_mps=22.0, source="planner")
+            before = len(wire.sent)
+            bridge._expire_acks(wire.clock)
+            bridge._command_autopilot(wire.clock)
+            for _, command, _ in wire.sent[before:]:
+                if answer(command):
+                    bridge._on_ack(types.SimpleNamespace(command=command, result=mav.MAV_RESULT_ACCEPTED))
+
+    return wire, events, fly
+
+
+def _headings(wire: _Wire) -> list[float]:
+    return [w for w, command, _ in wire.sent if command == mav.MAV_CMD_GUIDED_CHANGE_HEADING]
+
+
+def test_a_lost_heading_command_is_sent_again_until_acknowledged_not_five_seconds_later(monkeypatch):
+    """No answer to the heading (lost one way or the other): the same heading goes
+    again every `retry_s` until `ack_timeout_s` after its first sending, which
+    is then reported once, with how often it went; after that only the 5 s
+    refresh. Answered, it goes once."""
+    from bridge.mavlink_bridge import BridgeParams
+
+    params = BridgeParams(LocalFrame(*DEFAULT_HOME))
+    wire, events, fly = _commanding_bridge(monkeypatch)
+    fly(4.0, 1.0, answer=lambda command: command != mav.MAV_CMD_GUIDED_CHANGE_HEADING)
+    sent = _headings(wire)
+    assert sent[0] == pytest.approx(0.02)
+    gaps = [b - a for a, b in itertools.pairwise(sent)]
+    assert all(g == pytest.approx(params.retry_s, abs=0.021) for g in gaps)
+    assert sent[-1] <= sent[0] + params.ack_timeout_s + 0.02 and len(sent) >= 4
+    timeouts = [e for e in events if e.startswith("ack_timeout: MAV_CMD_GUIDED_CHANGE_HEADING")]
+    assert timeouts == [f"ack_timeout: MAV_CMD_GUIDED_CHANGE_HEADING: no COMMAND_ACK within 1.5 s (sent {len(sent)} "
+                        f"times)"]
+
+    wire, events, fly = _commanding_bridge(monkeypatch)
+    fly(4.0, 1.0, answer=lambda command: True)
+    assert _headings(wire) == [pytest.approx(0.02)] and not any(e.startswith("ack_timeout") for e in events)
+
+
+def test_a_retry_carries_the_latest_heading(monkeypatch):
+    """Unanswered, then the heading moves by less than the 0.5° that would send it
+    at once: the retry sends the new one, not the lost one."""
+    wire, _, fly = _commanding_bridge(monkeypatch)
+    fly(0.1, 1.0, answer=lambda command: command != mav.MAV_CMD_GUIDED_CHANGE_HEADING)
+    fly(0.6, 1.0 + math.radians(0.3), answer=lambda command: True)
+    values = [v for _, command, v in wire.sent if command == mav.MAV_CMD_GUIDED_CHANGE_HEADING]
+    assert len(values) == 2 and values[1] == pytest.approx(math.degrees(1.0) + 0.3)

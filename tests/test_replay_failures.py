@@ -50,3 +50,13 @@ def test_a_mission_that_collided_with_escapes_at_cruise_speed_no_longer_collides
 def test_a_mission_the_evaluation_leaves_unfinished_flies_its_time_without_a_collision(seed):
     summary = fly(random_mission(seed, BASE).scenario, seed=seed).summary
     assert summary["outcome"] in ("reached", "timeout") and summary["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_the_mission_the_dead_end_climb_flew_into_a_wall_now_reaches_its_goal():
+    """`panelnav eval --n 2000` seed 1593: the climb's circle was started 137 m
+    short of a thin diagonal wall, and the turn onto it left no escape. The
+    circle's way in is now checked (`planner.dead_end.entry_path`): none is
+    flown there, and the field reaches the goal, as it did without the climb."""
+    summary = fly(random_mission(1593, BASE).scenario, seed=1593).summary
+    assert summary["outcome"] == "reached" and summary["collisions"] == 0
