@@ -79,12 +79,18 @@ class MapParams(Params, frozen=True):
     """Local map geometry and the height rule."""
 
     size_m: float = 2000.0  # what the map remembers around the aircraft (the paper: 600 m; see the docstring)
-    cell_m: float = 20.0
+    cell_m: float = 10.0
+    """the paper's cells are 20 m; at 20 m `panelnav eval` seed 182 collided (seeds 0-199: 1 collision, none at
+    10 m) and a set-3 variant too (README, "Sensitivity")"""
     unseen_top: Literal["sensor_top", "hit"] = "sensor_top"
     min_fill: float = 0.5  # split clusters that fill less of their rectangle (0 = never split)
     max_split_depth: int = 4
     close_cells: int = 1  # gaps of up to 2·close_cells cells between occupied cells are closed (1 = one-cell gaps)
     face_tolerance_m: float = 2.0  # an upper beam landing this much farther passed over the hit (> 3 x range noise)
+    split_height_m: float = 60.0
+    """occupied pieces joined only by closed gaps are separate boxes where their tallest columns differ by more than
+    this (0 = never): a low roof 40 m from a tall wall was one box as tall as the wall, over the aircraft flying
+    above the roof (`panelnav eval` seed 1880)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -92,6 +98,8 @@ class MapParams(Params, frozen=True):
             raise ValueError("map: need cell_m > 0 and size_m >= 2 * cell_m")
         if not self.face_tolerance_m >= 0.0:
             raise ValueError("map: face_tolerance_m must be >= 0")
+        if not self.split_height_m >= 0.0:
+            raise ValueError("map: split_height_m must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -324,17 +332,20 @@ class LocalMap:
         # its hits in cells that do not touch, and a gap in the map is a gap
         # the flow will try to fly through. Closed cells take the height of
         # their tallest neighbour (compiled: `planner._map_numba`).
-        h, labels, count, h0, h1 = close_and_label_region(self.heights() if heights is None else heights,
-                                                          max(self.params.close_cells, 1))
+        grid = self.heights() if heights is None else heights
+        k = max(self.params.close_cells, 1)
+        h, labels, count, h0, h1 = close_and_label_region(grid, k)
         labelled, ends = cells_by_label(labels, count)  # by label, raster order within each
         labelled += np.array([h0, h1], dtype=np.int64)  # region -> window cells
         anchor = np.array(self.anchor, dtype=np.int64)
         cache: dict[bytes | tuple[tuple[int, int], bytes], list[_Piece]] = {}
         out: list[MapBox] = []
         start = 0
+        clusters: list[NDArray[np.int64]] = []
         for end in ends.tolist():
-            cells = labelled[start:end]
+            clusters.extend(_height_groups(labelled[start:end], grid, k, self.params.split_height_m))
             start = end
+        for cells in clusters:
             world = (cells + anchor).tobytes()
             key: bytes | tuple[tuple[int, int], bytes] = world
             pieces = self._piece_cache.get(world)
@@ -418,6 +429,42 @@ class LocalMap:
 
 _Piece = tuple[NDArray[np.int64], Box]  # a piece's world cells and its box (height 1: the map's heights change)
 _TIE = 1e-6  # cells: a cell centre this close to a cut goes to a side decided by round-off
+
+
+def _height_groups(cells: NDArray[np.int64], heights: FloatArray, k: int, split_m: float
+                   ) -> list[NDArray[np.int64]]:
+    """A cluster (window ``cells``, occupied and closed), or its parts where
+    occupied pieces joined only through closed cells differ in height: the
+    pieces in bands of tallest columns (a band: within ``split_m`` of its
+    lowest), each band with the closed cells within ``k`` cells of it and of
+    no other band, as its connected parts. A closed cell takes its tallest
+    neighbour's height, and a box its tallest cell's: one cluster round a
+    low roof and a tall wall beside it held the roof at the wall's height.
+    Pieces that touch are one (a wall seen partly to its top and partly to
+    the top of the view stays one wall)."""
+    column = heights[cells[:, 0], cells[:, 1]]
+    occupied = column > 0.0
+    if split_m <= 0.0 or occupied.all():
+        return [cells]  # nearly every cluster: nothing closed in it
+    pieces = _connected(cells[occupied])
+    tops = [float(heights[p[:, 0], p[:, 1]].max()) for p in pieces]
+    if len(pieces) < 2 or max(tops) - min(tops) <= split_m:
+        return [cells]
+    bands: list[list[NDArray[np.int64]]] = []
+    low = -math.inf
+    for top, piece in sorted(zip(tops, pieces, strict=True), key=lambda tp: tp[0]):
+        if top - low > split_m:
+            bands.append([])
+            low = top
+        bands[-1].append(piece)
+    closed = cells[~occupied]
+    near = np.array([[bool((np.abs(c - np.vstack(band)).max(axis=1) <= k).any()) for band in bands] for c in closed])
+    out: list[NDArray[np.int64]] = []
+    for b, band in enumerate(bands):
+        alone = near[:, b] & (near.sum(axis=1) == 1)
+        for part in _connected(np.vstack([*band, closed[alone]])):
+            out.append(part[np.lexsort((part[:, 1], part[:, 0]))])  # raster order, as every cluster's cells
+    return out
 
 
 def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -46,7 +47,7 @@ def fill(m: LocalMap, cells: list[tuple[int, int]], height: float) -> None:
 
 
 def test_eight_connected_clusters_become_separate_boxes_with_their_heights():
-    m = LocalMap(MapParams(min_fill=0.0))
+    m = LocalMap(MapParams(cell_m=20.0, min_fill=0.0))
     m.recentre(np.array([0.0, 0.0, 100.0]))
     fill(m, [(2, 2), (3, 3), (4, 4)], 80.0)  # diagonal: one 8-connected cluster
     fill(m, [(10, 10), (10, 11), (11, 10), (11, 11)], 120.0)
@@ -60,7 +61,7 @@ def test_eight_connected_clusters_become_separate_boxes_with_their_heights():
 
 
 def test_u_shaped_cluster_is_split_so_its_rectangle_does_not_swallow_the_inside():
-    m = LocalMap()
+    m = LocalMap(MapParams(cell_m=20.0))
     m.recentre(np.array([0.0, 0.0, 100.0]))
     u_shape = [(5, j) for j in range(5, 20)] + [(15, j) for j in range(5, 20)] + [(i, 5) for i in range(5, 16)]
     fill(m, u_shape, 300.0)
@@ -68,7 +69,7 @@ def test_u_shaped_cluster_is_split_so_its_rectangle_does_not_swallow_the_inside(
     boxes = m.boxes()
     assert len(boxes) >= 3
     assert not any(b.contains(inside)[0] for b in boxes)
-    whole = LocalMap(MapParams(min_fill=0.0))
+    whole = LocalMap(MapParams(cell_m=20.0, min_fill=0.0))
     whole.recentre(np.array([0.0, 0.0, 100.0]))
     fill(whole, u_shape, 300.0)
     assert any(b.contains(inside)[0] for b in whole.boxes())  # the paper's single rectangle would
@@ -77,7 +78,7 @@ def test_u_shaped_cluster_is_split_so_its_rectangle_does_not_swallow_the_inside(
 def test_scrolling_keeps_obstacles_that_stay_inside_and_forgets_the_rest():
     obstacle = Box((0.0, -150.0), (40.0, 40.0), 100.0)
     rf = RangeFinder(SensorParams(), [obstacle])
-    m = LocalMap()
+    m = LocalMap(MapParams(cell_m=20.0))
     pos = np.array([0.0, 0.0, 80.0])
     m.recentre(pos)
     m.update(rf.scan(0.0, pos, math.pi))
@@ -93,7 +94,7 @@ def test_scrolling_keeps_obstacles_that_stay_inside_and_forgets_the_rest():
 
 def approach(boxes: list[Box], rule: str, distance: float) -> LocalMap:
     rf = RangeFinder(SensorParams(), boxes)
-    m = LocalMap(MapParams(unseen_top=rule))
+    m = LocalMap(MapParams(cell_m=20.0, unseen_top=rule))
     for north in np.arange(0.0, -distance, -2.2 * 5):
         pos = np.array([0.0, north, 180.0])
         m.recentre(pos)
@@ -142,7 +143,7 @@ def test_with_unseen_tops_round_the_field_goes_round_a_wall_of_unknown_height_an
     tall = Box((0.0, -450.0), (400.0, 40.0), 2000.0)
     low = Box((0.0, -250.0), (200.0, 40.0), 120.0)
     rf = RangeFinder(SensorParams(), [tall, low])
-    planner = AvoidancePlanner([(0.0, -3000.0, 180.0)], FieldParams(wingspan=2.4), MapParams(),
+    planner = AvoidancePlanner([(0.0, -3000.0, 180.0)], FieldParams(wingspan=2.4), MapParams(cell_m=20.0),
                                msgspec.structs.replace(MissionParams(), unseen_tops_round=True))
     for north in np.arange(0.0, -180.0, -11.0):
         pos = np.array([0.0, north, 180.0])
@@ -241,11 +242,37 @@ def _reference_boxes(m: LocalMap) -> list[tuple[Box, int]]:
     h = np.where(h > 0.0, h, np.where(occupied, ndimage.maximum_filter(h, size=2 * k + 1), 0.0))
     labels, _ = ndimage.label(occupied, structure=_EIGHT)
     out = []
-    for index, window in enumerate(ndimage.find_objects(labels), start=1):
-        ii, jj = np.nonzero(labels[window] == index)
-        cells = np.column_stack((ii + window[0].start, jj + window[1].start))
-        for piece, rect in _reference_pieces(m, cells, 0):
-            out.append((rectangle_box(rect, float(h[piece[:, 0], piece[:, 1]].max())), len(piece)))
+    for index in range(1, labels.max() + 1):
+        for cells in _reference_height_groups(labels == index, m.heights(), k, m.params.split_height_m):
+            for piece, rect in _reference_pieces(m, cells, 0):
+                out.append((rectangle_box(rect, float(h[piece[:, 0], piece[:, 1]].max())), len(piece)))
+    return out
+
+
+def _reference_height_groups(cluster: np.ndarray, heights: np.ndarray, k: int, split_m: float) -> list[np.ndarray]:
+    """The height split in scipy: the cluster's occupied pieces (labelled apart),
+    in bands of tallest columns, each band with the closed cells its k-fold
+    dilation alone reaches; the cells of each connected part in raster order."""
+    def cells_of(mask):
+        return np.column_stack(np.nonzero(mask))
+
+    pieces, n = ndimage.label(cluster & (heights > 0.0), structure=_EIGHT)
+    tops = [heights[pieces == p].max() for p in range(1, n + 1)]
+    if split_m <= 0.0 or n < 2 or (cluster == (heights > 0.0) & cluster).all() or max(tops) - min(tops) <= split_m:
+        return [cells_of(cluster)]
+    bands, low = [], -np.inf
+    for top, p in sorted(zip(tops, range(1, n + 1), strict=True)):
+        if top - low > split_m:
+            bands.append(np.zeros_like(cluster))
+            low = top
+        bands[-1] |= pieces == p
+    closed = cluster & ~(heights > 0.0)
+    reach = [ndimage.binary_dilation(b, structure=_EIGHT, iterations=k) for b in bands]
+    count = np.sum(reach, axis=0)
+    out = []
+    for band, r in zip(bands, reach, strict=True):
+        parts, m = ndimage.label(band | (closed & r & (count == 1)), structure=_EIGHT)
+        out.extend(cells_of(parts == q) for q in range(1, m + 1))
     return out
 
 
@@ -329,7 +356,8 @@ def test_cells_by_label_are_a_stable_sort_of_the_labelled_cells(rng):
         np.testing.assert_array_equal(ends, np.cumsum(np.bincount(labels.ravel()[flat], minlength=count + 1)[1:]))
 
 
-@pytest.mark.parametrize("params", [MapParams(), MapParams(close_cells=2, min_fill=0.6), MapParams(min_fill=0.0)])
+@pytest.mark.parametrize("params", [MapParams(cell_m=20.0), MapParams(cell_m=20.0, close_cells=2, min_fill=0.6),
+                                    MapParams(cell_m=20.0, min_fill=0.0)])
 def test_map_boxes_equal_the_scipy_shapely_implementation_as_the_window_scrolls(rng, params):
     """Random maps, each read at several window positions (the cache of cut
     clusters is reused across scrolls) and with heights changed in between:
@@ -619,7 +647,8 @@ def test_a_scroll_in_place_moves_the_grid_as_the_copying_shift_does(rng):
         np.testing.assert_array_equal(block_moved, _shift(grid, di, dj))
 
 
-@pytest.mark.parametrize("params", [MapParams(), MapParams(cell_m=10.0, min_fill=0.6), MapParams(max_split_depth=1)])
+@pytest.mark.parametrize("params", [MapParams(cell_m=20.0), MapParams(cell_m=10.0, min_fill=0.6),
+                                    MapParams(cell_m=20.0, max_split_depth=1)])
 def test_the_compiled_cut_gives_the_recursive_cuts_pieces_in_order_with_their_ties(rng, params):
     """`split_pieces` against `LocalMap._pieces` (the recursion it replaces) on
     the clusters of random maps and the recorded tie: the same pieces in the
@@ -716,3 +745,55 @@ def test_a_wall_held_at_the_top_of_the_view_keeps_the_top_seen_where_the_fan_pas
     low = approach([Box((0.0, -250.0), (200.0, 40.0), 120.0)], "sensor_top", 100.0)
     (box,) = low.boxes()
     assert low.seen_tops()[box] == pytest.approx(box.height)
+
+
+def test_a_low_roof_across_a_closed_gap_from_a_tall_wall_is_a_box_at_its_own_height():
+    """`panelnav eval` seed 1880: a 316 m roof 40 m from a wall held at 657 m, one
+    empty cell apart on the 10 m grid, closed into one cluster and one box 657 m
+    tall over the aircraft flying 45 m above the roof; no escape was left. Now
+    the roof and the wall are two boxes, each at its own height; pieces closer
+    in height (within `split_height_m`) stay one box across the gap, as before."""
+    def roof_and_wall(wall_height: float, split_m: float) -> list[Box]:
+        m = LocalMap(MapParams(cell_m=10.0, split_height_m=split_m))
+        m.recentre(np.array([0.0, 0.0, 100.0]))
+        fill(m, [(i, j) for i in range(10, 18) for j in range(10, 26)], 316.0)
+        fill(m, [(i, j) for i in (19, 20) for j in range(5, 31)], wall_height)  # row 18 empty: closed
+        return sorted(m.boxes(), key=lambda b: b.height)
+
+    above_roof = np.array([[(roof := roof_and_wall(657.0, 60.0))[0].center[0], roof[0].center[1], 361.0]])
+    assert [b.height for b in roof] == [316.0, 657.0]
+    assert not any(b.contains(above_roof)[0] for b in roof)
+    merged = roof_and_wall(657.0, 0.0)  # the split off: one box, as tall as the wall, round the aircraft
+    assert len(merged) == 1 and merged[0].height == 657.0 and merged[0].contains(above_roof)[0]
+    alike = roof_and_wall(350.0, 60.0)
+    assert len(alike) == 1 and alike[0].height == 350.0
+
+
+@pytest.mark.parametrize("close_cells", [1, 2])
+def test_the_height_split_equals_a_scipy_implementation_on_random_pairs(rng, close_cells):
+    """Two pieces a closed gap apart (some of them grazing faces, every other cell),
+    at random heights: the map's boxes equal the scipy reference's, split or not."""
+    params = MapParams(cell_m=10.0, close_cells=close_cells, min_fill=0.6)
+    splits = 0
+    for _ in range(40):
+        m = LocalMap(params)
+        m.anchor, m._centred = (int(rng.integers(-50, 50)), int(rng.integers(-50, 50))), True
+        i, j = (int(v) for v in rng.integers(20, 120, 2))
+        for _piece in range(2):
+            a, b = (int(v) for v in rng.integers(2, 12, 2))
+            cells = [(i + x, j + y) for x in range(a) for y in range(b)]
+            if rng.uniform() < 0.3:
+                cells = cells[::2]
+            fill(m, cells, float(rng.uniform(20.0, 900.0)))
+            i += a + int(rng.integers(1, 2 * close_cells + 1))  # the next piece this many empty rows on
+        boxes = m.boxes()
+        assert boxes == [b for b, _ in _reference_boxes(m)]
+        splits += len(boxes) > len(_reference_boxes_unsplit(m))
+    assert splits >= 5  # the split was exercised
+
+
+def _reference_boxes_unsplit(m: LocalMap) -> list[tuple[Box, int]]:
+    whole = LocalMap(msgspec.structs.replace(m.params, split_height_m=0.0))
+    whole.anchor, whole._centred = m.anchor, True
+    whole.hit_max, whole.seen_top, whole.sensor_top = m.hit_max, m.seen_top, m.sensor_top
+    return _reference_boxes(whole)

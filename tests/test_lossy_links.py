@@ -56,8 +56,12 @@ def test_paper_1_flies_through_a_slow_bus_and_a_lossy_mavlink_link_without_false
             assert all(p.poll() is None for p in procs), "a process died"
             time.sleep(0.5)
         monitor = FlightMonitor(sc.boxes())
+        contacts = []  # (t, position) where the flight first touched a box, for the failure message
         for st in list(tap.states):
+            before = monitor.collisions
             monitor.sample(np.array(st.position_m), st.airspeed_mps, st.vrate_mps)
+            if monitor.collisions > before:
+                contacts.append((round(st.t, 1), [round(v) for v in st.position_m]))
     finally:
         if tap is not None:
             tap.close()
@@ -66,7 +70,8 @@ def test_paper_1_flies_through_a_slow_bus_and_a_lossy_mavlink_link_without_false
         delay.close()
         loss.close()
     assert any(g.complete for g in guidance), "the goal was not reached within 240 s"
-    assert monitor.collisions == 0
+    link = [f"{e.t:.1f} s {e.kind}: {e.detail}" for e in tap.events if e.kind in ("ack_timeout", "emergency")]
+    assert monitor.collisions == 0, f"contacts at {contacts}; min clearance {monitor.min_clearance:.1f} m; {link}"
     # no link alarm; the safety monitor's escapes (kind "emergency") are the flight's, not the link's
     alarms = [e for e in tap.events if e.level == "alarm" and e.kind != "emergency"]
     assert alarms == [], [f"{e.kind}: {e.detail}" for e in alarms]
