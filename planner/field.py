@@ -62,8 +62,9 @@ class FieldParams(Params, frozen=True):
     alpha: Annotated[float, msgspec.Meta(
         gt=0.0, description="sink-strength factor, λ_g = alpha · Σ A_i (Eq. 24; paper: 100)")] = 100.0
     safety_ratio: Annotated[float, msgspec.Meta(
-        gt=0.0, lt=1.0, description="r_a = a / a_max; near 1 keeps farther from obstacles (Eq. 18; the paper gives no"
-        " value: 0.9, as the paper scenarios, where 0.5 let every variant of set 3 collide, README 'Sensitivity')")] = 0.9
+        gt=0.0, lt=1.0, description="r_a = a / a_max; near 1 keeps farther from obstacles (Eq. 18; the paper"
+        " gives no value: 0.9, as the paper scenarios; with 0.5 every variant of set 3 collided, README"
+        " 'Sensitivity')")] = 0.9
     wingspan: Annotated[float, msgspec.Meta(
         ge=0.0, description="obstacle expansion b in metres (Eq. 23); a scenario takes its aircraft's")] = 2.415
     subdivide: tuple[Annotated[int, msgspec.Meta(ge=1, le=50)], Annotated[int, msgspec.Meta(ge=1, le=50)]] = (1, 1)

@@ -1,7 +1,7 @@
 """The local map (paper Sec. 4.1): a square height grid centred on the UAV,
 updated from range-finder hits, and the boxes it implies.
 
-- The grid (2,000 m side, 20 m cells by default) is aligned with world cells and
+- The grid (2,000 m side, 10 m cells by default; the paper's are 20 m) is aligned with world cells and
   scrolls with the UAV: cells that leave the window are forgotten, cells that
   stay keep their value. The paper's window is 600 m; with it a wall 300 m
   behind is forgotten, and an aircraft that turns back in a pocket finds it
@@ -17,6 +17,12 @@ updated from range-finder hits, and the boxes it implies.
   cut in two across the rectangle's longer side, and each connected piece is
   treated again (depth-limited). One rectangle round a U-shaped corridor
   would swallow the corridor, and the aircraft in it.
+- Pieces of a cluster joined only through closed gaps are boxes of their
+  own where their tallest columns differ by more than ``split_height_m``
+  (60 m): a closed cell takes its tallest neighbour's height and a box its
+  tallest cell's, so a low roof beside a tall wall was held at the wall's
+  height, over an aircraft flying above the roof. Pieces that touch stay one
+  (a wall seen partly to its top and partly only to the top of the view).
 - Re-clustering is cheap, as it runs after nearly every scan that sees an
   obstacle: the gap closing and labelling are compiled (`planner._map_numba`),
   and a cluster whose cells are the cells it had at the last clustering keeps
@@ -458,7 +464,14 @@ def _height_groups(cells: NDArray[np.int64], heights: FloatArray, k: int, split_
             low = top
         bands[-1].append(piece)
     closed = cells[~occupied]
-    near = np.array([[bool((np.abs(c - np.vstack(band)).max(axis=1) <= k).any()) for band in bands] for c in closed])
+    lo = cells.min(axis=0) - k
+    owner = np.zeros(tuple(cells.max(axis=0) - lo + k + 1), dtype=np.int64)  # band number + 1 at its cells
+    for b, band in enumerate(bands):
+        at = np.vstack(band) - lo
+        owner[at[:, 0], at[:, 1]] = b + 1
+    offsets = np.array([(x, y) for x in range(-k, k + 1) for y in range(-k, k + 1)])
+    seen = owner[(closed - lo)[:, None, 0] + offsets[:, 0], (closed - lo)[:, None, 1] + offsets[:, 1]]
+    near = np.stack([(seen == b + 1).any(axis=1) for b in range(len(bands))], axis=1)  # within k of band b
     out: list[NDArray[np.int64]] = []
     for b, band in enumerate(bands):
         alone = near[:, b] & (near.sum(axis=1) == 1)

@@ -60,3 +60,13 @@ def test_the_mission_the_dead_end_climb_flew_into_a_wall_now_reaches_its_goal():
     flown there, and the field reaches the goal, as it did without the climb."""
     summary = fly(random_mission(1593, BASE).scenario, seed=1593).summary
     assert summary["outcome"] == "reached" and summary["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_the_mission_whose_map_merged_a_roof_with_the_wall_beside_it_no_longer_collides():
+    """`panelnav eval --n 2000` seed 1880: the aircraft flying 45 m above a 316 m
+    roof, the map closed the 40 m gap to the wall beside it and made one box
+    657 m tall round the aircraft; no escape was left. With the height split
+    (`map.split_height_m`) the roof stays its own box."""
+    summary = fly(random_mission(1880, BASE).scenario, seed=1880).summary
+    assert summary["outcome"] in ("reached", "timeout") and summary["collisions"] == 0
