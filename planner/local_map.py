@@ -19,10 +19,11 @@ updated from range-finder hits, and the boxes it implies.
   would swallow the corridor, and the aircraft in it.
 - Pieces of a cluster joined only through closed gaps are boxes of their
   own where their tallest columns differ by more than ``split_height_m``
-  (60 m): a closed cell takes its tallest neighbour's height and a box its
-  tallest cell's, so a low roof beside a tall wall was held at the wall's
-  height, over an aircraft flying above the roof. Pieces that touch stay one
-  (a wall seen partly to its top and partly only to the top of the view).
+  (60 m) and the lower ones' tops were seen: a closed cell takes its tallest
+  neighbour's height and a box its tallest cell's, so a low roof beside a
+  tall wall was held at the wall's height, over an aircraft flying above the
+  roof. Pieces that touch stay one (a wall seen partly to its top and partly
+  only to the top of the view), and so do pieces held at the top of the view.
 - Re-clustering is cheap, as it runs after nearly every scan that sees an
   obstacle: the gap closing and labelling are compiled (`planner._map_numba`),
   and a cluster whose cells are the cells it had at the last clustering keeps
@@ -95,8 +96,8 @@ class MapParams(Params, frozen=True):
     face_tolerance_m: float = 2.0  # an upper beam landing this much farther passed over the hit (> 3 x range noise)
     split_height_m: float = 60.0
     """occupied pieces joined only by closed gaps are separate boxes where their tallest columns differ by more than
-    this (0 = never): a low roof 40 m from a tall wall was one box as tall as the wall, over the aircraft flying
-    above the roof (`panelnav eval` seed 1880)"""
+    this and the lower ones' tops were seen (0 = never): a low roof 40 m from a tall wall was one box as tall as the
+    wall, over the aircraft flying above the roof (`panelnav eval` seed 1880)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -349,7 +350,7 @@ class LocalMap:
         start = 0
         clusters: list[NDArray[np.int64]] = []
         for end in ends.tolist():
-            clusters.extend(_height_groups(labelled[start:end], grid, k, self.params.split_height_m))
+            clusters.extend(_height_groups(labelled[start:end], grid, self.seen_top, k, self.params.split_height_m))
             start = end
         for cells in clusters:
             world = (cells + anchor).tobytes()
@@ -437,17 +438,20 @@ _Piece = tuple[NDArray[np.int64], Box]  # a piece's world cells and its box (hei
 _TIE = 1e-6  # cells: a cell centre this close to a cut goes to a side decided by round-off
 
 
-def _height_groups(cells: NDArray[np.int64], heights: FloatArray, k: int, split_m: float
+def _height_groups(cells: NDArray[np.int64], heights: FloatArray, seen_top: FloatArray, k: int, split_m: float
                    ) -> list[NDArray[np.int64]]:
     """A cluster (window ``cells``, occupied and closed), or its parts where
-    occupied pieces joined only through closed cells differ in height: the
-    pieces in bands of tallest columns (a band: within ``split_m`` of its
-    lowest), each band with the closed cells within ``k`` cells of it and of
-    no other band, as its connected parts. A closed cell takes its tallest
-    neighbour's height, and a box its tallest cell's: one cluster round a
-    low roof and a tall wall beside it held the roof at the wall's height.
-    Pieces that touch are one (a wall seen partly to its top and partly to
-    the top of the view stays one wall)."""
+    occupied pieces joined only through closed cells differ in height and the
+    lower ones show a ``seen_top``: the pieces in bands of tallest columns (a
+    band: within ``split_m`` of its lowest), each band with the closed cells
+    within ``k`` cells of it and of no other band, as its connected parts. A
+    closed cell takes its tallest neighbour's height, and a box its tallest
+    cell's: one cluster round a low roof and a tall wall beside it held the
+    roof at the wall's height. Pieces that touch are one (a wall seen partly
+    to its top and partly to the top of the view stays one wall), and so are
+    pieces whose lower ones are held at the top of the fan's view (their top
+    may be as tall as the rest: split, a tall wall seen along a grazing face
+    left gaps the flow tried, and three `panelnav eval` flights timed out)."""
     column = heights[cells[:, 0], cells[:, 1]]
     occupied = column > 0.0
     if split_m <= 0.0 or occupied.all():
@@ -463,6 +467,8 @@ def _height_groups(cells: NDArray[np.int64], heights: FloatArray, k: int, split_
             bands.append([])
             low = top
         bands[-1].append(piece)
+    if not all(seen_top[p[:, 0], p[:, 1]].max() > 0.0 for p in bands[0]):
+        return [cells]  # the low part's top unseen: it may be as tall as the rest (one wall, held at the fan's top)
     closed = cells[~occupied]
     lo = cells.min(axis=0) - k
     owner = np.zeros(tuple(cells.max(axis=0) - lo + k + 1), dtype=np.int64)  # band number + 1 at its cells

@@ -243,16 +243,18 @@ def _reference_boxes(m: LocalMap) -> list[tuple[Box, int]]:
     labels, _ = ndimage.label(occupied, structure=_EIGHT)
     out = []
     for index in range(1, labels.max() + 1):
-        for cells in _reference_height_groups(labels == index, m.heights(), k, m.params.split_height_m):
+        for cells in _reference_height_groups(labels == index, m.heights(), m.seen_top, k, m.params.split_height_m):
             for piece, rect in _reference_pieces(m, cells, 0):
                 out.append((rectangle_box(rect, float(h[piece[:, 0], piece[:, 1]].max())), len(piece)))
     return out
 
 
-def _reference_height_groups(cluster: np.ndarray, heights: np.ndarray, k: int, split_m: float) -> list[np.ndarray]:
+def _reference_height_groups(cluster: np.ndarray, heights: np.ndarray, seen_top: np.ndarray, k: int,
+                             split_m: float) -> list[np.ndarray]:
     """The height split in scipy: the cluster's occupied pieces (labelled apart),
-    in bands of tallest columns, each band with the closed cells its k-fold
-    dilation alone reaches; the cells of each connected part in raster order."""
+    in bands of tallest columns, if the lowest band's pieces all show a seen
+    top, each band with the closed cells its k-fold dilation alone reaches;
+    the cells of each connected part in raster order."""
     def cells_of(mask):
         return np.column_stack(np.nonzero(mask))
 
@@ -266,6 +268,9 @@ def _reference_height_groups(cluster: np.ndarray, heights: np.ndarray, k: int, s
             bands.append(np.zeros_like(cluster))
             low = top
         bands[-1] |= pieces == p
+    low_pieces = np.unique(pieces[bands[0]])
+    if not all((seen_top[pieces == p] > 0.0).any() for p in low_pieces):
+        return [cells_of(cluster)]
     closed = cluster & ~(heights > 0.0)
     reach = [ndimage.binary_dilation(b, structure=_EIGHT, iterations=k) for b in bands]
     count = np.sum(reach, axis=0)
@@ -767,6 +772,23 @@ def test_a_low_roof_across_a_closed_gap_from_a_tall_wall_is_a_box_at_its_own_hei
     assert len(merged) == 1 and merged[0].height == 657.0 and merged[0].contains(above_roof)[0]
     alike = roof_and_wall(350.0, 60.0)
     assert len(alike) == 1 and alike[0].height == 350.0
+
+
+def test_pieces_of_unseen_tops_stay_one_box_across_a_closed_gap():
+    """A tall wall seen from afar along a grazing face: its pieces held at the top
+    of the fan's view, which rises with distance (here 420 m and 560 m), are not
+    split: an unseen top may be as tall as the rest, and a split wall leaves
+    gaps the flow tries (`panelnav eval` seeds 240, 284 and 607, two tall walls
+    round a gap, timed out when they were split)."""
+    m = LocalMap(MapParams(cell_m=10.0))
+    m.recentre(np.array([0.0, 0.0, 100.0]))
+    for rows, held in ((range(10, 18), 420.0), (range(19, 27), 560.0)):
+        for i in rows:
+            for j in (20, 21):
+                m.hit_max[i, j], m.sensor_top[i, j] = 200.0, held
+    m._boxes = None
+    boxes = m.boxes()
+    assert len(boxes) == 1 and boxes[0].height == 560.0
 
 
 @pytest.mark.parametrize("close_cells", [1, 2])
