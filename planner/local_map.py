@@ -429,7 +429,7 @@ class LocalMap:
             part = cells[side]
             if len(part) == 0:
                 continue
-            for piece in _connected(part):
+            for piece in connected_cells(part):
                 out.extend(self._pieces(piece, depth + 1, ties))
         return out
 
@@ -456,7 +456,7 @@ def _height_groups(cells: NDArray[np.int64], heights: FloatArray, seen_top: Floa
     occupied = column > 0.0
     if split_m <= 0.0 or occupied.all():
         return [cells]  # nearly every cluster: nothing closed in it
-    pieces = _connected(cells[occupied])
+    pieces = connected_cells(cells[occupied])
     tops = [float(heights[p[:, 0], p[:, 1]].max()) for p in pieces]
     if len(pieces) < 2 or max(tops) - min(tops) <= split_m:
         return [cells]
@@ -476,17 +476,17 @@ def _height_groups(cells: NDArray[np.int64], heights: FloatArray, seen_top: Floa
         at = np.vstack(band) - lo
         owner[at[:, 0], at[:, 1]] = b + 1
     offsets = np.array([(x, y) for x in range(-k, k + 1) for y in range(-k, k + 1)])
-    seen = owner[(closed - lo)[:, None, 0] + offsets[:, 0], (closed - lo)[:, None, 1] + offsets[:, 1]]
-    near = np.stack([(seen == b + 1).any(axis=1) for b in range(len(bands))], axis=1)  # within k of band b
+    around = owner[(closed - lo)[:, None, 0] + offsets[:, 0], (closed - lo)[:, None, 1] + offsets[:, 1]]
+    near = np.stack([(around == b + 1).any(axis=1) for b in range(len(bands))], axis=1)  # within k of band b
     out: list[NDArray[np.int64]] = []
     for b, band in enumerate(bands):
         alone = near[:, b] & (near.sum(axis=1) == 1)
-        for part in _connected(np.vstack([*band, closed[alone]])):
+        for part in connected_cells(np.vstack([*band, closed[alone]])):
             out.append(part[np.lexsort((part[:, 1], part[:, 0]))])  # raster order, as every cluster's cells
     return out
 
 
-def _connected(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
+def connected_cells(cells: NDArray[np.int64]) -> list[NDArray[np.int64]]:
     """8-connected components of a set of grid cells."""
     lo = cells.min(axis=0)
     grid = np.zeros(tuple(cells.max(axis=0) - lo + 1), dtype=bool)

@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from bridge.scan import Scan
+from planner.local_map import connected_cells
 from planner.mission import AvoidancePlanner
 from planner.obstacles import Box
 from planner.panel_cache import PanelMatrixCache
@@ -59,8 +60,9 @@ def warm_up(template: AvoidancePlanner) -> float:
     nothing in range (the empty field), then steps 180 m to 147 m before the
     wall (the map scrolled, its cluster cut, the field solved and re-solved,
     the monitor's check), then the monitor's clearance of the aircraft alone
-    (an escape's start reads it), and a panel matrix of many boxes at once
-    (its rows in parallel). Returns the seconds it took."""
+    (an escape's start reads it), the labelling of a cluster's pieces (the
+    map's height split, which the wall never needs), and a panel matrix of
+    many boxes at once (its rows in parallel). Returns the seconds it took."""
     t0 = time.monotonic()
     planner = AvoidancePlanner([(0.0, 2000.0, _ALTITUDE_M)], template.field_params, template.map.params,
                                template.mission, template.airspeed_mps, template.vrate_limit_mps)
@@ -72,6 +74,7 @@ def warm_up(template: AvoidancePlanner) -> float:
         planner.on_scan(_wall_scan(t, position, first))
         planner.guidance(t, position, velocity, refresh=True, aircraft=Snapshot(position, 0.0, 0.0, v, 0.0, velocity))
     BoxArrays(planner.known_boxes).clearance(np.array([[0.0, 0.0, _ALTITUDE_M]]))
+    connected_cells(np.array([[0, 0], [2, 2]], dtype=np.int64))
     many = [Box((400.0 * k, 3000.0), (40.0, 40.0), 100.0) for k in range(_MANY_BOXES)]
     PanelMatrixCache().system(many, template.field_params.wingspan, template.field_params.subdivide)
     return time.monotonic() - t0
