@@ -456,6 +456,8 @@ def _height_groups(cells: NDArray[np.int64], heights: FloatArray, seen_top: Floa
     occupied = column > 0.0
     if split_m <= 0.0 or occupied.all():
         return [cells]  # nearly every cluster: nothing closed in it
+    if column.max() - column[occupied].min() <= split_m:
+        return [cells]  # no two pieces' tops can differ by more: no labelling needed
     pieces = connected_cells(cells[occupied])
     tops = [float(heights[p[:, 0], p[:, 1]].max()) for p in pieces]
     if len(pieces) < 2 or max(tops) - min(tops) <= split_m:
@@ -469,19 +471,20 @@ def _height_groups(cells: NDArray[np.int64], heights: FloatArray, seen_top: Floa
         bands[-1].append(piece)
     if not all(seen_top[p[:, 0], p[:, 1]].max() > 0.0 for p in bands[0]):
         return [cells]  # the low part's top unseen: it may be as tall as the rest (one wall, held at the fan's top)
+    banded = [np.vstack(band) for band in bands]
     closed = cells[~occupied]
     lo = cells.min(axis=0) - k
     owner = np.zeros(tuple(cells.max(axis=0) - lo + k + 1), dtype=np.int64)  # band number + 1 at its cells
-    for b, band in enumerate(bands):
-        at = np.vstack(band) - lo
+    for b, band_cells in enumerate(banded):
+        at = band_cells - lo
         owner[at[:, 0], at[:, 1]] = b + 1
     offsets = np.array([(x, y) for x in range(-k, k + 1) for y in range(-k, k + 1)])
     around = owner[(closed - lo)[:, None, 0] + offsets[:, 0], (closed - lo)[:, None, 1] + offsets[:, 1]]
     near = np.stack([(around == b + 1).any(axis=1) for b in range(len(bands))], axis=1)  # within k of band b
     out: list[NDArray[np.int64]] = []
-    for b, band in enumerate(bands):
+    for b, band_cells in enumerate(banded):
         alone = near[:, b] & (near.sum(axis=1) == 1)
-        for part in connected_cells(np.vstack([*band, closed[alone]])):
+        for part in connected_cells(np.vstack((band_cells, closed[alone]))):
             out.append(part[np.lexsort((part[:, 1], part[:, 0]))])  # raster order, as every cluster's cells
     return out
 
