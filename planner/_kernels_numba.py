@@ -815,7 +815,7 @@ _cell_velocity_serial = _make_cell_velocity(False)
 _cell_velocity_parallel = _make_cell_velocity(True)
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc", "contract"})
 def _pair_times_transpose(V, A):
     n, k = A.shape
     out = np.empty((2, n))
@@ -833,11 +833,17 @@ def _pair_times_transpose(V, A):
 
 def pair_times_transpose(V: FloatArray, A: FloatArray) -> FloatArray:
     """``V @ A.T`` for two rows V (2, k) and A (n, k), both cores over A's rows,
-    each element of A read once for both rows. Why: GMRES's products at 2,700
-    unknowns are memory-bound; BLAS on one thread took 7.5 ms a product, on two
-    3.1 ms on a quiet machine but 6x slower than one when the cores are shared
-    (its threads spin); numba's threads wait passively: 3.7 ms (measured).
-    Summed in A's row order, so it agrees with BLAS to rounding, not bit for bit."""
+    each element of A read once for both rows. Why not BLAS: GMRES's products
+    at 2,700 unknowns took 7.5 ms on one BLAS thread, 3.1 ms on two on a quiet
+    machine but six times slower than one when the cores are shared (its
+    threads spin); numba's threads wait passively. Why the sums may be
+    reassociated (``fastmath`` reassoc, contract): summed strictly in A's row
+    order, each addition waits for the one before it, and the product took
+    3.0 ms, bound by that latency and not by memory; split over vector lanes,
+    1.2 ms (both measured at 2,700 on a quiet machine, 2026-12-25). It agrees
+    with BLAS to rounding, not bit for bit, as before; only the iterative solve
+    (from `planner.panel_cache.ITERATIVE_MIN_PANELS` unknowns) uses it, and that
+    solve's true residual is checked."""
     return _pair_times_transpose(V, A)
 
 

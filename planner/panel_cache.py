@@ -146,8 +146,8 @@ class PanelSystem:
         except np.linalg.LinAlgError:
             return None
 
-        def precondition(v: FloatArray) -> FloatArray:  # rows are vectors: (q, m)
-            return np.einsum("bst,qbt->qbs", inv, v.reshape(v.shape[0], nb, size)).reshape(v.shape)
+        def precondition(v: FloatArray) -> FloatArray:  # rows are vectors: (q, m); batched BLAS, not einsum's loop
+            return np.matmul(inv, v.reshape(v.shape[0], nb, size, 1)).reshape(v.shape)
 
         product = _row_product(self.P, rhs.shape[1])
         y, iterations, rcond_h = _gmres(product, precondition, np.ascontiguousarray(rhs.T), ITERATIVE_RTOL,

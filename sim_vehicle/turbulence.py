@@ -77,15 +77,25 @@ _STATES_TOTAL = 5  # u has one state, v and w two each (`_shaping_filter`)
 
 
 @lru_cache(maxsize=8192)
+def _filter_coefficients(altitude_m: float, airspeed_mps: float, dt: float) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """The three unit filters of one altitude and airspeed bin: (Ad, chol Q, C)
+    of u, v and w, and the stationary starts' chol P. Why cached apart from
+    the intensities: the scale lengths depend on the altitude alone, so an
+    evaluation worker, whose flights each have their own turbulence intensity,
+    flies the same bins again (the matrix exponentials were 3 % of a flight)."""
+    lengths, _ = dryden_parameters(altitude_m, 0.0)
+    parts = [_discrete(kind, float(lengths[i] / airspeed_mps), float(dt)) for i, kind in enumerate(("u", "v", "w"))]
+    return tuple(a for ad, chol_q, c, _ in parts for a in (ad, chol_q, c)), tuple(p[3] for p in parts)
+
+
+@lru_cache(maxsize=8192)
 def _filters(altitude_m: float, airspeed_mps: float, dt: float, w20_mps: float) -> tuple[Any, ...]:
     """The three filters of one altitude and airspeed bin, as `dryden_advance_all`
     takes them: (Ad, chol Q, C) of u, v and w, then the intensities; and the
-    stationary starts' chol P. Cached across flights (an eval worker flies the
-    same bins again)."""
-    lengths, sigmas = dryden_parameters(altitude_m, w20_mps)
-    parts = [_discrete(kind, float(lengths[i] / airspeed_mps), float(dt)) for i, kind in enumerate(("u", "v", "w"))]
-    coefficients = tuple(a for ad, chol_q, c, _ in parts for a in (ad, chol_q, c))
-    return (*coefficients, np.array([float(x) for x in sigmas])), tuple(p[3] for p in parts)
+    stationary starts' chol P."""
+    coefficients, chol_p = _filter_coefficients(altitude_m, airspeed_mps, dt)
+    _, sigmas = dryden_parameters(altitude_m, w20_mps)
+    return (*coefficients, np.array([float(x) for x in sigmas])), chol_p
 
 
 class DrydenTurbulence:

@@ -303,6 +303,32 @@ def test_compiled_gusts_equal_the_numpy_filters_bit_for_bit(rng):
     np.testing.assert_array_equal(np.array(got), np.array(_reference_gusts(7.7, 11, steps)))
 
 
+def test_gusts_scale_with_w20_and_a_flight_of_another_intensity_changes_none(rng):
+    """The shaping filters depend on altitude and airspeed only (MIL-F-8785C:
+    the scale lengths are functions of height), the intensities on W20: the
+    same seed with W20 doubled gives every gust exactly doubled, and the
+    filters shared across intensities (an evaluation worker's flights each
+    have their own) give the same gusts as filters built afresh."""
+    from sim_vehicle import turbulence
+
+    steps = [(0.02, float(a), float(v)) for a, v in zip(np.cumsum(rng.normal(0, 3, 1500)) + 150,
+                                                         np.clip(22 + np.cumsum(rng.normal(0, 0.2, 1500)), 14, 35),
+                                                         strict=True)]
+
+    def gusts(w20: float) -> np.ndarray:
+        turb = DrydenTurbulence(w20, 5)
+        return np.array([turb.step(dt, a, v) for dt, a, v in steps])
+
+    turbulence._filter_coefficients.cache_clear()
+    turbulence._filters.cache_clear()
+    fresh = gusts(4.0)
+    other = gusts(2.0)  # fills the shared filters from another intensity
+    turbulence._filters.cache_clear()
+    np.testing.assert_array_equal(gusts(4.0), fresh)
+    np.testing.assert_array_equal(fresh, 2.0 * other)
+    assert np.abs(fresh).max() > 0.1  # the gusts are there
+
+
 def test_the_scans_bearing_cull_skips_only_beams_that_cannot_hit(rng):
     """`nearest_hits` skips a beam's slab test for a box whose footprint circle
     its bearing misses: every distance equals the uncull'd test's bit for
