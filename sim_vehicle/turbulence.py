@@ -82,7 +82,8 @@ def _filter_coefficients(altitude_m: float, airspeed_mps: float, dt: float) -> t
     of u, v and w, and the stationary starts' chol P. Why cached apart from
     the intensities: the scale lengths depend on the altitude alone, so an
     evaluation worker, whose flights each have their own turbulence intensity,
-    flies the same bins again (the matrix exponentials were 3 % of a flight)."""
+    flies the same bins again (the matrix exponentials were about 1 % of its
+    time: 2,490 discretisations in 21 evaluation flights, 702 now)."""
     lengths, _ = dryden_parameters(altitude_m, 0.0)
     parts = [_discrete(kind, float(lengths[i] / airspeed_mps), float(dt)) for i, kind in enumerate(("u", "v", "w"))]
     return tuple(a for ad, chol_q, c, _ in parts for a in (ad, chol_q, c)), tuple(p[3] for p in parts)
