@@ -32,15 +32,25 @@ from sim_vehicle._dynamics_numba import dryden_advance_all
 FT = 0.3048
 
 
+def _low_altitude(altitude_m: float) -> tuple[float, float]:
+    """(h in feet, clamped to 10…1000 ft; k = 0.177 + 0.000823 h)."""
+    h = min(max(altitude_m / FT, 10.0), 1000.0)
+    return h, 0.177 + 0.000823 * h
+
+
+def scale_lengths(altitude_m: float) -> NDArray[np.float64]:
+    """Scale lengths (L_u, L_v, L_w) in m: functions of the altitude alone."""
+    h, k = _low_altitude(altitude_m)
+    l_uv = h / k**1.2 * FT
+    return np.array([l_uv, l_uv, h * FT])
+
+
 def dryden_parameters(altitude_m: float, w20_mps: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Scale lengths (L_u, L_v, L_w) in m and intensities (σ_u, σ_v, σ_w) in m/s."""
-    h = min(max(altitude_m / FT, 10.0), 1000.0)
-    k = 0.177 + 0.000823 * h
-    l_w = h * FT
-    l_uv = h / k**1.2 * FT
+    _, k = _low_altitude(altitude_m)
     sigma_w = 0.1 * w20_mps
     sigma_uv = sigma_w / k**0.4
-    return np.array([l_uv, l_uv, l_w]), np.array([sigma_uv, sigma_uv, sigma_w])
+    return scale_lengths(altitude_m), np.array([sigma_uv, sigma_uv, sigma_w])
 
 
 def _shaping_filter(kind: str, T: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -84,7 +94,7 @@ def _filter_coefficients(altitude_m: float, airspeed_mps: float, dt: float) -> t
     evaluation worker, whose flights each have their own turbulence intensity,
     flies the same bins again (the matrix exponentials were about 1 % of its
     time: 2,490 discretisations in 21 evaluation flights, 702 now)."""
-    lengths, _ = dryden_parameters(altitude_m, 0.0)
+    lengths = scale_lengths(altitude_m)
     parts = [_discrete(kind, float(lengths[i] / airspeed_mps), float(dt)) for i, kind in enumerate(("u", "v", "w"))]
     return tuple(a for ad, chol_q, c, _ in parts for a in (ad, chol_q, c)), tuple(p[3] for p in parts)
 
