@@ -7,7 +7,12 @@
   avoidance switches on (the map goes from no obstacle to some). While no
   obstacle is known the leg start follows the aircraft, so the flow points at
   the goal from wherever the last avoidance manoeuvre left it
-  (``flow_anchor = "current"`` re-anchors at every re-solve instead).
+  (``flow_anchor = "current"`` re-anchors at every re-solve instead). A leg
+  also starts again where the aircraft is once it is ``restart_past_goal_m``
+  beyond the goal along the leg without having reached it: source panels can
+  push the path out of the sink's capture tube, and downstream of the sink
+  the uniform flow carries the aircraft away from the goal for as long as a
+  box stays known (an independent waypoint mission flew 2 km past its goal).
 - The field is re-solved only when the set of known boxes or the leg changes
   materially (``resolve_tolerance_m``: a box added or removed, or one that
   moved, grew or rose by more than that; a new leg start or goal). With no
@@ -160,6 +165,9 @@ class MissionParams(Params, frozen=True):
     dead_end_max_s: Annotated[float, msgspec.Meta(gt=0.0)] = 150.0
     """the longest the circle is flown (paper-2 circles 50-110 s; 300 s, tried first, let `panelnav eval` seeds
     circle through their time limit)"""
+    restart_past_goal_m: Annotated[float, msgspec.Meta(ge=0.0)] | None = 100.0
+    """a new leg starts where the aircraft is once it is this far beyond the goal along the leg (the flow then
+    points back at the goal from there) without having reached it; None: the leg keeps its start"""
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
@@ -443,6 +451,12 @@ class AvoidancePlanner:
         if (self._leg_start is None or self.mission.flow_anchor == "current" or not boxes
                 or avoidance_switches_on):
             self._leg_start = x.copy()
+        elif self._past_goal(x):
+            self.events.append(SafetyEvent(
+                "leg_restarted", "", f"{self._beyond_goal_m(x):.0f} m beyond goal {self.goal_index} along its leg, "
+                f"{math.hypot(*(x - self.goal)[:2]):.0f} m from it: a new leg from here", "info"))
+            self._leg_start = x.copy()
+            self.reversal.rearm()  # the turn back is the new leg's first reversal, held through on one side
         self._boxes = boxes
         self._monitor_boxes = self._continued(boxes)
         self._field_boxes = self.climb_limited(boxes, x) if self.mission.climb_aware else boxes
@@ -474,6 +488,22 @@ class AvoidancePlanner:
                 b = _taller(b)
             out.append(b)
         return out
+
+    def _beyond_goal_m(self, x: FloatArray) -> float:
+        """How far ``x`` is beyond the goal along the leg's horizontal direction
+        (negative: short of it); -inf with no leg or a leg with no direction."""
+        if self._leg_start is None:
+            return -math.inf
+        de, dn = self.goal[0] - self._leg_start[0], self.goal[1] - self._leg_start[1]
+        length = math.hypot(de, dn)
+        if length < 1e-6:
+            return -math.inf
+        return ((x[0] - self.goal[0]) * de + (x[1] - self.goal[1]) * dn) / length
+
+    def _past_goal(self, x: FloatArray) -> bool:
+        """``restart_past_goal_m`` beyond the goal along the leg (`_beyond_goal_m`), the goal not reached."""
+        limit = self.mission.restart_past_goal_m
+        return limit is not None and not self.complete and self._beyond_goal_m(x) > limit
 
     def _advance_goal(self, x: FloatArray) -> bool:
         """Next goal (a new leg from here) once at the goal (`_at_goal`); True if it advanced."""

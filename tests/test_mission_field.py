@@ -322,3 +322,46 @@ def test_the_glides_footprint_prefilter_answers_as_the_exact_distance_does(rng):
         near += inside
         assert _within_horizontally(box, x, radius) == inside
     assert near > 300
+
+
+def test_an_aircraft_pushed_out_of_the_sinks_capture_passes_the_goal_and_a_new_leg_brings_it_back():
+    """Source panels can push the path out of the sink's capture tube; downstream
+    of the sink the uniform flow (still along the old leg while a box is known)
+    carries the aircraft away from the goal. Here an escape left it 500 m east
+    of the leg, 1.2 km short of the goal, heading south, with a box known far
+    aside all along. Once 100 m beyond the goal along the leg a new leg starts
+    where it is (a ``leg_restarted`` event says so) and it reaches the goal;
+    with the restart off it is still on its way out after 400 s."""
+    goal = [0.0, -2000.0, 150.0]
+    x = np.array([500.0, -800.0, 150.0])
+    outcomes = {}
+    for limit in (100.0, None):
+        planner = AvoidancePlanner([goal], mission=MissionParams(restart_past_goal_m=limit))
+        side_box = [Box((-900.0, -600.0), (60.0, 60.0), 100.0)]  # known all along, far aside: the leg stays
+        planner.map.boxes = lambda b=side_box: list(b)  # the map's output, as a range finder would have given it
+        planner.guidance(0.0, np.array([0.0, 0.0, 180.0]))  # the leg starts here
+        seconds, track = _fly_kinematic(planner, x, np.pi, 400.0)
+        restarts = [e for e in planner.events if e.kind == "leg_restarted"]
+        outcomes[limit] = seconds, track, restarts
+    seconds, track, restarts = outcomes[100.0]
+    assert seconds < 200.0 and len(restarts) == 1
+    assert "beyond goal 0" in restarts[0].detail
+    turn_radius = 22.0 / np.radians(12.0)  # `_fly_kinematic`'s
+    assert track[:, 1].min() > goal[1] - 100.0 - turn_radius - 10.0  # it turned back once 100 m beyond
+    seconds, track, restarts = outcomes[None]
+    assert seconds == np.inf and not restarts
+    assert track[-1, 1] < goal[1] - 2000.0  # still carried away downstream
+
+
+def test_a_leg_is_not_restarted_short_of_the_goal_or_within_the_distance_beyond_it():
+    """Short of the goal, and up to ``restart_past_goal_m`` beyond it along the
+    leg (however far aside), the leg keeps its start."""
+    goal = [0.0, -2000.0, 150.0]
+    planner = AvoidancePlanner([goal])
+    planner.map.boxes = lambda: [Box((-900.0, -600.0), (60.0, 60.0), 100.0)]
+    planner.guidance(0.0, np.array([0.0, 0.0, 180.0]))
+    for k, north in enumerate((-1000.0, -1990.0, -2090.0)):
+        planner.guidance(0.1 * (k + 1), np.array([700.0, north, 150.0]))
+        np.testing.assert_array_equal(planner._leg_start, [0.0, 0.0, 180.0])
+    planner.guidance(0.5, np.array([700.0, -2110.0, 150.0]))
+    np.testing.assert_array_equal(planner._leg_start, [700.0, -2110.0, 150.0])
