@@ -9,10 +9,12 @@
   the goal from wherever the last avoidance manoeuvre left it
   (``flow_anchor = "current"`` re-anchors at every re-solve instead). A leg
   also starts again where the aircraft is once it is ``restart_past_goal_m``
-  beyond the goal along the leg without having reached it: source panels can
-  push the path out of the sink's capture tube, and downstream of the sink
-  the uniform flow carries the aircraft away from the goal for as long as a
-  box stays known (an independent waypoint mission flew 2 km past its goal).
+  beyond the goal along the leg, the goal not reached, and the field there
+  carries it farther from the goal: source panels can push the path out of
+  the sink's capture tube, and downstream of the sink the uniform flow
+  carries the aircraft away from the goal for as long as a box stays known
+  (an independent waypoint mission flew 2 km past its goal). A path that
+  swings round a box and comes back into the sink from beyond it is not cut.
 - The field is re-solved only when the set of known boxes or the leg changes
   materially (``resolve_tolerance_m``: a box added or removed, or one that
   moved, grew or rose by more than that; a new leg start or goal). With no
@@ -166,8 +168,9 @@ class MissionParams(Params, frozen=True):
     """the longest the circle is flown (paper-2 circles 50-110 s; 300 s, tried first, let `panelnav eval` seeds
     circle through their time limit)"""
     restart_past_goal_m: Annotated[float, msgspec.Meta(ge=0.0)] | None = 100.0
-    """a new leg starts where the aircraft is once it is this far beyond the goal along the leg (the flow then
-    points back at the goal from there) without having reached it; None: the leg keeps its start"""
+    """a new leg starts where the aircraft is once it is this far beyond the goal along the leg, the goal not
+    reached, and the field there carries it farther from the goal (the flow then points back at the goal from
+    there); None: the leg keeps its start"""
     resolve_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     """the field is re-solved only for a material change: a box added or removed, or one whose centre, size or
     height changed by more than this (or whose yaw moved its ends by more), or a new leg; 0 = any change
@@ -501,9 +504,14 @@ class AvoidancePlanner:
         return ((x[0] - self.goal[0]) * de + (x[1] - self.goal[1]) * dn) / length
 
     def _past_goal(self, x: FloatArray) -> bool:
-        """``restart_past_goal_m`` beyond the goal along the leg (`_beyond_goal_m`), the goal not reached."""
+        """``restart_past_goal_m`` beyond the goal along the leg (`_beyond_goal_m`), the goal not reached, and
+        the field at ``x`` carrying the aircraft farther from the goal (the flow downstream of the sink)."""
         limit = self.mission.restart_past_goal_m
-        return limit is not None and not self.complete and self._beyond_goal_m(x) > limit
+        if limit is None or self.complete or self.field is None or self._beyond_goal_m(x) <= limit:
+            return False
+        u = self.field.velocity(x[None])[0]
+        away = float(u.dot(x - self.goal))
+        return math.isfinite(away) and away > 0.0
 
     def _advance_goal(self, x: FloatArray) -> bool:
         """Next goal (a new leg from here) once at the goal (`_at_goal`); True if it advanced."""

@@ -365,3 +365,28 @@ def test_a_leg_is_not_restarted_short_of_the_goal_or_within_the_distance_beyond_
         np.testing.assert_array_equal(planner._leg_start, [0.0, 0.0, 180.0])
     planner.guidance(0.5, np.array([700.0, -2110.0, 150.0]))
     np.testing.assert_array_equal(planner._leg_start, [700.0, -2110.0, 150.0])
+
+
+def test_a_path_coming_back_into_the_sink_from_beyond_the_goal_keeps_its_leg():
+    """150 m beyond the goal along the leg, where the field flows back into the
+    sink (inside its stagnation point: the sink's strength grows with the known
+    boxes' panel area, and a 500 m box makes it strong), the leg keeps its
+    start; at the same point with a weak sink (a 20 m box), which the flow
+    carries away, a new leg starts. A path that swings round a box into the
+    goal from beyond it is not cut short."""
+    goal = [0.0, -2000.0, 150.0]
+    x = np.array([0.0, -2150.0, 210.0])  # 60 m above: outside the goal's sphere and pass disc
+    starts = {}
+    for side, height in ((20.0, 30.0), (500.0, 300.0)):
+        planner = AvoidancePlanner([goal])
+        planner.map.boxes = lambda s=side, h=height: [Box((-2500.0, -600.0), (s, s), h)]
+        planner.guidance(0.0, np.array([0.0, 0.0, 180.0]))
+        back = float(planner.field.velocity(x[None])[0].dot(np.subtract(goal, x)))
+        planner.guidance(0.1, x)
+        starts[side] = back, planner._leg_start.copy()
+    back, start = starts[500.0]
+    assert back > 0.0  # the strong sink pulls it back in
+    np.testing.assert_array_equal(start, [0.0, 0.0, 180.0])
+    back, start = starts[20.0]
+    assert back < 0.0  # the uniform flow carries it away
+    np.testing.assert_array_equal(start, x)
