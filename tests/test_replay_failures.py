@@ -16,6 +16,8 @@ collision."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from panelnav.eval_fields import random_mission
@@ -70,3 +72,22 @@ def test_the_mission_whose_map_merged_a_roof_with_the_wall_beside_it_no_longer_c
     (`map.split_height_m`) the roof stays its own box."""
     summary = fly(random_mission(1880, BASE).scenario, seed=1880).summary
     assert summary["outcome"] in ("reached", "timeout") and summary["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_a_waypoint_mission_carried_past_its_goal_by_the_flow_turns_back_and_reaches_every_goal():
+    """An independent waypoint mission (`tests/scenarios/waypoints-past-goal.yaml`):
+    on the leg to the third goal the flow carried the aircraft 2 km past it
+    while a box stayed known, and the time ran out. With the leg restarted
+    once the aircraft is 100 m beyond the goal and the field carries it
+    farther (`mission.restart_past_goal_m`) every goal is reached, with the
+    rule off the mission times out."""
+    import msgspec
+
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "waypoints-past-goal.yaml")
+    result = fly(scenario, seed=scenario.seed)
+    assert result.summary["outcome"] == "reached" and result.summary["collisions"] == 0
+    assert any(e["kind"] == "leg_restarted" for e in result.events)
+    off = msgspec.structs.replace(scenario, mission=msgspec.structs.replace(scenario.mission, restart_past_goal_m=None))
+    summary = fly(off, seed=scenario.seed).summary
+    assert summary["outcome"] == "timeout" and summary["collisions"] == 0
