@@ -454,10 +454,8 @@ class AvoidancePlanner:
         if (self._leg_start is None or self.mission.flow_anchor == "current" or not boxes
                 or avoidance_switches_on):
             self._leg_start = x.copy()
-        elif self._past_goal(x):
-            self.events.append(SafetyEvent(
-                "leg_restarted", "", f"{self._beyond_goal_m(x):.0f} m beyond goal {self.goal_index} along its leg, "
-                f"{math.hypot(*(x - self.goal)[:2]):.0f} m from it: a new leg from here", "info"))
+        elif (why := self._past_goal(x)) is not None:
+            self.events.append(SafetyEvent("leg_restarted", "", why, "info"))
             self._leg_start = x.copy()
             self.reversal.rearm()  # the turn back is the new leg's first reversal, held through on one side
         self._boxes = boxes
@@ -492,26 +490,25 @@ class AvoidancePlanner:
             out.append(b)
         return out
 
-    def _beyond_goal_m(self, x: FloatArray) -> float:
-        """How far ``x`` is beyond the goal along the leg's horizontal direction
-        (negative: short of it); -inf with no leg or a leg with no direction."""
-        if self._leg_start is None:
-            return -math.inf
-        de, dn = self.goal[0] - self._leg_start[0], self.goal[1] - self._leg_start[1]
-        length = math.hypot(de, dn)
-        if length < 1e-6:
-            return -math.inf
-        return ((x[0] - self.goal[0]) * de + (x[1] - self.goal[1]) * dn) / length
-
-    def _past_goal(self, x: FloatArray) -> bool:
-        """``restart_past_goal_m`` beyond the goal along the leg (`_beyond_goal_m`), the goal not reached, and
-        the field at ``x`` carrying the aircraft farther from the goal (the flow downstream of the sink)."""
+    def _past_goal(self, x: FloatArray) -> str | None:
+        """Why the leg restarts at ``x`` (the event's words), or None: ``restart_past_goal_m`` beyond the goal
+        along the leg (`planner.guidance.start_line_distance` from the goal on the leg's heading), the goal not
+        reached, and the field at ``x`` carrying the aircraft farther from the goal (the flow downstream of the
+        sink)."""
         limit = self.mission.restart_past_goal_m
-        if limit is None or self.complete or self.field is None or self._beyond_goal_m(x) <= limit:
-            return False
-        u = self.field.velocity(x[None])[0]
-        away = float(u.dot(x - self.goal))
-        return math.isfinite(away) and away > 0.0
+        if limit is None or self.complete or self.field is None or self._leg_start is None:
+            return None
+        de, dn = self.goal[0] - self._leg_start[0], self.goal[1] - self._leg_start[1]
+        if math.hypot(de, dn) < 1e-6:  # the leg has no direction
+            return None
+        beyond, aside = start_line_distance(x, self.goal, math.atan2(de, dn))
+        if beyond <= limit:
+            return None
+        away = float(self.field.velocity(x[None])[0].dot(x - self.goal))
+        if not (math.isfinite(away) and away > 0.0):
+            return None
+        return (f"{beyond:.0f} m beyond goal {self.goal_index} along its leg, {abs(aside):.0f} m aside: "
+                "a new leg from here")
 
     def _advance_goal(self, x: FloatArray) -> bool:
         """Next goal (a new leg from here) once at the goal (`_at_goal`); True if it advanced."""
